@@ -1,0 +1,81 @@
+//! Instruction-set selection: every optimized kernel sits beside a scalar reference and is picked at run time.
+
+use std::fmt;
+
+/// Kernel families, ordered from the most portable to the widest.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Isa {
+    /// Plain Rust; the arithmetic specification every other path is tested against.
+    Scalar,
+    /// AVX2 + FMA (256-bit).
+    Avx2,
+    /// AVX-512 F (512-bit).
+    Avx512,
+}
+
+impl Isa {
+    pub const ALL: [Isa; 3] = [Isa::Scalar, Isa::Avx2, Isa::Avx512];
+
+    /// The widest family this CPU supports.
+    pub fn detected() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Scalar
+    }
+
+    /// Families this CPU can run, narrowest first.
+    pub fn available() -> impl Iterator<Item = Isa> {
+        let best = Isa::detected();
+        Isa::ALL.into_iter().filter(move |isa| *isa <= best)
+    }
+
+    /// Parses the names accepted by `CSFLOW_MAX_ISA` and the CLI.
+    pub fn parse(name: &str) -> Option<Isa> {
+        match name.trim().to_ascii_lowercase().as_str() {
+            "scalar" => Some(Isa::Scalar),
+            "avx2" => Some(Isa::Avx2),
+            "avx512" | "avx-512" => Some(Isa::Avx512),
+            _ => None,
+        }
+    }
+
+    /// The family a session uses: the detected one, lowered by the caller's cap and by `CSFLOW_MAX_ISA`.
+    /// An unreadable `CSFLOW_MAX_ISA` is reported rather than ignored, so a CI job cannot silently test
+    /// the wrong path.
+    pub fn resolve(cap: Option<Isa>) -> Result<Isa, String> {
+        let mut isa = Isa::detected();
+        if let Some(cap) = cap {
+            isa = isa.min(cap);
+        }
+        if let Ok(value) = std::env::var("CSFLOW_MAX_ISA") {
+            if !value.is_empty() {
+                let env_cap = Isa::parse(&value).ok_or_else(|| {
+                    format!("CSFLOW_MAX_ISA={value:?} is not one of scalar, avx2, avx512")
+                })?;
+                isa = isa.min(env_cap);
+            }
+        }
+        Ok(isa)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Scalar => "scalar",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
+        }
+    }
+}
+
+impl fmt::Display for Isa {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}

@@ -1,0 +1,56 @@
+//! Where a channels-last tensor (batch 1, rows × columns × channels) sits inside a flat slice.
+
+/// A view's geometry: `h × w` pixels of `c` channels, pixel `(y, x)` channel `k` at
+/// `(y * w + x) * stride + offset + k`. `stride > c` lets several tensors share one buffer as channel
+/// ranges, which is how the network's concatenations cost nothing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub h: usize,
+    pub w: usize,
+    pub c: usize,
+    pub stride: usize,
+    pub offset: usize,
+}
+
+impl Layout {
+    pub const fn dense(h: usize, w: usize, c: usize) -> Layout {
+        Layout {
+            h,
+            w,
+            c,
+            stride: c,
+            offset: 0,
+        }
+    }
+
+    /// Channels `start .. start + count` of this view.
+    pub fn channels(self, start: usize, count: usize) -> Layout {
+        assert!(
+            start + count <= self.c,
+            "channel range {start}+{count} outside {} channels",
+            self.c
+        );
+        Layout {
+            c: count,
+            offset: self.offset + start,
+            ..self
+        }
+    }
+
+    pub const fn pixels(&self) -> usize {
+        self.h * self.w
+    }
+
+    /// Elements a slice must hold for this view.
+    pub const fn span(&self) -> usize {
+        self.h * self.w * self.stride
+    }
+
+    pub const fn at(&self, y: usize, x: usize) -> usize {
+        (y * self.w + x) * self.stride + self.offset
+    }
+
+    pub const fn is_dense(&self) -> bool {
+        self.stride == self.c && self.offset == 0
+    }
+}

@@ -1,0 +1,14 @@
+//! Numeric kernels. They take slices and `Layout`s, never model objects, and each compute-bound kernel
+//! has a scalar reference beside its AVX2 and AVX-512 versions (selected by `Isa`).
+
+pub mod conv;
+pub mod dot;
+pub mod isa;
+pub mod layout;
+pub mod microkernel;
+pub mod ops;
+pub mod sample;
+
+pub use conv::{conv2d, ConvShape, ConvWeights, PackedConv};
+pub use isa::Isa;
+pub use layout::Layout;

@@ -1,0 +1,14 @@
+//! CSFlow, one file per concept of the paper (read beside `../shared/spec/csflow-network.md`):
+//! `encoder` (feature and context encoders), `strip_corr` (Cross Strip Correlation), `corr` (the
+//! two-channel correlation pyramid and its lookup), `cri` (Correlation Regression Initialisation),
+//! `update` (motion encoder, SepConvGRU, flow and mask heads), `upsample` (convex upsampling),
+//! `padding`, and `csflow`, which runs them in order.
+
+pub mod corr;
+pub mod cri;
+pub mod csflow;
+pub mod encoder;
+pub mod padding;
+pub mod strip_corr;
+pub mod update;
+pub mod upsample;

@@ -1,0 +1,79 @@
+//! Replicate padding to a multiple of 8 (the reference's `InputPadder`), and input normalisation.
+
+use crate::kernels::Layout;
+use crate::{Image, PixelFormat};
+use rayon::prelude::*;
+
+/// Where the padding rows go; the columns are always split with the extra one on the right.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum PadMode {
+    /// Rows split between top and bottom, the extra one at the bottom (Sintel evaluation).
+    #[default]
+    Sintel,
+    /// All padding rows at the bottom (KITTI evaluation).
+    Kitti,
+}
+
+impl PadMode {
+    pub fn parse(name: &str) -> Option<PadMode> {
+        match name.to_ascii_lowercase().as_str() {
+            "sintel" => Some(PadMode::Sintel),
+            "kitti" => Some(PadMode::Kitti),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Padding {
+    pub top: usize,
+    pub left: usize,
+    /// Padded size, a multiple of 8 on both axes.
+    pub height: usize,
+    pub width: usize,
+}
+
+impl Padding {
+    pub fn new(height: usize, width: usize, mode: PadMode) -> Padding {
+        let (pad_h, pad_w) = (
+            height.next_multiple_of(8) - height,
+            width.next_multiple_of(8) - width,
+        );
+        let top = match mode {
+            PadMode::Sintel => pad_h / 2,
+            PadMode::Kitti => 0,
+        };
+        Padding {
+            top,
+            left: pad_w / 2,
+            height: height + pad_h,
+            width: width + pad_w,
+        }
+    }
+}
+
+/// Writes `2·(v/255) − 1` of the RGB values of `image`, replicate-padded by `pad`, into a dense
+/// `pad.height × pad.width × 3` view.
+pub fn normalise_padded(image: &Image, pad: Padding, out: &mut [f32]) {
+    let l = Layout::dense(pad.height, pad.width, 3);
+    let (channels, order) = match image.format {
+        PixelFormat::Rgb8 => (3, [0, 1, 2]),
+        PixelFormat::Bgr8 => (3, [2, 1, 0]),
+        PixelFormat::Rgba8 => (4, [0, 1, 2]),
+        PixelFormat::Bgra8 => (4, [2, 1, 0]),
+        PixelFormat::Gray8 => (1, [0, 0, 0]),
+    };
+    out[..l.span()]
+        .par_chunks_mut(pad.width * 3)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let sy = y.saturating_sub(pad.top).min(image.height - 1);
+            let src = &image.data[sy * image.stride..];
+            for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                let sx = x.saturating_sub(pad.left).min(image.width - 1);
+                for (v, &c) in px.iter_mut().zip(&order) {
+                    *v = 2.0 * (src[sx * channels + c] as f32 / 255.0) - 1.0;
+                }
+            }
+        });
+}

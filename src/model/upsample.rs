@@ -1,0 +1,59 @@
+//! Convex upsampling ×8 (RAFT's `upsample_flow`): each full-resolution pixel is a softmax-weighted
+//! combination of the 3×3 low-resolution neighbours' flow (zero outside the grid), scaled by 8.
+
+use rayon::prelude::*;
+
+/// The part of the padded full-resolution grid that is written out: padded pixel `(top + Y, left + X)`
+/// goes to output row `Y`, column `X`.
+#[derive(Clone, Copy, Debug)]
+pub struct Crop {
+    pub top: usize,
+    pub left: usize,
+    pub height: usize,
+    pub width: usize,
+}
+
+/// Mask channel `64·k + 8·i + j` weights neighbour `k = 3·ky + kx` for sub-pixel `(i, j)`.
+/// `flow` is `h·w × 2`, `mask` `h·w × 576`; `out` rows are `out_stride` floats of interleaved (u, v).
+pub fn convex_upsample(
+    flow: &[f32],
+    mask: &[f32],
+    grid: (usize, usize),
+    crop: Crop,
+    out: &mut [f32],
+    out_stride: usize,
+) {
+    let (h, w) = grid;
+    let rows = &mut out[..(crop.height - 1) * out_stride + 2 * crop.width];
+    rows.par_chunks_mut(out_stride)
+        .enumerate()
+        .for_each(|(row, dst)| {
+            let py = row + crop.top;
+            let (y, i) = (py / 8, py % 8);
+            for (col, uv) in dst[..2 * crop.width].chunks_exact_mut(2).enumerate() {
+                let px = col + crop.left;
+                let (x, j) = (px / 8, px % 8);
+                let logits = &mask[(y * w + x) * 576 + 8 * i + j..];
+                let logit = |k: usize| logits[64 * k];
+                let max = (0..9).map(logit).fold(f32::NEG_INFINITY, f32::max);
+                let mut weights = [0f32; 9];
+                let mut total = 0.0;
+                for (k, wk) in weights.iter_mut().enumerate() {
+                    *wk = (logit(k) - max).exp();
+                    total += *wk;
+                }
+                let mut acc = [0f32; 2];
+                for (k, wk) in weights.iter().enumerate() {
+                    let (ny, nx) = ((y + k / 3) as isize - 1, (x + k % 3) as isize - 1);
+                    if ny < 0 || nx < 0 || ny as usize >= h || nx as usize >= w {
+                        continue;
+                    }
+                    let f = &flow[(ny as usize * w + nx as usize) * 2..];
+                    let weight = wk / total;
+                    acc[0] += weight * (8.0 * f[0]);
+                    acc[1] += weight * (8.0 * f[1]);
+                }
+                uv.copy_from_slice(&acc);
+            }
+        });
+}

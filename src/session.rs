@@ -1,0 +1,256 @@
+//! A session: one camera's worth of planned memory, a thread pool and the options it was made with.
+
+use crate::error::{invalid, Error, Result};
+use crate::model::csflow::{Job, Plan};
+use crate::model::padding::{PadMode, Padding};
+use crate::{Image, Isa, Model, Precision};
+
+/// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
+pub const MIN_PADDED_SIDE: usize = 128;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SessionOptions {
+    /// Largest frame the session accepts; memory is planned for it.
+    pub max_width: usize,
+    pub max_height: usize,
+    /// Refinement iterations per frame; 0 takes the model's default.
+    pub iters: usize,
+    /// Worker threads; 0 uses every core.
+    pub threads: usize,
+    pub pad_mode: PadMode,
+    pub precision: Precision,
+    /// Widest instruction set to use (also lowered by `CSFLOW_MAX_ISA`); `None` = what the CPU has.
+    pub max_isa: Option<Isa>,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        SessionOptions {
+            max_width: 1024,
+            max_height: 440,
+            iters: 0,
+            threads: 0,
+            pad_mode: PadMode::Sintel,
+            precision: Precision::F32,
+            max_isa: None,
+        }
+    }
+}
+
+impl SessionOptions {
+    fn plan(&self) -> Result<Plan> {
+        if self.max_width == 0 || self.max_height == 0 {
+            return Err(invalid(format!(
+                "max size {}x{} must be positive",
+                self.max_width, self.max_height
+            )));
+        }
+        let pad = Padding::new(self.max_height, self.max_width, PadMode::Sintel);
+        Ok(Plan {
+            height: pad.height.max(MIN_PADDED_SIDE),
+            width: pad.width.max(MIN_PADDED_SIDE),
+        })
+    }
+
+    /// Bytes of arena a session with these options needs.
+    pub fn arena_bytes(&self) -> Result<usize> {
+        Ok(self.plan()?.arena_len() * std::mem::size_of::<f32>())
+    }
+}
+
+enum Memory<'a> {
+    Owned(Vec<f32>),
+    Borrowed(&'a mut [f32]),
+}
+
+/// Where a session writes a frame's results.
+pub struct FlowOutput<'a> {
+    /// Full-resolution flow, interleaved (u, v) in pixels, `stride` floats per row (≥ 2·width).
+    pub flow: &'a mut [f32],
+    pub stride: usize,
+    /// Optional final flow on the padded 1/8 grid (`⌈h/8⌉·⌈w/8⌉ × 2`, in 1/8-scale pixels).
+    pub low: Option<&'a mut [f32]>,
+    /// Optional CRI initial flow V0 on the same grid.
+    pub initial: Option<&'a mut [f32]>,
+}
+
+impl<'a> FlowOutput<'a> {
+    /// Rows packed back to back.
+    pub fn dense(flow: &'a mut [f32], width: usize) -> FlowOutput<'a> {
+        FlowOutput {
+            flow,
+            stride: 2 * width,
+            low: None,
+            initial: None,
+        }
+    }
+}
+
+pub struct Session<'a> {
+    model: Model,
+    options: SessionOptions,
+    iters: usize,
+    isa: Isa,
+    plan: Plan,
+    pool: rayon::ThreadPool,
+    memory: Memory<'a>,
+}
+
+impl Session<'static> {
+    /// A session owning its arena (allocated here, once).
+    pub fn new(model: &Model, options: SessionOptions) -> Result<Session<'static>> {
+        let len = options.plan()?.arena_len();
+        let mut arena = Vec::new();
+        arena.try_reserve_exact(len).map_err(|_| {
+            Error::OutOfMemory(format!("cannot allocate a {} MiB arena", len * 4 >> 20))
+        })?;
+        arena.resize(len, 0.0);
+        Session::build(model, options, Memory::Owned(arena))
+    }
+}
+
+impl<'a> Session<'a> {
+    /// A session working in caller-owned memory of at least `options.arena_bytes()` bytes.
+    pub fn with_arena(
+        model: &Model,
+        options: SessionOptions,
+        arena: &'a mut [f32],
+    ) -> Result<Session<'a>> {
+        let needed = options.plan()?.arena_len();
+        if arena.len() < needed {
+            return Err(invalid(format!(
+                "arena holds {} bytes, the session needs {}",
+                arena.len() * 4,
+                needed * 4
+            )));
+        }
+        Session::build(model, options, Memory::Borrowed(arena))
+    }
+
+    fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
+        if options.precision != Precision::F32 {
+            return Err(Error::Unsupported(format!(
+                "precision {:?} is not implemented yet (only F32)",
+                options.precision
+            )));
+        }
+        let isa = Isa::resolve(options.max_isa).map_err(invalid)?;
+        let threads = if options.threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            options.threads
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("csflow-{i}"))
+            .build()
+            .map_err(|e| Error::Internal(format!("cannot start {threads} worker threads: {e}")))?;
+        let iters = if options.iters == 0 {
+            model.info().default_iters
+        } else {
+            options.iters
+        };
+        Ok(Session {
+            model: model.clone(),
+            options,
+            iters,
+            isa,
+            plan: options.plan()?,
+            pool,
+            memory,
+        })
+    }
+
+    pub fn options(&self) -> &SessionOptions {
+        &self.options
+    }
+
+    /// The instruction set the kernels use.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    pub fn iters(&self) -> usize {
+        self.iters
+    }
+
+    pub fn arena_bytes(&self) -> usize {
+        self.plan.arena_len() * std::mem::size_of::<f32>()
+    }
+
+    /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size). Allocates
+    /// nothing.
+    pub fn run(&mut self, frame1: &Image, frame2: &Image, out: &mut FlowOutput) -> Result<()> {
+        self.check(frame1, frame2, out)?;
+        let arena = match &mut self.memory {
+            Memory::Owned(v) => v.as_mut_slice(),
+            Memory::Borrowed(s) => &mut **s,
+        };
+        let job = Job {
+            frame1,
+            frame2,
+            pad: self.options.pad_mode,
+            iters: self.iters,
+            flow: &mut *out.flow,
+            flow_stride: out.stride,
+            low: out.low.as_deref_mut(),
+            initial: out.initial.as_deref_mut(),
+        };
+        let (net, isa, plan) = (self.model.net(), self.isa, &self.plan);
+        self.pool.install(|| net.run(isa, plan, arena, job));
+        Ok(())
+    }
+
+    fn check(&self, frame1: &Image, frame2: &Image, out: &FlowOutput) -> Result<()> {
+        frame1.validate()?;
+        frame2.validate()?;
+        let (w, h) = (frame1.width, frame1.height);
+        if (frame2.width, frame2.height) != (w, h) {
+            return Err(invalid(format!(
+                "frames differ in size: {}x{} and {}x{}",
+                w, h, frame2.width, frame2.height
+            )));
+        }
+        if w > self.options.max_width || h > self.options.max_height {
+            return Err(Error::SizeExceedsPlan(format!(
+                "frame {w}x{h} is larger than the session's planned {}x{}",
+                self.options.max_width, self.options.max_height
+            )));
+        }
+        let pad = Padding::new(h, w, self.options.pad_mode);
+        if pad.width < MIN_PADDED_SIDE || pad.height < MIN_PADDED_SIDE {
+            return Err(invalid(format!(
+                "frame {w}x{h} is too small: CSFlow's 4-level pyramid needs at least {MIN_PADDED_SIDE}x{MIN_PADDED_SIDE} after padding to a multiple of 8 (121x121 or larger)"
+            )));
+        }
+        if out.stride < 2 * w {
+            return Err(invalid(format!(
+                "flow stride {} is less than 2 x width = {}",
+                out.stride,
+                2 * w
+            )));
+        }
+        let needed = (h - 1) * out.stride + 2 * w;
+        if out.flow.len() < needed {
+            return Err(invalid(format!(
+                "flow buffer holds {} floats, {w}x{h} needs {needed}",
+                out.flow.len()
+            )));
+        }
+        let low_len = 2 * (pad.width / 8) * (pad.height / 8);
+        for (name, buf) in [
+            ("low-resolution flow", &out.low),
+            ("initial flow", &out.initial),
+        ] {
+            if let Some(b) = buf {
+                if b.len() < low_len {
+                    return Err(invalid(format!(
+                        "{name} buffer holds {} floats, needs {low_len}",
+                        b.len()
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+}
