@@ -15,6 +15,7 @@
 //! ```
 
 mod arena;
+pub mod capi;
 mod error;
 pub mod flo;
 pub mod kernels;
