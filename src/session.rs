@@ -4,6 +4,9 @@ use crate::error::{invalid, Error, Result};
 use crate::model::csflow::{Job, Plan};
 use crate::model::padding::{PadMode, Padding};
 use crate::{Image, Isa, Model, Precision};
+use rayon::prelude::*;
+use std::panic::{self, AssertUnwindSafe};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
@@ -92,8 +95,95 @@ pub struct Session<'a> {
     iters: usize,
     isa: Isa,
     plan: Plan,
-    pool: rayon::ThreadPool,
+    driver: Driver,
     memory: Memory<'a>,
+}
+
+/// How long the worker waits on its empty inbox at start-up (see `Driver::start`).
+const PRIME_WAIT: std::time::Duration = std::time::Duration::from_millis(2);
+
+/// A frame's work, borrowed from the stack of `Session::run` for the duration of the call.
+struct Task(*mut (dyn FnMut() + Send + 'static));
+
+// SAFETY: the pointee is `Send` (the bound is in the type); `Driver::run` keeps it alive and unaliased
+// until the worker has signalled completion.
+unsafe impl Send for Task {}
+
+/// Runs each frame on a worker of the session's own thread pool. Entering a rayon pool from outside
+/// pushes onto its shared job queue, which allocates a block every few dozen frames; a frame that starts
+/// on a worker only uses that worker's own deque, whose memory is reused. So the session parks one
+/// worker in a loop that waits for frames on a bounded channel (preallocated, no allocation per message).
+/// A thread other than the creator that calls `run` allocates its own wait context (48 bytes) once, on its
+/// first frame.
+struct Driver {
+    tasks: SyncSender<Task>,
+    done: Receiver<std::thread::Result<()>>,
+    _pool: rayon::ThreadPool,
+}
+
+impl Driver {
+    fn start(threads: usize) -> Result<Driver> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("csflow-{i}"))
+            .build()
+            .map_err(|e| Error::Internal(format!("cannot start {threads} worker threads: {e}")))?;
+        // Workers start asynchronously and allocate their thread state on first run and first steal;
+        // make that happen now rather than in some later frame.
+        pool.broadcast(|_| ());
+        pool.install(|| {
+            (0..16 * threads)
+                .into_par_iter()
+                .for_each(|_| std::thread::sleep(PRIME_WAIT / 8))
+        });
+        let (tasks, inbox) = sync_channel::<Task>(1);
+        let (outbox, done) = sync_channel(1);
+        // A thread's first blocking wait allocates its wait context, and a channel's first waiter grows
+        // the channel's waiter list; both are kept. The start-up handshake makes each side block once
+        // on the channel it will wait on — the worker on its empty inbox (with a timeout: no task can
+        // arrive before it says it is ready), this thread on the reply — so frames allocate nothing.
+        pool.spawn(move || {
+            let _ = inbox.recv_timeout(PRIME_WAIT);
+            if outbox.send(Ok(())).is_err() {
+                return;
+            }
+            while let Ok(Task(work)) = inbox.recv() {
+                // SAFETY: see `Driver::run`, which blocks until this reply arrives.
+                let result = panic::catch_unwind(AssertUnwindSafe(|| unsafe { (*work)() }));
+                if outbox.send(result).is_err() {
+                    break;
+                }
+            }
+        });
+        match done.recv() {
+            Ok(Ok(())) => Ok(Driver {
+                tasks,
+                done,
+                _pool: pool,
+            }),
+            _ => Err(Error::Internal(
+                "the session's worker thread did not start".into(),
+            )),
+        }
+    }
+
+    /// Runs `work` on the pool and waits for it; a panic inside is returned, not propagated.
+    fn run(&self, work: &mut (dyn FnMut() + Send)) -> std::thread::Result<()> {
+        // SAFETY: only the lifetime is erased. The worker dereferences the pointer before it sends the
+        // reply this function waits for, and nothing else touches `work` meanwhile.
+        let task = unsafe {
+            std::mem::transmute::<*mut (dyn FnMut() + Send + '_), *mut (dyn FnMut() + Send + 'static)>(
+                work,
+            )
+        };
+        let lost = || -> std::thread::Result<()> {
+            Err(Box::new("the session's worker thread has stopped"))
+        };
+        if self.tasks.send(Task(task)).is_err() {
+            return lost();
+        }
+        self.done.recv().unwrap_or_else(|_| lost())
+    }
 }
 
 impl Session<'static> {
@@ -140,11 +230,7 @@ impl<'a> Session<'a> {
         } else {
             options.threads
         };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("csflow-{i}"))
-            .build()
-            .map_err(|e| Error::Internal(format!("cannot start {threads} worker threads: {e}")))?;
+        let driver = Driver::start(threads)?;
         let iters = if options.iters == 0 {
             model.info().default_iters
         } else {
@@ -156,7 +242,7 @@ impl<'a> Session<'a> {
             iters,
             isa,
             plan: options.plan()?,
-            pool,
+            driver,
             memory,
         })
     }
@@ -197,8 +283,20 @@ impl<'a> Session<'a> {
             initial: out.initial.as_deref_mut(),
         };
         let (net, isa, plan) = (self.model.net(), self.isa, &self.plan);
-        self.pool.install(|| net.run(isa, plan, arena, job));
-        Ok(())
+        let mut job = Some(job);
+        let mut work = || {
+            if let Some(job) = job.take() {
+                net.run(isa, plan, &mut *arena, job)
+            }
+        };
+        self.driver.run(&mut work).map_err(|panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .copied()
+                .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
+                .unwrap_or("unknown panic");
+            Error::Internal(format!("the network panicked: {what}"))
+        })
     }
 
     fn check(&self, frame1: &Image, frame2: &Image, out: &FlowOutput) -> Result<()> {

@@ -243,6 +243,39 @@ fn taps_for(s: &ConvShape, il: Layout, oy: usize, ox: usize) -> ArrayVec<[Tap; 4
     taps
 }
 
+/// Reduction length per block: a block's weight rows (`KC × NR` floats, 24 KiB) stay in L1 while every
+/// tile of the output row uses them.
+const KC: usize = 192;
+
+/// Splits taps into pieces of at most `KC` and groups consecutive pieces into blocks of at most `KC`.
+/// Returns the pieces and the end index of each block.
+fn blocked(taps: &[Tap]) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
+    let mut pieces = ArrayVec::new();
+    let mut ends = ArrayVec::new();
+    let mut in_block = 0;
+    for tap in taps {
+        let mut done = 0;
+        while done < tap.k {
+            if in_block == KC {
+                ends.push(pieces.len());
+                in_block = 0;
+            }
+            let k = (tap.k - done).min(KC - in_block);
+            pieces.push(Tap {
+                a: tap.a + done as isize,
+                b: tap.b + done * NR,
+                k,
+            });
+            done += k;
+            in_block += k;
+        }
+    }
+    if in_block > 0 {
+        ends.push(pieces.len());
+    }
+    (pieces, ends)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn conv_row(
     isa: Isa,
@@ -257,12 +290,12 @@ fn conv_row(
     let s = &conv.shape;
     let mr = rows_per_tile(isa);
     let (lo, hi) = interior_columns(s, il.w, ol.w);
-    let interior = taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1)));
+    let (pieces, ends) = blocked(&taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1))));
     let a_step = s.stride * il.stride;
     for p in 0..s.cout.div_ceil(NR) {
         let (panel, bias) = conv.panel(p);
         let n = (s.cout - p * NR).min(NR);
-        let mut tile = |ox: usize, m: usize, taps: &[Tap]| {
+        let mut tile = |ox: usize, m: usize, taps: &[Tap], accumulate: bool, relu: bool| {
             Tile {
                 input,
                 a_base: (ox * a_step) as isize,
@@ -275,18 +308,29 @@ fn conv_row(
                 out_step: ol.stride,
                 m,
                 n,
+                accumulate,
                 relu,
             }
             .run(isa)
         };
-        let mut ox = lo;
-        while ox < hi {
-            let m = (hi - ox).min(mr);
-            tile(ox, m, &interior);
-            ox += m;
+        let mut start = 0;
+        for (b, &end) in ends.iter().enumerate() {
+            let block = &pieces[start..end];
+            let mut ox = lo;
+            while ox < hi {
+                let m = (hi - ox).min(mr);
+                tile(ox, m, block, b > 0, relu && end == pieces.len());
+                ox += m;
+            }
+            start = end;
+        }
+        if lo < hi && ends.is_empty() {
+            (lo..hi)
+                .step_by(mr)
+                .for_each(|ox| tile(ox, (hi - ox).min(mr), &[], false, relu));
         }
         for ox in (0..lo).chain(hi..ol.w) {
-            tile(ox, 1, &taps_for(s, il, oy, ox));
+            tile(ox, 1, &taps_for(s, il, oy, ox), false, relu);
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Register-tiled multiply-accumulate tiles, the inner loop of every convolution and matrix product.
 //!
 //! A tile computes `m ≤ MR` output pixels × `n ≤ NR` output channels:
-//! `out[i][j] = bias[j] + Σ_taps Σ_k input[a_base + tap.a + i·a_step + k] · panel[tap.b + k·NR + j]`,
+//! `out[i][j] = (accumulate ? out[i][j] : bias[j]) + Σ_taps Σ_k input[a_base + tap.a + i·a_step + k] · panel[tap.b + k·NR + j]`,
 //! optionally followed by ReLU. The scalar tile is the specification; the AVX2 and AVX-512 tiles compute
 //! the same sums in the same order, with fused multiply-adds where the scalar tile rounds the product
 //! first (so they agree to float rounding, not bit for bit).
@@ -32,6 +32,8 @@ pub struct Tile<'a> {
     pub out_step: usize,
     pub m: usize,
     pub n: usize,
+    /// Start from the values already in `out` (a later block of the reduction) instead of `bias`.
+    pub accumulate: bool,
     pub relu: bool,
 }
 
@@ -87,8 +89,13 @@ impl Tile<'_> {
 
     fn run_scalar(&mut self) {
         for i in 0..self.m {
+            let o = self.out_base + i * self.out_step;
             let mut acc = [0f32; NR];
-            acc.copy_from_slice(&self.bias[..NR]);
+            if self.accumulate {
+                acc[..self.n].copy_from_slice(&self.out[o..o + self.n]);
+            } else {
+                acc.copy_from_slice(&self.bias[..NR]);
+            }
             for tap in self.taps {
                 let a0 = (self.a_base + tap.a) as usize + i * self.a_step;
                 let a = &self.input[a0..a0 + tap.k];
@@ -99,7 +106,6 @@ impl Tile<'_> {
                     }
                 }
             }
-            let o = self.out_base + i * self.out_step;
             for (dst, v) in self.out[o..o + self.n].iter_mut().zip(acc) {
                 *dst = if self.relu { v.max(0.0) } else { v };
             }
@@ -117,10 +123,24 @@ mod x86 {
         const MR: usize = 8;
         let input = t.input.as_ptr();
         let panel = t.panel.as_ptr();
-        let bias_lo = _mm512_loadu_ps(t.bias.as_ptr());
-        let bias_hi = _mm512_loadu_ps(t.bias.as_ptr().add(16));
-        let mut lo = [bias_lo; MR];
-        let mut hi = [bias_hi; MR];
+        let mask_lo: __mmask16 = if t.n >= 16 { 0xffff } else { (1u16 << t.n) - 1 };
+        let mask_hi: __mmask16 = if t.n >= NR {
+            0xffff
+        } else if t.n > 16 {
+            (1u16 << (t.n - 16)) - 1
+        } else {
+            0
+        };
+        let out = t.out.as_mut_ptr();
+        let mut lo = [_mm512_loadu_ps(t.bias.as_ptr()); MR];
+        let mut hi = [_mm512_loadu_ps(t.bias.as_ptr().add(16)); MR];
+        if t.accumulate {
+            for i in 0..t.m {
+                let o = out.add(t.out_base + i * t.out_step);
+                lo[i] = _mm512_maskz_loadu_ps(mask_lo, o);
+                hi[i] = _mm512_maskz_loadu_ps(mask_hi, o.add(16));
+            }
+        }
         for tap in t.taps {
             let origin = input.offset(t.a_base + tap.a);
             // Rows past `m` repeat the last valid row: wasted work, but no out-of-bounds read.
@@ -172,10 +192,21 @@ mod x86 {
             if col >= t.n {
                 break;
             }
-            let bias_a = _mm256_loadu_ps(t.bias.as_ptr().add(col));
-            let bias_b = _mm256_loadu_ps(t.bias.as_ptr().add(col + 8));
-            let mut acc_a = [bias_a; MR];
-            let mut acc_b = [bias_b; MR];
+            let n_here = (t.n - col).min(16);
+            let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
+            let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
+            if t.accumulate {
+                for i in 0..t.m {
+                    let mut tmp = [0f32; 16];
+                    core::ptr::copy_nonoverlapping(
+                        out.add(t.out_base + i * t.out_step + col),
+                        tmp.as_mut_ptr(),
+                        n_here,
+                    );
+                    acc_a[i] = _mm256_loadu_ps(tmp.as_ptr());
+                    acc_b[i] = _mm256_loadu_ps(tmp.as_ptr().add(8));
+                }
+            }
             for tap in t.taps {
                 let origin = input.offset(t.a_base + tap.a);
                 let rows: [*const f32; MR] =
@@ -193,7 +224,6 @@ mod x86 {
                 }
             }
             let zero = _mm256_setzero_ps();
-            let n_here = (t.n - col).min(16);
             for i in 0..t.m {
                 let (mut va, mut vb) = (acc_a[i], acc_b[i]);
                 if t.relu {

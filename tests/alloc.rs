@@ -1,0 +1,61 @@
+//! Running a frame allocates nothing: all memory is planned when the session is created.
+
+mod common;
+use common::*;
+use csflow::Session;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        System.realloc(ptr, layout, new_size)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Counted from the very first frame: worker start-up and the first blocking waits happen when the
+/// session is created. Thirty frames, because a job queue that allocates a block every few dozen
+/// entries would show up only then.
+#[test]
+fn running_frames_allocates_nothing() {
+    let fx = Fixture::load("bundled-kitti-1");
+    let mut session = Session::new(&fx.model(), fx.options()).unwrap();
+    let f1 =
+        csflow::Image::packed(&fx.image1, fx.width, fx.height, csflow::PixelFormat::Rgb8).unwrap();
+    let f2 =
+        csflow::Image::packed(&fx.image2, fx.width, fx.height, csflow::PixelFormat::Rgb8).unwrap();
+    let (mut flow, mut low) = (vec![0f32; fx.flow_up.len()], vec![0f32; fx.low_len()]);
+    let mut run = |session: &mut Session| {
+        let mut out = csflow::FlowOutput {
+            flow: &mut flow,
+            stride: 2 * fx.width,
+            low: Some(&mut low),
+            initial: None,
+        };
+        session.run(&f1, &f2, &mut out).unwrap();
+    };
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    for _ in 0..30 {
+        run(&mut session);
+    }
+    let during = ALLOCATIONS.load(Ordering::SeqCst) - before;
+    assert_eq!(during, 0, "{during} allocations during thirty frames");
+    // The counter works: the same test would see the allocations of a session being created.
+    let probe = ALLOCATIONS.load(Ordering::SeqCst);
+    drop(Session::new(&fx.model(), fx.options()).unwrap());
+    assert!(ALLOCATIONS.load(Ordering::SeqCst) > probe);
+}
