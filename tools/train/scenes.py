@@ -255,10 +255,13 @@ class SceneConfig:
     photo_prob: float = 0.6           # texture from a bundled photo vs procedural
     horizontal_prob: float = 0.15     # stereo-like scenes: every motion a pure horizontal translation
     noise_max: float = 6.0            # max std of additive Gaussian noise per frame (0..255 scale)
+    motion_power: float = 1.0         # translation magnitude = max * U(0,1)**power (higher: more small motions)
+    background_motion: float = 0.8    # background translation limit relative to the layers'
 
 
-def _sample_translation(rng: np.random.Generator, maxd: float, horizontal: bool) -> tuple[float, float]:
-    mag = maxd * rng.random() ** 1.5  # biased toward smaller motions, still reaching maxd
+def _sample_translation(rng: np.random.Generator, maxd: float, horizontal: bool,
+                        power: float = 1.0) -> tuple[float, float]:
+    mag = maxd * rng.random() ** power
     if horizontal:
         return (mag if rng.random() < 0.5 else -mag), 0.0
     ang = rng.uniform(0, 2 * math.pi)
@@ -320,9 +323,9 @@ def make_scene(seed, cfg: SceneConfig | None = None, motion_scale: float | None 
     P1 = _T(W / 2 + rng.uniform(-W / 4, W / 4), H / 2 + rng.uniform(-H / 4, H / 4)) @ _RS(theta0, s, s) \
         @ _T(-tw / 2, -th / 2)
     if horizontal:
-        M = _T(*_sample_translation(rng, maxd * 0.8, True))
+        M = _T(*_sample_translation(rng, maxd * cfg.background_motion, True, cfg.motion_power))
     else:
-        tx, ty = _sample_translation(rng, maxd * 0.7, False)
+        tx, ty = _sample_translation(rng, maxd * cfg.background_motion, False, cfg.motion_power)
         M = _motion_about(rng.uniform(0, W), rng.uniform(0, H), rng.uniform(-0.08, 0.08),
                           math.exp(rng.uniform(-0.08, 0.08)), tx, ty)
     frames = [_warp(tex, P1, W, H, cv2.BORDER_REFLECT_101), _warp(tex, M @ P1, W, H, cv2.BORDER_REFLECT_101)]
@@ -349,9 +352,9 @@ def make_scene(seed, cfg: SceneConfig | None = None, motion_scale: float | None 
         Ttex = _T(cx + rng.uniform(-radius, radius), cy + rng.uniform(-radius, radius)) \
             @ _RS(rng.uniform(-math.pi, math.pi), s, s) @ _T(-tw / 2, -th / 2)  # texture -> canvas
         if horizontal:
-            M = _T(*_sample_translation(rng, maxd, True))
+            M = _T(*_sample_translation(rng, maxd, True, cfg.motion_power))
         else:
-            tx, ty = _sample_translation(rng, maxd, False)
+            tx, ty = _sample_translation(rng, maxd, False, cfg.motion_power)
             M = _motion_about(cx - margin, cy - margin, rng.uniform(-0.3, 0.3) * (rng.random() < 0.7),
                               math.exp(rng.uniform(-0.2, 0.2) * (rng.random() < 0.7)), tx, ty)
         brightness_change = rng.uniform(0.93, 1.07) if rng.random() < 0.3 else 1.0

@@ -252,7 +252,7 @@ def main(argv=None):
                      "elapsed": elapsed, "best": best, "history": history}, os.path.join(args.out, "last.pt"))
 
     def save_model(path, val):
-        atomic_save({"model": model.state_dict(), "step": step, "args": vars(args), "val": val},
+        atomic_save({"model": model.state_dict(), "step": step, "args": vars(args), "val": val, "elapsed": elapsed},
                     os.path.join(args.out, path))
 
     validator = Validator(args.val_synthetic, tuple(args.val_size), args.max_motion_frac, args.val_iters,
