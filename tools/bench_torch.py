@@ -6,8 +6,8 @@
 
 Frames are resized to HEIGHT x WIDTH if needed (bilinear), padded in 'sintel' mode, and run with torch.no_grad()
 and test_mode=True. One warm-up run is excluded. Timed: padding + forward + unpadding (not image decoding).
-Note: like the official code, the reference computes the convex-upsampling mask head (and the upsampling) in every
-iteration, although only the last one is used at test time; an engine that skips them does less work.
+In test mode the reference runs the mask head and the convex upsampling on the last iteration only (as csflow does);
+the official code runs them every iteration, which costs about 10% more at 12 iterations.
 Prints one JSON line.
 """
 

@@ -245,11 +245,11 @@ class UpdateBlock(nn.Module):
         self.mask = nn.Sequential(nn.Conv2d(hidden, 256, 3, padding=1), nn.ReLU(inplace=True),
                                   nn.Conv2d(256, 64 * 9, 1, padding=0))
 
-    def forward(self, net, inp, corr, flow):
+    def forward(self, net, inp, corr, flow, with_mask=True):
         motion = self.encoder(flow, corr)
         net = self.gru(net, torch.cat([inp, motion], dim=1))
         delta = self.flow_head(net)
-        mask = 0.25 * self.mask(net)
+        mask = 0.25 * self.mask(net) if with_mask else None
         return net, mask, delta
 
 
@@ -321,15 +321,18 @@ class CSFlow(nn.Module):
 
         predictions = [upflow8(v0)]
         flow_up = predictions[0]
-        for _ in range(iters):
+        for itr in range(iters):
             coords1 = coords1.detach()
             corr = corr_fn(coords1).to(dtype)  # sampled at the pre-update coords
             flow = coords1 - coords0
-            net, mask, delta = self.update_block(net, inp, corr, flow)
-            # the mask head runs every iteration (as the reference does), although only the last one is needed
+            # The official code runs the mask head and upsampling every iteration; in test mode only the last
+            # one is returned, so it is skipped before that (same outputs, less work for the timing baseline).
+            upsample = not test_mode or itr == iters - 1
+            net, mask, delta = self.update_block(net, inp, corr, flow, with_mask=upsample)
             coords1 = coords1 + delta
-            flow_up = convex_upsample(coords1 - coords0, mask)
-            predictions.append(flow_up)
+            if upsample:
+                flow_up = convex_upsample(coords1 - coords0, mask)
+                predictions.append(flow_up)
 
         if test_mode:
             return coords1 - coords0, flow_up, v0
