@@ -1,0 +1,54 @@
+//! The command line: the README's run command, and clear failures on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn csflow(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_csflow")).args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("csflow-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn save_rgb(path: &Path, w: u32, h: u32) {
+    let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
+    image::save_buffer(path, &pixels, w, h, image::ColorType::Rgb8).unwrap();
+}
+
+#[test]
+fn flow_on_the_sample_frames_writes_flo_and_png() {
+    let (flo, png) = (temp("sample.flo"), temp("sample.png"));
+    let (ok, stderr) = csflow(&["flow", "examples/frame1.png", "examples/frame2.png", "-o", flo.to_str().unwrap(), "--png", png.to_str().unwrap()]);
+    assert!(ok, "{stderr}");
+    let (w, h, flow) = csflow::flo::read(&flo).unwrap();
+    assert_eq!((w, h), (1024, 436));
+    assert!(flow.iter().all(|v| v.is_finite()));
+    let picture = image::open(&png).unwrap();
+    assert_eq!((picture.width(), picture.height()), (1024, 436));
+}
+
+#[test]
+fn bad_inputs_fail_with_a_message() {
+    let (a, b, tiny) = (temp("a.png"), temp("b.png"), temp("tiny.png"));
+    save_rgb(&a, 160, 144);
+    save_rgb(&b, 168, 144);
+    save_rgb(&tiny, 64, 64);
+    let out = temp("x.flo");
+    let out = out.to_str().unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (&["flow", a.to_str().unwrap(), b.to_str().unwrap(), "-o", out], "differ in size"),
+        (&["flow", "no/such.png", a.to_str().unwrap(), "-o", out], "cannot read image"),
+        (&["flow", tiny.to_str().unwrap(), tiny.to_str().unwrap(), "-o", out], "too small"),
+        (&["flow", a.to_str().unwrap(), a.to_str().unwrap(), "-o", out, "--model", "Cargo.toml"], "model format"),
+        (&["flow", a.to_str().unwrap(), a.to_str().unwrap(), "-o", out, "--iters", "0"], "at least 1"),
+    ];
+    for (args, expected) in cases {
+        let (ok, stderr) = csflow(args);
+        assert!(!ok, "{args:?} succeeded");
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+    }
+}
