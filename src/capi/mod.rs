@@ -1,1 +1,1042 @@
-//! The C ABI (see include/csflow.h).
+//! The C ABI (see include/csflow.h, generated from this module by cbindgen).
+//!
+//! This is the only module of the crate with `extern "C"` functions and FFI `unsafe`. Rules every
+//! entry point follows:
+//! - it returns a [`CsflowStatus`] (except the pure queries: version, status strings, free functions);
+//! - its body runs inside `catch_unwind`, so no panic crosses the boundary; a panic is reported as
+//!   `CSFLOW_STATUS_INTERNAL`, and a session whose run panicked is poisoned;
+//! - it records a message for the calling thread (cleared on success), read with `csflow_last_error`;
+//! - enumerations coming from C are plain `int32_t` fields, checked as integers before use;
+//! - versioned structs start with `struct_size` and are read with [`read_versioned`].
+
+#![allow(clippy::missing_safety_doc)]
+
+mod util;
+
+use crate::{FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions};
+use std::ffi::{c_char, c_void};
+use util::{
+    cstr_path, entry, fail, read_versioned, write_versioned, Fail, ImageIn, OutPtr, MAX_STRUCT_SIZE,
+};
+
+/// Major version of the library this header belongs to.
+pub const CSFLOW_VERSION_MAJOR: u32 = 0;
+/// Minor version of the library this header belongs to.
+pub const CSFLOW_VERSION_MINOR: u32 = 1;
+/// Patch version of the library this header belongs to.
+pub const CSFLOW_VERSION_PATCH: u32 = 0;
+/// Version of the binary interface declared by this header. It changes on every incompatible change
+/// and is the number in the shared library's SONAME (`libcsflow.so.1`). Pass it to `csflow_check_abi`.
+pub const CSFLOW_ABI_VERSION: u32 = 1;
+
+const fn parse_u32(s: &str) -> u32 {
+    let b = s.as_bytes();
+    let (mut i, mut v) = (0, 0u32);
+    while i < b.len() {
+        v = v * 10 + (b[i] - b'0') as u32;
+        i += 1;
+    }
+    v
+}
+const _: () = assert!(
+    CSFLOW_VERSION_MAJOR == parse_u32(env!("CARGO_PKG_VERSION_MAJOR"))
+        && CSFLOW_VERSION_MINOR == parse_u32(env!("CARGO_PKG_VERSION_MINOR"))
+        && CSFLOW_VERSION_PATCH == parse_u32(env!("CARGO_PKG_VERSION_PATCH")),
+    "CSFLOW_VERSION_* in src/capi/mod.rs must equal the version in Cargo.toml"
+);
+
+/// Result of every csflow function that can fail. The values are fixed and never reused.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowStatus {
+    /// Success.
+    Ok = 0,
+    /// A required pointer argument (or a pointer inside a descriptor) is NULL.
+    NullArgument = 1,
+    /// An argument is out of range or inconsistent: unknown enumeration value, bad `struct_size`,
+    /// bad stride, frames of different sizes, frame too small, misaligned buffer.
+    InvalidArgument = 2,
+    /// Well formed, but this build or CPU cannot do it (e.g. precision F16/INT8 in this version, a
+    /// `struct_size` from a newer header that sets fields this library does not know).
+    Unsupported = 3,
+    /// The model file or buffer is not a valid csflow model.
+    ModelFormat = 4,
+    /// Reading a file failed.
+    Io = 5,
+    /// A frame is larger than the `max_width` x `max_height` the session was created for.
+    SizeExceedsPlan = 6,
+    /// Memory for a session could not be allocated.
+    OutOfMemory = 7,
+    /// A bug in csflow (including a caught panic). Please report it with the message.
+    Internal = 8,
+    /// The session panicked in an earlier run and refuses further runs; free it and create another.
+    SessionPoisoned = 9,
+    /// The caller was compiled against an incompatible header (`csflow_check_abi`).
+    AbiMismatch = 10,
+}
+
+/// Pixel layouts of input frames, 8 bits per channel, channels interleaved. Values for
+/// `CsflowImage.pixel_format`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowPixelFormat {
+    /// R, G, B (3 bytes per pixel).
+    Rgb8 = 0,
+    /// B, G, R (3 bytes per pixel): OpenCV's `CV_8UC3`.
+    Bgr8 = 1,
+    /// R, G, B, A (4 bytes per pixel); alpha is ignored.
+    Rgba8 = 2,
+    /// B, G, R, A (4 bytes per pixel); alpha is ignored.
+    Bgra8 = 3,
+    /// One grey channel (1 byte per pixel), used for all three colour inputs.
+    Gray8 = 4,
+}
+
+/// Arithmetic of a session. Values for `CsflowSessionOptions.precision` and bits (`1u << value`) of
+/// `CsflowModelInfo.precisions`. Only F32 is implemented in this version; F16 and INT8 are reserved
+/// and currently give `CSFLOW_STATUS_UNSUPPORTED`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowPrecision {
+    /// 32-bit floating point, numerically faithful to the reference network.
+    F32 = 0,
+    /// Reserved: 16-bit floating point weights/activations.
+    F16 = 1,
+    /// Reserved: 8-bit quantised.
+    Int8 = 2,
+}
+
+/// Where the rows padding a frame to a multiple of 8 go. Values for `CsflowSessionOptions.pad_mode`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowPadMode {
+    /// Rows split between top and bottom (Sintel evaluation). The default.
+    Sintel = 0,
+    /// All padding rows at the bottom (KITTI evaluation).
+    Kitti = 1,
+}
+
+/// Instruction-set families. Values for `CsflowSessionOptions.max_isa` (a cap; the environment
+/// variable `CSFLOW_MAX_ISA` can lower it further) and `CsflowSessionInfo.isa` (what is used).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowIsa {
+    /// No cap: the widest family the CPU supports (only valid as a cap).
+    Auto = 0,
+    /// Portable scalar code.
+    Scalar = 1,
+    /// AVX2 + FMA.
+    Avx2 = 2,
+    /// AVX-512 F.
+    Avx512 = 3,
+}
+
+/// Flags of `csflow_model_load_memory`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowModelMemoryFlags {
+    /// The bytes are parsed and copied; the buffer may be freed as soon as the call returns.
+    Copy = 0,
+    /// Borrow the buffer. The model converts all weights into its own memory while loading, so the
+    /// buffer is not retained either: it too may be freed as soon as the call returns.
+    Borrow = 1,
+}
+
+/// Size of the first version of `CsflowSessionOptions`; smaller `struct_size` values are rejected.
+pub const CSFLOW_SESSION_OPTIONS_SIZE_V1: usize = 56;
+/// Size of the first version of `CsflowModelInfo`.
+pub const CSFLOW_MODEL_INFO_SIZE_V1: usize = 56;
+/// Size of the first version of `CsflowSessionInfo`.
+pub const CSFLOW_SESSION_INFO_SIZE_V1: usize = 40;
+/// Size of the first version of `CsflowFlowOutput`.
+pub const CSFLOW_FLOW_OUTPUT_SIZE_V1: usize = 40;
+/// Required alignment, in bytes, of caller-provided arena memory.
+pub const CSFLOW_ARENA_ALIGNMENT: usize = 64;
+
+/// Loaded, immutable model weights. Opaque. Thread-safe: any number of threads and sessions may use
+/// one model at the same time. Sessions keep their own reference, so a model may be freed while
+/// sessions made from it are still in use.
+pub struct CsflowModel {
+    model: Model,
+}
+
+/// One camera's worth of planned memory and worker threads. Opaque. Not thread-safe: use a session
+/// from one thread at a time (it may move between threads); create one session per camera/thread.
+pub struct CsflowSession {
+    session: Session<'static>,
+    /// Why the session refuses work: the message of the panic that poisoned it.
+    poisoned: Option<String>,
+    /// Test hook (see `testing`): the next run panics inside the engine call.
+    panic_next_run: bool,
+}
+
+/// A decoded image file (see `csflow_image_data_load`). Opaque; owns its pixels.
+pub struct CsflowImageData {
+    pixels: Vec<u8>,
+    width: u32,
+    height: u32,
+    format: CsflowPixelFormat,
+}
+
+/// What a model file says about itself (`csflow_model_get_info`). Versioned: set `struct_size` to
+/// `sizeof(CsflowModelInfo)` before the call.
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct CsflowModelInfo {
+    /// In: `sizeof(CsflowModelInfo)` as the caller knows it (at least `CSFLOW_MODEL_INFO_SIZE_V1`).
+    pub struct_size: usize,
+    /// Version of the csflow weight-file format.
+    pub format_version: u32,
+    /// Refinement iterations a session uses when `CsflowSessionOptions.iterations` is 0.
+    pub default_iterations: u32,
+    /// Bit set of available precisions: bit `1u << CSFLOW_PRECISION_F32` and so on.
+    pub precisions: u32,
+    /// Always 0.
+    pub reserved: u32,
+    /// Network architecture name, NUL-terminated (e.g. "csflow").
+    pub architecture: [c_char; 32],
+}
+
+/// Options of a session. Versioned: fill with `csflow_session_options_default`, then change fields.
+/// Fields may be appended in later versions; a library accepts a `struct_size` from an older header
+/// (at least `CSFLOW_SESSION_OPTIONS_SIZE_V1`, the missing fields take their defaults) and from a newer
+/// one as long as every byte it does not know is zero (otherwise `CSFLOW_STATUS_UNSUPPORTED`).
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct CsflowSessionOptions {
+    /// `sizeof(CsflowSessionOptions)`; set by `csflow_session_options_default`.
+    pub struct_size: usize,
+    /// Largest frame width the session accepts; its memory is planned for it. Default 1024.
+    pub max_width: u32,
+    /// Largest frame height the session accepts. Default 440.
+    pub max_height: u32,
+    /// Refinement iterations per frame; 0 (default) takes the model's `default_iterations`.
+    pub iterations: u32,
+    /// Worker threads of the session; 0 (default) uses every core.
+    pub threads: u32,
+    /// A `CsflowPrecision` value. Default `CSFLOW_PRECISION_F32`.
+    pub precision: i32,
+    /// A `CsflowPadMode` value. Default `CSFLOW_PAD_MODE_SINTEL`.
+    pub pad_mode: i32,
+    /// A `CsflowIsa` value: the widest instruction set to use. Default `CSFLOW_ISA_AUTO`.
+    pub max_isa: i32,
+    /// Must be 0.
+    pub reserved: u32,
+    /// Optional caller-owned arena: NULL (default) lets the session allocate its own. Otherwise at
+    /// least `csflow_session_arena_size` bytes, aligned to `CSFLOW_ARENA_ALIGNMENT`, not touched by
+    /// the caller and kept alive until the session is freed.
+    pub arena: *mut c_void,
+    /// Size in bytes of `arena`; 0 when `arena` is NULL.
+    pub arena_size: usize,
+}
+
+/// What a session resolved its options to (`csflow_session_get_info`). Versioned like
+/// `CsflowModelInfo`.
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct CsflowSessionInfo {
+    /// In: `sizeof(CsflowSessionInfo)` as the caller knows it.
+    pub struct_size: usize,
+    /// Largest frame the session accepts.
+    pub max_width: u32,
+    pub max_height: u32,
+    /// Iterations per frame actually used.
+    pub iterations: u32,
+    /// The `CsflowIsa` the kernels use (never `CSFLOW_ISA_AUTO`).
+    pub isa: i32,
+    /// The `CsflowPrecision` of the session.
+    pub precision: i32,
+    /// The `CsflowPadMode` of the session.
+    pub pad_mode: i32,
+    /// Arena bytes the session works in.
+    pub arena_size: usize,
+}
+
+/// A borrowed 8-bit frame: `height` rows of `width` pixels, rows `stride` bytes apart (the layout of
+/// an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts become new
+/// pixel formats.
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct CsflowImage {
+    /// First pixel of the first row; at least `(height - 1) * stride + width * bytes_per_pixel`
+    /// readable bytes.
+    pub data: *const c_void,
+    /// Bytes from one row to the next, at least `width * bytes_per_pixel`.
+    pub stride: usize,
+    pub width: u32,
+    pub height: u32,
+    /// A `CsflowPixelFormat` value.
+    pub pixel_format: i32,
+}
+
+/// Where `csflow_session_run_ex` writes its results. Versioned: set `struct_size` to
+/// `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (e.g. `CsflowFlowOutput out = {0};
+/// out.struct_size = sizeof out;`).
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct CsflowFlowOutput {
+    /// `sizeof(CsflowFlowOutput)` as the caller knows it.
+    pub struct_size: usize,
+    /// Required: full-resolution flow, interleaved (u, v) float pairs in pixels (the layout of
+    /// `CV_32FC2` and `.flo`), 4-byte aligned, `(height - 1) * flow_stride + 8 * width` bytes.
+    pub flow: *mut f32,
+    /// Bytes from one row of `flow` to the next: a multiple of 4, at least `8 * width`.
+    pub flow_stride: usize,
+    /// Optional (NULL): final flow at 1/8 resolution, in 1/8-scale pixels, on the padded grid of
+    /// `csflow_low_res_size` (dense rows, 2 floats per cell).
+    pub low: *mut f32,
+    /// Optional (NULL): the cross-strip initial flow on the same 1/8 grid.
+    pub initial: *mut f32,
+}
+
+const _: () = {
+    assert!(std::mem::size_of::<CsflowSessionOptions>() == CSFLOW_SESSION_OPTIONS_SIZE_V1);
+    assert!(std::mem::size_of::<CsflowModelInfo>() == CSFLOW_MODEL_INFO_SIZE_V1);
+    assert!(std::mem::size_of::<CsflowSessionInfo>() == CSFLOW_SESSION_INFO_SIZE_V1);
+    assert!(std::mem::size_of::<CsflowFlowOutput>() == CSFLOW_FLOW_OUTPUT_SIZE_V1);
+    assert!(MAX_STRUCT_SIZE >= 1024);
+};
+
+impl CsflowSessionOptions {
+    fn defaults() -> CsflowSessionOptions {
+        let d = SessionOptions::default();
+        CsflowSessionOptions {
+            struct_size: std::mem::size_of::<CsflowSessionOptions>(),
+            max_width: d.max_width as u32,
+            max_height: d.max_height as u32,
+            iterations: 0,
+            threads: 0,
+            precision: CsflowPrecision::F32 as i32,
+            pad_mode: CsflowPadMode::Sintel as i32,
+            max_isa: CsflowIsa::Auto as i32,
+            reserved: 0,
+            arena: std::ptr::null_mut(),
+            arena_size: 0,
+        }
+    }
+
+    fn to_rust(self) -> Result<SessionOptions, Fail> {
+        let precision = match self.precision {
+            0 => Precision::F32,
+            1 => Precision::F16,
+            2 => Precision::Int8,
+            v => {
+                return Err(fail::invalid(format!(
+                    "unknown precision value {v} (CsflowPrecision is 0..=2)"
+                )))
+            }
+        };
+        let pad_mode = match self.pad_mode {
+            0 => PadMode::Sintel,
+            1 => PadMode::Kitti,
+            v => {
+                return Err(fail::invalid(format!(
+                    "unknown pad_mode value {v} (CsflowPadMode is 0..=1)"
+                )))
+            }
+        };
+        let max_isa = match self.max_isa {
+            0 => None,
+            1 => Some(Isa::Scalar),
+            2 => Some(Isa::Avx2),
+            3 => Some(Isa::Avx512),
+            v => {
+                return Err(fail::invalid(format!(
+                    "unknown max_isa value {v} (CsflowIsa is 0..=3)"
+                )))
+            }
+        };
+        if self.reserved != 0 {
+            return Err(fail::invalid(format!(
+                "options.reserved is {}, it must be 0",
+                self.reserved
+            )));
+        }
+        if self.arena.is_null() != (self.arena_size == 0) {
+            return Err(fail::invalid(format!(
+                "options.arena is {:?} with arena_size {}: give both or neither",
+                self.arena, self.arena_size
+            )));
+        }
+        Ok(SessionOptions {
+            max_width: self.max_width as usize,
+            max_height: self.max_height as usize,
+            iters: self.iterations as usize,
+            threads: self.threads as usize,
+            pad_mode,
+            precision,
+            max_isa,
+        })
+    }
+}
+
+fn precision_value(p: Precision) -> i32 {
+    match p {
+        Precision::F32 => CsflowPrecision::F32 as i32,
+        Precision::F16 => CsflowPrecision::F16 as i32,
+        Precision::Int8 => CsflowPrecision::Int8 as i32,
+    }
+}
+
+fn pixel_format(value: i32, what: &str) -> Result<PixelFormat, Fail> {
+    Ok(match value {
+        0 => PixelFormat::Rgb8,
+        1 => PixelFormat::Bgr8,
+        2 => PixelFormat::Rgba8,
+        3 => PixelFormat::Bgra8,
+        4 => PixelFormat::Gray8,
+        v => {
+            return Err(fail::invalid(format!(
+                "{what}: unknown pixel_format value {v} (CsflowPixelFormat is 0..=4)"
+            )))
+        }
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Version, status, errors
+// ---------------------------------------------------------------------------------------------
+
+/// Version of the loaded library as "MAJOR.MINOR.PATCH".
+///
+/// @return A static NUL-terminated string; never NULL, never to be freed. Thread-safe.
+#[no_mangle]
+pub extern "C" fn csflow_version() -> *const c_char {
+    concat!(env!("CARGO_PKG_VERSION"), "\0").as_ptr().cast()
+}
+
+/// The ABI version of the loaded library (`CSFLOW_ABI_VERSION` it was built with). Thread-safe.
+#[no_mangle]
+pub extern "C" fn csflow_abi_version() -> u32 {
+    CSFLOW_ABI_VERSION
+}
+
+/// Checks at start-up that the loaded library implements the ABI the caller was compiled against:
+/// call as `csflow_check_abi(CSFLOW_ABI_VERSION)`.
+///
+/// @param abi_version The caller's `CSFLOW_ABI_VERSION`.
+/// @return `CSFLOW_STATUS_OK`, or `CSFLOW_STATUS_ABI_MISMATCH` (message names both versions).
+///         Thread-safe.
+#[no_mangle]
+pub extern "C" fn csflow_check_abi(abi_version: u32) -> CsflowStatus {
+    entry("csflow_check_abi", || {
+        if abi_version == CSFLOW_ABI_VERSION {
+            Ok(())
+        } else {
+            Err(Fail::new(
+                CsflowStatus::AbiMismatch,
+                format!(
+                    "the program was compiled against csflow ABI {abi_version}, the loaded library {} implements ABI {CSFLOW_ABI_VERSION}",
+                    env!("CARGO_PKG_VERSION")
+                ),
+            ))
+        }
+    })
+}
+
+/// A short English description of a status value (e.g. "size exceeds plan").
+///
+/// @param status Any integer; values that are not a `CsflowStatus` give "unknown status".
+/// @return A static NUL-terminated string; never NULL, never to be freed. Thread-safe.
+#[no_mangle]
+pub extern "C" fn csflow_status_str(status: i32) -> *const c_char {
+    let s: &'static std::ffi::CStr = match status {
+        0 => c"ok",
+        1 => c"null argument",
+        2 => c"invalid argument",
+        3 => c"unsupported",
+        4 => c"model format error",
+        5 => c"i/o error",
+        6 => c"size exceeds plan",
+        7 => c"out of memory",
+        8 => c"internal error",
+        9 => c"session poisoned",
+        10 => c"abi mismatch",
+        _ => c"unknown status",
+    };
+    s.as_ptr()
+}
+
+/// Copies the calling thread's last error message: the message of the most recent csflow call on
+/// this thread that failed, naming the function and the problem ("csflow_session_run: size exceeds
+/// plan: frame 2048x436 is larger than ..."). Every status-returning call except this one clears it
+/// on success, so after `CSFLOW_STATUS_OK` it is "".
+///
+/// @param buffer Where to copy the message; may be NULL when `buffer_size` is 0. The copy is
+///        truncated to `buffer_size - 1` bytes and always NUL-terminated when `buffer_size > 0`.
+/// @param buffer_size Bytes available at `buffer`.
+/// @param needed Optional (may be NULL): receives the bytes the whole message needs, NUL included.
+/// @return `CSFLOW_STATUS_OK`, also when truncated (compare `*needed` with `buffer_size`);
+///         `CSFLOW_STATUS_NULL_ARGUMENT` if `buffer` is NULL while `buffer_size > 0`. Never changes
+///         the stored message. Thread-safe (each thread has its own message).
+#[no_mangle]
+pub unsafe extern "C" fn csflow_last_error(
+    buffer: *mut c_char,
+    buffer_size: usize,
+    needed: *mut usize,
+) -> CsflowStatus {
+    util::copy_last_error(buffer, buffer_size, needed)
+}
+
+/// Bytes per pixel of a `CsflowPixelFormat` value.
+///
+/// @param pixel_format A `CsflowPixelFormat` value (checked).
+/// @param bytes_per_pixel Receives 1, 3 or 4.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` for an
+///         unknown value. Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_pixel_format_size(
+    pixel_format: i32,
+    bytes_per_pixel: *mut usize,
+) -> CsflowStatus {
+    entry("csflow_pixel_format_size", || {
+        let out = OutPtr::new(bytes_per_pixel, "bytes_per_pixel")?;
+        let format = pixel_format_checked(pixel_format)?;
+        out.write(format.bytes_per_pixel());
+        Ok(())
+    })
+}
+
+fn pixel_format_checked(value: i32) -> Result<PixelFormat, Fail> {
+    pixel_format(value, "pixel_format")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Models
+// ---------------------------------------------------------------------------------------------
+
+fn new_model(model: crate::Result<Model>, out: OutPtr<*mut CsflowModel>) -> Result<(), Fail> {
+    let model = model?;
+    out.write(Box::into_raw(Box::new(CsflowModel { model })));
+    Ok(())
+}
+
+/// Loads a model from a csflow weight file (safetensors written by tools/convert.py).
+///
+/// @param path NUL-terminated file name (bytes as the OS takes them; UTF-8 on Windows).
+/// @param model Receives the new model, to be released with `csflow_model_free`; set to NULL on
+///        failure.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_IO` (cannot read the file),
+///         `CSFLOW_STATUS_MODEL_FORMAT` (not a valid model). Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_model_load_file(
+    path: *const c_char,
+    model: *mut *mut CsflowModel,
+) -> CsflowStatus {
+    entry("csflow_model_load_file", || {
+        let out = OutPtr::new_nulled(model, "model")?;
+        let path = cstr_path(path, "path")?;
+        new_model(Model::from_file(path), out)
+    })
+}
+
+/// Loads a model from a weight file held in memory.
+///
+/// @param data The file's bytes. Not retained: whatever the flags, the model copies and converts all
+///        it needs while loading, so `data` may be freed as soon as the call returns.
+/// @param size Bytes at `data`.
+/// @param flags A `CsflowModelMemoryFlags` value (`CSFLOW_MODEL_MEMORY_FLAGS_COPY` or `..._BORROW`).
+/// @param model Receives the new model (release with `csflow_model_free`); NULL on failure.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (unknown
+///         flags), `CSFLOW_STATUS_MODEL_FORMAT` (corrupt or foreign buffer). Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_model_load_memory(
+    data: *const c_void,
+    size: usize,
+    flags: u32,
+    model: *mut *mut CsflowModel,
+) -> CsflowStatus {
+    entry("csflow_model_load_memory", || {
+        let out = OutPtr::new_nulled(model, "model")?;
+        if data.is_null() {
+            return Err(fail::null("data"));
+        }
+        if flags > CsflowModelMemoryFlags::Borrow as u32 {
+            return Err(fail::invalid(format!(
+                "unknown flags value {flags} (CsflowModelMemoryFlags is 0..=1)"
+            )));
+        }
+        if size > isize::MAX as usize {
+            return Err(fail::invalid(format!(
+                "size {size} is larger than any buffer"
+            )));
+        }
+        // SAFETY: the caller guarantees `size` readable bytes at `data` for the call.
+        let bytes = unsafe { std::slice::from_raw_parts(data.cast::<u8>(), size) };
+        new_model(Model::from_bytes(bytes), out)
+    })
+}
+
+/// Loads the model compiled into the library (the default weights; see the README).
+///
+/// @param model Receives the new model (release with `csflow_model_free`); NULL on failure.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_UNSUPPORTED` (a build
+///         without the bundled model). Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_model_load_bundled(model: *mut *mut CsflowModel) -> CsflowStatus {
+    entry("csflow_model_load_bundled", || {
+        let out = OutPtr::new_nulled(model, "model")?;
+        new_model(Model::bundled(), out)
+    })
+}
+
+/// Releases a model. Sessions created from it stay valid (they hold their own reference).
+///
+/// @param model A model from a `csflow_model_load_*` function, or NULL (then nothing happens). Must
+///        not be used afterwards, nor freed twice; no other thread may be using this handle.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_model_free(model: *mut CsflowModel) {
+    if !model.is_null() {
+        // SAFETY: `model` came from Box::into_raw in new_model and is released once.
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            drop(unsafe { Box::from_raw(model) })
+        }));
+    }
+}
+
+/// Describes a model.
+///
+/// @param model The model.
+/// @param info Caller's struct with `struct_size` set (at least `CSFLOW_MODEL_INFO_SIZE_V1`); the
+///        known fields are filled, bytes beyond them up to `struct_size` are zeroed.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
+///         `struct_size`). Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_model_get_info(
+    model: *const CsflowModel,
+    info: *mut CsflowModelInfo,
+) -> CsflowStatus {
+    entry("csflow_model_get_info", || {
+        let model = util::as_ref(model, "model")?;
+        let i = model.model.info();
+        let mut out = CsflowModelInfo {
+            struct_size: 0,
+            format_version: i.format_version,
+            default_iterations: u32::try_from(i.default_iters).unwrap_or(u32::MAX),
+            precisions: i
+                .precisions
+                .iter()
+                .fold(0, |m, p| m | 1u32 << precision_value(*p)),
+            reserved: 0,
+            architecture: [0; 32],
+        };
+        for (dst, src) in out
+            .architecture
+            .iter_mut()
+            .zip(i.architecture.bytes().take(31))
+        {
+            *dst = src as c_char;
+        }
+        write_versioned(info, "info", CSFLOW_MODEL_INFO_SIZE_V1, out)
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Sessions
+// ---------------------------------------------------------------------------------------------
+
+/// Fills `options` with the defaults of this version (1024x440 maximum, model's iterations, all
+/// cores, F32, Sintel padding, no ISA cap, own arena) and sets `struct_size` to
+/// `sizeof(CsflowSessionOptions)`.
+///
+/// @param options The caller's struct; every field is overwritten.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`. Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_options_default(
+    options: *mut CsflowSessionOptions,
+) -> CsflowStatus {
+    entry("csflow_session_options_default", || {
+        OutPtr::new(options, "options")?.write(CsflowSessionOptions::defaults());
+        Ok(())
+    })
+}
+
+unsafe fn read_options(options: *const CsflowSessionOptions) -> Result<CsflowSessionOptions, Fail> {
+    if options.is_null() {
+        return Ok(CsflowSessionOptions::defaults());
+    }
+    read_versioned(
+        options,
+        "options",
+        CSFLOW_SESSION_OPTIONS_SIZE_V1,
+        CsflowSessionOptions::defaults(),
+    )
+}
+
+/// Bytes of arena memory a session with these options needs (for `CsflowSessionOptions.arena`).
+///
+/// @param model The model the session will use.
+/// @param options The options, or NULL for the defaults. Their `arena` fields are ignored.
+/// @param arena_size Receives the size in bytes.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
+///         `struct_size`, unknown enumeration value, zero max size), `CSFLOW_STATUS_UNSUPPORTED`.
+///         Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_arena_size(
+    model: *const CsflowModel,
+    options: *const CsflowSessionOptions,
+    arena_size: *mut usize,
+) -> CsflowStatus {
+    entry("csflow_session_arena_size", || {
+        util::as_ref(model, "model")?;
+        let out = OutPtr::new(arena_size, "arena_size")?;
+        let mut o = read_options(options)?;
+        o.arena = std::ptr::null_mut();
+        o.arena_size = 0;
+        out.write(o.to_rust()?.arena_bytes()?);
+        Ok(())
+    })
+}
+
+/// Creates a session: plans and allocates (or takes the caller's) memory for frames up to
+/// `max_width` x `max_height` and starts its worker threads. Running it allocates nothing.
+///
+/// @param model The model; the session keeps its own reference to it.
+/// @param options The options (see `csflow_session_options_default`), or NULL for the defaults. Read
+///        during the call only; but a caller arena it names must outlive the session.
+/// @param session Receives the new session (release with `csflow_session_free`); NULL on failure.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
+///         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned),
+///         `CSFLOW_STATUS_UNSUPPORTED` (precision not implemented, unknown non-zero option fields),
+///         `CSFLOW_STATUS_OUT_OF_MEMORY`, `CSFLOW_STATUS_INTERNAL` (threads could not start).
+///         Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_create(
+    model: *const CsflowModel,
+    options: *const CsflowSessionOptions,
+    session: *mut *mut CsflowSession,
+) -> CsflowStatus {
+    entry("csflow_session_create", || {
+        let out = OutPtr::new_nulled(session, "session")?;
+        let model = util::as_ref(model, "model")?;
+        let o = read_options(options)?;
+        let rust = o.to_rust()?;
+        let inner = if o.arena.is_null() {
+            Session::new(&model.model, rust)?
+        } else {
+            if o.arena as usize % CSFLOW_ARENA_ALIGNMENT != 0 {
+                return Err(fail::invalid(format!(
+                    "options.arena {:?} is not aligned to {CSFLOW_ARENA_ALIGNMENT} bytes",
+                    o.arena
+                )));
+            }
+            if o.arena_size > isize::MAX as usize {
+                return Err(fail::invalid(format!(
+                    "options.arena_size {} is larger than any buffer",
+                    o.arena_size
+                )));
+            }
+            // SAFETY: the caller guarantees `arena_size` bytes at `arena`, aligned (checked), unused
+            // by anyone else and alive until csflow_session_free, which drops the session (and this
+            // slice) before returning. The 'static lifetime is that contract.
+            let arena: &'static mut [f32] =
+                unsafe { std::slice::from_raw_parts_mut(o.arena.cast::<f32>(), o.arena_size / 4) };
+            Session::with_arena(&model.model, rust, arena)?
+        };
+        out.write(Box::into_raw(Box::new(CsflowSession {
+            session: inner,
+            poisoned: None,
+            panic_next_run: false,
+        })));
+        Ok(())
+    })
+}
+
+/// Releases a session and its threads (and stops using a caller arena, which may then be freed).
+///
+/// @param session A session from `csflow_session_create` (poisoned ones too), or NULL (nothing
+///        happens). Not to be used afterwards, nor freed twice, nor while another thread uses it.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_free(session: *mut CsflowSession) {
+    if !session.is_null() {
+        // SAFETY: `session` came from Box::into_raw in csflow_session_create, released once.
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            drop(unsafe { Box::from_raw(session) })
+        }));
+    }
+}
+
+/// Describes what a session resolved its options to.
+///
+/// @param session The session.
+/// @param info Caller's struct with `struct_size` set (at least `CSFLOW_SESSION_INFO_SIZE_V1`).
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
+///         `struct_size`). Not thread-safe with respect to a concurrent run on the same session.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_get_info(
+    session: *const CsflowSession,
+    info: *mut CsflowSessionInfo,
+) -> CsflowStatus {
+    entry("csflow_session_get_info", || {
+        let s = &util::as_ref(session, "session")?.session;
+        let o = s.options();
+        let out = CsflowSessionInfo {
+            struct_size: 0,
+            max_width: o.max_width as u32,
+            max_height: o.max_height as u32,
+            iterations: u32::try_from(s.iters()).unwrap_or(u32::MAX),
+            isa: match s.isa() {
+                Isa::Scalar => CsflowIsa::Scalar as i32,
+                Isa::Avx2 => CsflowIsa::Avx2 as i32,
+                Isa::Avx512 => CsflowIsa::Avx512 as i32,
+            },
+            precision: precision_value(o.precision),
+            pad_mode: match o.pad_mode {
+                PadMode::Sintel => CsflowPadMode::Sintel as i32,
+                PadMode::Kitti => CsflowPadMode::Kitti as i32,
+            },
+            arena_size: s.arena_bytes(),
+        };
+        write_versioned(info, "info", CSFLOW_SESSION_INFO_SIZE_V1, out)
+    })
+}
+
+/// Size of the 1/8-resolution grid of `CsflowFlowOutput.low` / `.initial` for a frame size:
+/// `ceil(width / 8)` x `ceil(height / 8)` cells of 2 floats.
+///
+/// @param width,height The frame size (both positive).
+/// @param low_width,low_height Receive the grid size.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (zero
+///         size). Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_low_res_size(
+    width: u32,
+    height: u32,
+    low_width: *mut u32,
+    low_height: *mut u32,
+) -> CsflowStatus {
+    entry("csflow_low_res_size", || {
+        let w = OutPtr::new(low_width, "low_width")?;
+        let h = OutPtr::new(low_height, "low_height")?;
+        if width == 0 || height == 0 {
+            return Err(fail::invalid(format!(
+                "frame {width}x{height}: width and height must be positive"
+            )));
+        }
+        w.write(width.div_ceil(8));
+        h.write(height.div_ceil(8));
+        Ok(())
+    })
+}
+
+/// Computes the optical flow from `frame1` to `frame2` at full input resolution.
+/// Equivalent to `csflow_session_run_ex` with only `flow` and `flow_stride` set.
+///
+/// @param session The session (one thread at a time).
+/// @param frame1,frame2 The two frames: same size, at most the session's maximum, at least 121x121,
+///        any pixel formats. Read only; they may be the same buffer.
+/// @param flow Output: interleaved (u, v) floats, 4-byte aligned, `(height - 1) * flow_stride +
+///        8 * width` bytes, not overlapping the frames. Unspecified contents on failure.
+/// @param flow_stride Bytes between output rows: a multiple of 4, at least `8 * width` (a `CV_32FC2`
+///        `cv::Mat`'s `step`).
+/// @return See `csflow_session_run_ex`.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_run(
+    session: *mut CsflowSession,
+    frame1: *const CsflowImage,
+    frame2: *const CsflowImage,
+    flow: *mut f32,
+    flow_stride: usize,
+) -> CsflowStatus {
+    let output = CsflowFlowOutput {
+        struct_size: std::mem::size_of::<CsflowFlowOutput>(),
+        flow,
+        flow_stride,
+        low: std::ptr::null_mut(),
+        initial: std::ptr::null_mut(),
+    };
+    run("csflow_session_run", session, frame1, frame2, &output)
+}
+
+/// Computes the optical flow from `frame1` to `frame2`, optionally with the 1/8-resolution results.
+/// Allocates nothing. A panic inside the engine (a csflow bug) is caught, reported as
+/// `CSFLOW_STATUS_INTERNAL`, and poisons the session.
+///
+/// @param session The session; not to be used by another thread during the call.
+/// @param frame1,frame2 The two frames (see `csflow_session_run`).
+/// @param output Where to write (see `CsflowFlowOutput`); read during the call only.
+/// @return `CSFLOW_STATUS_OK`; `CSFLOW_STATUS_NULL_ARGUMENT` (a NULL handle, descriptor, `data` or
+///         `flow`); `CSFLOW_STATUS_INVALID_ARGUMENT` (unknown pixel format, frames of different
+///         sizes, frame smaller than 121x121, bad stride, short or misaligned buffer, bad
+///         `struct_size`); `CSFLOW_STATUS_SIZE_EXCEEDS_PLAN` (frame larger than the session's
+///         maximum); `CSFLOW_STATUS_UNSUPPORTED` (unknown non-zero output fields);
+///         `CSFLOW_STATUS_INTERNAL` (caught panic); `CSFLOW_STATUS_SESSION_POISONED` (a previous run
+///         panicked).
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_run_ex(
+    session: *mut CsflowSession,
+    frame1: *const CsflowImage,
+    frame2: *const CsflowImage,
+    output: *const CsflowFlowOutput,
+) -> CsflowStatus {
+    let empty = CsflowFlowOutput {
+        struct_size: 0,
+        flow: std::ptr::null_mut(),
+        flow_stride: 0,
+        low: std::ptr::null_mut(),
+        initial: std::ptr::null_mut(),
+    };
+    let output = if output.is_null() {
+        return entry("csflow_session_run_ex", || Err(fail::null("output")));
+    } else {
+        match entry_value("csflow_session_run_ex", || {
+            read_versioned(output, "output", CSFLOW_FLOW_OUTPUT_SIZE_V1, empty)
+        }) {
+            Ok(o) => o,
+            Err(status) => return status,
+        }
+    };
+    run("csflow_session_run_ex", session, frame1, frame2, &output)
+}
+
+fn entry_value<T>(
+    name: &'static str,
+    f: impl FnOnce() -> Result<T, Fail>,
+) -> Result<T, CsflowStatus> {
+    let mut value = None;
+    let status = entry(name, || {
+        value = Some(f()?);
+        Ok(())
+    });
+    value.ok_or(status)
+}
+
+unsafe fn run(
+    name: &'static str,
+    session: *mut CsflowSession,
+    frame1: *const CsflowImage,
+    frame2: *const CsflowImage,
+    output: &CsflowFlowOutput,
+) -> CsflowStatus {
+    entry(name, || {
+        let s = util::as_mut(session, "session")?;
+        if let Some(why) = &s.poisoned {
+            return Err(Fail::new(
+                CsflowStatus::SessionPoisoned,
+                format!("the session is poisoned by a panic in an earlier run ({why}); free it and create a new one"),
+            ));
+        }
+        let f1 = ImageIn::read(frame1, "frame1")?;
+        let f2 = ImageIn::read(frame2, "frame2")?;
+        if (f1.width, f1.height) != (f2.width, f2.height) {
+            return Err(fail::invalid(format!(
+                "frames differ in size: {}x{} and {}x{}",
+                f1.width, f1.height, f2.width, f2.height
+            )));
+        }
+        let (w, h) = (f1.width, f1.height);
+        let image1 = f1.image()?;
+        let image2 = f2.image()?;
+        let flow = util::flow_slice(output.flow, output.flow_stride, w, h)?;
+        let low_len = 2 * w.div_ceil(8) * h.div_ceil(8);
+        let low = util::optional_slice(output.low, low_len, "output.low")?;
+        let initial = util::optional_slice(output.initial, low_len, "output.initial")?;
+        let mut out = FlowOutput {
+            flow,
+            stride: output.flow_stride / 4,
+            low,
+            initial,
+        };
+        let panic_now = std::mem::take(&mut s.panic_next_run);
+        let inner = &mut s.session;
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            if panic_now {
+                panic!("test-induced panic (csflow::capi::testing::panic_on_next_run)");
+            }
+            inner.run(&image1, &image2, &mut out)
+        }));
+        match result {
+            Ok(r) => r.map_err(Fail::from),
+            Err(payload) => {
+                let why = util::panic_message(&*payload);
+                s.poisoned = Some(why.clone());
+                Err(Fail::new(
+                    CsflowStatus::Internal,
+                    format!("panic in the engine: {why}; the session is now poisoned"),
+                ))
+            }
+        }
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Image files (a convenience for programs without an image library)
+// ---------------------------------------------------------------------------------------------
+
+/// Decodes a PNG or JPEG file into packed pixels of the requested format, the same decoding the
+/// `csflow` command line uses (so results are bit-identical to it for `CSFLOW_PIXEL_FORMAT_RGB8`).
+///
+/// @param path NUL-terminated file name.
+/// @param pixel_format The `CsflowPixelFormat` to convert to (checked).
+/// @param image Receives the decoded image (release with `csflow_image_data_free`); NULL on failure.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT`
+///         (unknown pixel format), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_image_data_load(
+    path: *const c_char,
+    pixel_format: i32,
+    image: *mut *mut CsflowImageData,
+) -> CsflowStatus {
+    entry("csflow_image_data_load", || {
+        let out = OutPtr::new_nulled(image, "image")?;
+        let path = cstr_path(path, "path")?;
+        let format = pixel_format_checked(pixel_format)?;
+        let data = util::decode_image(&path, format)?;
+        out.write(Box::into_raw(Box::new(data)));
+        Ok(())
+    })
+}
+
+/// A descriptor of a decoded image's pixels (packed rows), valid until the image is freed.
+///
+/// @param image The decoded image.
+/// @param view Receives the descriptor, ready for `csflow_session_run`.
+/// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`. Thread-safe.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_image_data_view(
+    image: *const CsflowImageData,
+    view: *mut CsflowImage,
+) -> CsflowStatus {
+    entry("csflow_image_data_view", || {
+        let out = OutPtr::new(view, "view")?;
+        let i = util::as_ref(image, "image")?;
+        let bpp = pixel_format(i.format as i32, "image")?.bytes_per_pixel();
+        out.write(CsflowImage {
+            data: i.pixels.as_ptr().cast(),
+            stride: i.width as usize * bpp,
+            width: i.width,
+            height: i.height,
+            pixel_format: i.format as i32,
+        });
+        Ok(())
+    })
+}
+
+/// Releases a decoded image.
+///
+/// @param image From `csflow_image_data_load`, or NULL (nothing happens). Views of it become invalid.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_image_data_free(image: *mut CsflowImageData) {
+    if !image.is_null() {
+        // SAFETY: `image` came from Box::into_raw in csflow_image_data_load, released once.
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            drop(unsafe { Box::from_raw(image) })
+        }));
+    }
+}
+
+/// Rust-only hooks for the test-suite; not part of the C API.
+#[doc(hidden)]
+pub mod testing {
+    use super::CsflowSession;
+
+    /// Makes the next run of `session` panic inside the engine call (to test poisoning).
+    ///
+    /// # Safety
+    /// `session` must be a live session not used by another thread.
+    pub unsafe fn panic_on_next_run(session: *mut CsflowSession) {
+        if let Some(s) = unsafe { session.as_mut() } {
+            s.panic_next_run = true;
+        }
+    }
+}

@@ -1,0 +1,278 @@
+/**
+ * @file csflow.hpp
+ * @brief Header-only C++17 RAII wrapper over the csflow C API (csflow.h).
+ *
+ * Error handling: results, not exceptions. Every call that can fail returns a `[[nodiscard]]`
+ * csflow::Status or csflow::Result<T> (an `std::expected`-style value-or-status). Reasons: automotive
+ * C++ code bases are often built with `-fno-exceptions` or restrict exceptions (AUTOSAR C++14,
+ * MISRA C++), `std::expected` itself is C++23, and a status you cannot ignore maps one-to-one onto
+ * the C API's ::CsflowStatus and its per-thread message. This header works with and without
+ * exceptions; it never throws itself (std::string may still report allocation failure the way the
+ * build handles it).
+ *
+ * Ownership and threading follow csflow.h: csflow::Model is a shared, thread-safe handle (copies share
+ * the same weights); csflow::Session and csflow::ImageData are move-only and owned; a Session is used
+ * by one thread at a time.
+ *
+ * @code
+ * auto model = csflow::Model::bundled();
+ * if (!model) { std::fprintf(stderr, "%s\n", model.status().message().c_str()); return 1; }
+ * auto options = csflow::default_options();
+ * options.max_width = 1024; options.max_height = 436;
+ * auto session = csflow::Session::create(*model, options);
+ * // cv::Mat bgr1, bgr2 (CV_8UC3); cv::Mat flow(436, 1024, CV_32FC2);
+ * auto a = csflow::image_view(bgr1.data, bgr1.cols, bgr1.rows, bgr1.step, CSFLOW_PIXEL_FORMAT_BGR8);
+ * auto b = csflow::image_view(bgr2.data, bgr2.cols, bgr2.rows, bgr2.step, CSFLOW_PIXEL_FORMAT_BGR8);
+ * csflow::Status st = session->run(a, b, flow.ptr<float>(), flow.step);
+ * @endcode
+ */
+#ifndef CSFLOW_HPP
+#define CSFLOW_HPP
+
+#include "csflow.h"
+
+#include <cstddef>
+#include <cstdint>
+#include <cstdlib>
+#include <memory>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+namespace csflow {
+
+/** Outcome of a call: a ::CsflowStatus and, on failure, the library's message. */
+class [[nodiscard]] Status {
+public:
+    /** Success. */
+    Status() noexcept = default;
+    Status(CsflowStatus code, std::string message) : code_(code), message_(std::move(message)) {}
+
+    /** Turns a C status into a Status, taking the calling thread's message on failure. */
+    static Status from(CsflowStatus code) {
+        if (code == CSFLOW_STATUS_OK) {
+            return Status();
+        }
+        size_t needed = 0;
+        (void)csflow_last_error(nullptr, 0, &needed);
+        std::string message(needed > 0 ? needed - 1 : 0, '\0');
+        if (needed > 1) {
+            (void)csflow_last_error(&message[0], needed, nullptr);
+        }
+        return Status(code, std::move(message));
+    }
+
+    bool ok() const noexcept { return code_ == CSFLOW_STATUS_OK; }
+    explicit operator bool() const noexcept { return ok(); }
+    CsflowStatus code() const noexcept { return code_; }
+    /** The detailed message ("csflow_session_run: size exceeds plan: ..."); empty on success. */
+    const std::string& message() const noexcept { return message_; }
+    /** Short name of the status ("size exceeds plan"). */
+    const char* name() const noexcept { return csflow_status_str(code_); }
+
+private:
+    CsflowStatus code_ = CSFLOW_STATUS_OK;
+    std::string message_;
+};
+
+/**
+ * A value or the Status of why there is none. Accessing the value of a failed Result is a
+ * programming error and aborts (as `std::expected` with exceptions disabled would).
+ */
+template <class T>
+class [[nodiscard]] Result {
+public:
+    Result(T value) : value_(std::move(value)) {}  // NOLINT: implicit by design
+    Result(Status status) : status_(std::move(status)) {
+        if (status_.ok()) {
+            status_ = Status(CSFLOW_STATUS_INTERNAL, "csflow::Result made from a success status");
+        }
+    }
+
+    bool ok() const noexcept { return value_.has_value(); }
+    explicit operator bool() const noexcept { return ok(); }
+    /** Success, or why the call failed. */
+    const Status& status() const noexcept { return status_; }
+
+    T& value() & {
+        checked();
+        return *value_;
+    }
+    const T& value() const& {
+        checked();
+        return *value_;
+    }
+    T&& value() && {
+        checked();
+        return std::move(*value_);
+    }
+    T& operator*() & { return value(); }
+    const T& operator*() const& { return value(); }
+    T&& operator*() && { return std::move(*this).value(); }
+    T* operator->() { return &value(); }
+    const T* operator->() const { return &value(); }
+
+private:
+    void checked() const {
+        if (!value_) {
+            std::abort();
+        }
+    }
+    std::optional<T> value_;
+    Status status_;
+};
+
+/** The loaded library's version, "MAJOR.MINOR.PATCH". */
+inline const char* version() noexcept { return csflow_version(); }
+
+/** Start-up check that the loaded library implements the ABI this header declares. */
+inline Status check_abi() { return Status::from(csflow_check_abi(CSFLOW_ABI_VERSION)); }
+
+/** Session options of this version, filled by ::csflow_session_options_default. */
+inline CsflowSessionOptions default_options() noexcept {
+    CsflowSessionOptions options{};
+    (void)csflow_session_options_default(&options);
+    return options;
+}
+
+/** A frame descriptor (e.g. from a cv::Mat: data, cols, rows, step). The pixels are not copied. */
+inline CsflowImage image_view(const void* data, uint32_t width, uint32_t height, size_t stride,
+                              CsflowPixelFormat format) noexcept {
+    CsflowImage image{};
+    image.data = data;
+    image.width = width;
+    image.height = height;
+    image.stride = stride;
+    image.pixel_format = format;
+    return image;
+}
+
+/** Immutable weights; copies share them. Thread-safe. */
+class Model {
+public:
+    /** The model compiled into the library. */
+    static Result<Model> bundled() {
+        CsflowModel* raw = nullptr;
+        Status st = Status::from(csflow_model_load_bundled(&raw));
+        if (!st) return st;
+        return Model(raw);
+    }
+    /** A csflow weight file. */
+    static Result<Model> from_file(const std::string& path) {
+        CsflowModel* raw = nullptr;
+        Status st = Status::from(csflow_model_load_file(path.c_str(), &raw));
+        if (!st) return st;
+        return Model(raw);
+    }
+    /** A weight file in memory; `data` is not retained after the call. */
+    static Result<Model> from_memory(const void* data, size_t size) {
+        CsflowModel* raw = nullptr;
+        Status st = Status::from(
+            csflow_model_load_memory(data, size, CSFLOW_MODEL_MEMORY_FLAGS_COPY, &raw));
+        if (!st) return st;
+        return Model(raw);
+    }
+
+    Result<CsflowModelInfo> info() const {
+        CsflowModelInfo info{};
+        info.struct_size = sizeof info;
+        Status st = Status::from(csflow_model_get_info(get(), &info));
+        if (!st) return st;
+        return info;
+    }
+
+    /** The C handle, for calls this wrapper does not cover. */
+    const CsflowModel* get() const noexcept { return model_.get(); }
+
+private:
+    explicit Model(CsflowModel* raw) : model_(raw, &csflow_model_free) {}
+    std::shared_ptr<CsflowModel> model_;
+};
+
+/** Pixels decoded from a PNG/JPEG file by the library (the same decoding as the csflow CLI). */
+class ImageData {
+public:
+    static Result<ImageData> load(const std::string& path,
+                                  CsflowPixelFormat format = CSFLOW_PIXEL_FORMAT_RGB8) {
+        CsflowImageData* raw = nullptr;
+        Status st = Status::from(csflow_image_data_load(path.c_str(), format, &raw));
+        if (!st) return st;
+        return ImageData(raw);
+    }
+    /** A descriptor of the pixels, valid while this object lives. */
+    CsflowImage view() const noexcept {
+        CsflowImage image{};
+        (void)csflow_image_data_view(image_.get(), &image);
+        return image;
+    }
+    uint32_t width() const noexcept { return view().width; }
+    uint32_t height() const noexcept { return view().height; }
+
+private:
+    struct Free {
+        void operator()(CsflowImageData* p) const noexcept { csflow_image_data_free(p); }
+    };
+    explicit ImageData(CsflowImageData* raw) : image_(raw) {}
+    std::unique_ptr<CsflowImageData, Free> image_;
+};
+
+/** One camera's session. Move-only; one thread at a time. */
+class Session {
+public:
+    /** Bytes of arena a session with `options` needs (for a caller-owned `options.arena`). */
+    static Result<size_t> arena_size(const Model& model, const CsflowSessionOptions& options) {
+        size_t size = 0;
+        Status st = Status::from(csflow_session_arena_size(model.get(), &options, &size));
+        if (!st) return st;
+        return size;
+    }
+
+    static Result<Session> create(const Model& model,
+                                  const CsflowSessionOptions& options = default_options()) {
+        CsflowSession* raw = nullptr;
+        Status st = Status::from(csflow_session_create(model.get(), &options, &raw));
+        if (!st) return st;
+        return Session(raw);
+    }
+
+    /** Flow into a caller buffer of (u, v) floats with `flow_stride` bytes per row. */
+    Status run(const CsflowImage& frame1, const CsflowImage& frame2, float* flow,
+               size_t flow_stride) {
+        return Status::from(csflow_session_run(get(), &frame1, &frame2, flow, flow_stride));
+    }
+
+    /** Flow into `flow`, resized to width * height * 2 dense floats. */
+    Status run(const CsflowImage& frame1, const CsflowImage& frame2, std::vector<float>& flow) {
+        flow.resize(size_t{frame1.width} * frame1.height * 2);
+        return run(frame1, frame2, flow.data(), size_t{frame1.width} * 2 * sizeof(float));
+    }
+
+    /** Flow with optional 1/8-resolution outputs (see ::CsflowFlowOutput). */
+    Status run(const CsflowImage& frame1, const CsflowImage& frame2,
+               const CsflowFlowOutput& output) {
+        return Status::from(csflow_session_run_ex(get(), &frame1, &frame2, &output));
+    }
+
+    Result<CsflowSessionInfo> info() const {
+        CsflowSessionInfo info{};
+        info.struct_size = sizeof info;
+        Status st = Status::from(csflow_session_get_info(session_.get(), &info));
+        if (!st) return st;
+        return info;
+    }
+
+    /** The C handle, for calls this wrapper does not cover. */
+    CsflowSession* get() const noexcept { return session_.get(); }
+
+private:
+    struct Free {
+        void operator()(CsflowSession* p) const noexcept { csflow_session_free(p); }
+    };
+    explicit Session(CsflowSession* raw) : session_(raw) {}
+    std::unique_ptr<CsflowSession, Free> session_;
+};
+
+}  // namespace csflow
+
+#endif  // CSFLOW_HPP
