@@ -4,8 +4,15 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn csflow(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_csflow")).args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = Command::new(env!("CARGO_BIN_EXE_csflow"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 fn temp(name: &str) -> PathBuf {
@@ -22,7 +29,15 @@ fn save_rgb(path: &Path, w: u32, h: u32) {
 #[test]
 fn flow_on_the_sample_frames_writes_flo_and_png() {
     let (flo, png) = (temp("sample.flo"), temp("sample.png"));
-    let (ok, stderr) = csflow(&["flow", "examples/frame1.png", "examples/frame2.png", "-o", flo.to_str().unwrap(), "--png", png.to_str().unwrap()]);
+    let (ok, stderr) = csflow(&[
+        "flow",
+        "examples/frame1.png",
+        "examples/frame2.png",
+        "-o",
+        flo.to_str().unwrap(),
+        "--png",
+        png.to_str().unwrap(),
+    ]);
     assert!(ok, "{stderr}");
     let (w, h, flow) = csflow::flo::read(&flo).unwrap();
     assert_eq!((w, h), (1024, 436));
@@ -40,11 +55,48 @@ fn bad_inputs_fail_with_a_message() {
     let out = temp("x.flo");
     let out = out.to_str().unwrap();
     let cases: [(&[&str], &str); 5] = [
-        (&["flow", a.to_str().unwrap(), b.to_str().unwrap(), "-o", out], "differ in size"),
-        (&["flow", "no/such.png", a.to_str().unwrap(), "-o", out], "cannot read image"),
-        (&["flow", tiny.to_str().unwrap(), tiny.to_str().unwrap(), "-o", out], "too small"),
-        (&["flow", a.to_str().unwrap(), a.to_str().unwrap(), "-o", out, "--model", "Cargo.toml"], "model format"),
-        (&["flow", a.to_str().unwrap(), a.to_str().unwrap(), "-o", out, "--iters", "0"], "at least 1"),
+        (
+            &["flow", a.to_str().unwrap(), b.to_str().unwrap(), "-o", out],
+            "differ in size",
+        ),
+        (
+            &["flow", "no/such.png", a.to_str().unwrap(), "-o", out],
+            "cannot read image",
+        ),
+        (
+            &[
+                "flow",
+                tiny.to_str().unwrap(),
+                tiny.to_str().unwrap(),
+                "-o",
+                out,
+            ],
+            "too small",
+        ),
+        (
+            &[
+                "flow",
+                a.to_str().unwrap(),
+                a.to_str().unwrap(),
+                "-o",
+                out,
+                "--model",
+                "Cargo.toml",
+            ],
+            "model format",
+        ),
+        (
+            &[
+                "flow",
+                a.to_str().unwrap(),
+                a.to_str().unwrap(),
+                "-o",
+                out,
+                "--iters",
+                "0",
+            ],
+            "at least 1",
+        ),
     ];
     for (args, expected) in cases {
         let (ok, stderr) = csflow(args);

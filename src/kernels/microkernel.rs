@@ -118,27 +118,28 @@ mod x86 {
     use super::{Tile, NR};
     use std::arch::x86_64::*;
 
+    /// Lane mask of the `n` valid channels among the 16 of vector `v`.
+    fn lanes(n: usize, v: usize) -> __mmask16 {
+        let valid = n.saturating_sub(16 * v).min(16);
+        ((1u32 << valid) - 1) as __mmask16
+    }
+
     #[target_feature(enable = "avx512f")]
     pub unsafe fn tile_avx512(t: &mut Tile) {
-        const MR: usize = 8;
+        const MR: usize = super::rows_per_tile(super::Isa::Avx512);
+        const V: usize = NR / 16;
         let input = t.input.as_ptr();
-        let panel = t.panel.as_ptr();
-        let mask_lo: __mmask16 = if t.n >= 16 { 0xffff } else { (1u16 << t.n) - 1 };
-        let mask_hi: __mmask16 = if t.n >= NR {
-            0xffff
-        } else if t.n > 16 {
-            (1u16 << (t.n - 16)) - 1
-        } else {
-            0
-        };
         let out = t.out.as_mut_ptr();
-        let mut lo = [_mm512_loadu_ps(t.bias.as_ptr()); MR];
-        let mut hi = [_mm512_loadu_ps(t.bias.as_ptr().add(16)); MR];
+        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+        let bias: [__m512; V] =
+            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+        let mut acc = [bias; MR];
         if t.accumulate {
-            for i in 0..t.m {
+            for (i, row) in acc.iter_mut().enumerate().take(t.m) {
                 let o = out.add(t.out_base + i * t.out_step);
-                lo[i] = _mm512_maskz_loadu_ps(mask_lo, o);
-                hi[i] = _mm512_maskz_loadu_ps(mask_hi, o.add(16));
+                for v in 0..V {
+                    row[v] = _mm512_maskz_loadu_ps(masks[v], o.add(16 * v));
+                }
             }
         }
         for tap in t.taps {
@@ -146,37 +147,29 @@ mod x86 {
             // Rows past `m` repeat the last valid row: wasted work, but no out-of-bounds read.
             let rows: [*const f32; MR] =
                 core::array::from_fn(|i| origin.add(i.min(t.m - 1) * t.a_step));
-            let mut b = panel.add(tap.b);
+            let mut b = t.panel.as_ptr().add(tap.b);
             for k in 0..tap.k {
-                let b_lo = _mm512_loadu_ps(b);
-                let b_hi = _mm512_loadu_ps(b.add(16));
+                let bv: [__m512; V] = core::array::from_fn(|v| _mm512_loadu_ps(b.add(16 * v)));
                 b = b.add(NR);
                 for i in 0..MR {
                     let a = _mm512_set1_ps(*rows[i].add(k));
-                    lo[i] = _mm512_fmadd_ps(a, b_lo, lo[i]);
-                    hi[i] = _mm512_fmadd_ps(a, b_hi, hi[i]);
+                    for v in 0..V {
+                        acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+                    }
                 }
             }
         }
         let zero = _mm512_setzero_ps();
-        let mask_lo: __mmask16 = if t.n >= 16 { 0xffff } else { (1u16 << t.n) - 1 };
-        let mask_hi: __mmask16 = if t.n >= NR {
-            0xffff
-        } else if t.n > 16 {
-            (1u16 << (t.n - 16)) - 1
-        } else {
-            0
-        };
-        let out = t.out.as_mut_ptr();
-        for i in 0..t.m {
-            let (mut v_lo, mut v_hi) = (lo[i], hi[i]);
-            if t.relu {
-                v_lo = _mm512_max_ps(v_lo, zero);
-                v_hi = _mm512_max_ps(v_hi, zero);
-            }
+        for (i, row) in acc.iter().enumerate().take(t.m) {
             let o = out.add(t.out_base + i * t.out_step);
-            _mm512_mask_storeu_ps(o, mask_lo, v_lo);
-            _mm512_mask_storeu_ps(o.add(16), mask_hi, v_hi);
+            for v in 0..V {
+                let value = if t.relu {
+                    _mm512_max_ps(row[v], zero)
+                } else {
+                    row[v]
+                };
+                _mm512_mask_storeu_ps(o.add(16 * v), masks[v], value);
+            }
         }
     }
 
@@ -187,8 +180,8 @@ mod x86 {
         let panel = t.panel.as_ptr();
         let out = t.out.as_mut_ptr();
         // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
-        for half in 0..2 {
-            let col = half * 16;
+        for part in 0..NR / 16 {
+            let col = part * 16;
             if col >= t.n {
                 break;
             }
