@@ -132,37 +132,36 @@ pub fn avg_pool2(src: &[f32], sl: Layout, dst: &mut [f32], dl: Layout) {
         });
 }
 
-/// Mean over rows: `dst[x] = mean_y src[y, x]`, one channel vector per column (`dst` is `w × c`).
-pub fn mean_over_rows(src: &[f32], sl: Layout, dst: &mut [f32]) {
-    dst[..sl.w * sl.c]
-        .par_chunks_mut(sl.c)
-        .enumerate()
-        .for_each(|(x, out)| {
-            out.fill(0.0);
-            for y in 0..sl.h {
-                let s = sl.at(y, x);
-                out.iter_mut()
-                    .zip(&src[s..s + sl.c])
-                    .for_each(|(o, v)| *o += v);
-            }
-            out.iter_mut().for_each(|o| *o /= sl.h as f32);
-        });
+/// Which axis a strip mean averages away.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Strip {
+    /// `dst[x] = mean_y src[y, x]`: one channel vector per column (`dst` is `w × c`).
+    OverRows,
+    /// `dst[y] = mean_x src[y, x]`: one channel vector per row (`dst` is `h × c`).
+    OverColumns,
 }
 
-/// Mean over columns: `dst[y] = mean_x src[y, x]` (`dst` is `h × c`).
-pub fn mean_over_columns(src: &[f32], sl: Layout, dst: &mut [f32]) {
-    dst[..sl.h * sl.c]
+/// Average pooling with the full extent of one axis as the kernel (the strip pooling of CSC).
+pub fn strip_mean(src: &[f32], sl: Layout, dst: &mut [f32], strip: Strip) {
+    let (kept, pooled) = match strip {
+        Strip::OverRows => (sl.w, sl.h),
+        Strip::OverColumns => (sl.h, sl.w),
+    };
+    dst[..kept * sl.c]
         .par_chunks_mut(sl.c)
         .enumerate()
-        .for_each(|(y, out)| {
+        .for_each(|(j, out)| {
             out.fill(0.0);
-            for x in 0..sl.w {
-                let s = sl.at(y, x);
+            for i in 0..pooled {
+                let s = match strip {
+                    Strip::OverRows => sl.at(i, j),
+                    Strip::OverColumns => sl.at(j, i),
+                };
                 out.iter_mut()
                     .zip(&src[s..s + sl.c])
                     .for_each(|(o, v)| *o += v);
             }
-            out.iter_mut().for_each(|o| *o /= sl.w as f32);
+            out.iter_mut().for_each(|o| *o /= pooled as f32);
         });
 }
 

@@ -9,7 +9,7 @@
 
 use super::encoder::load_conv;
 use crate::kernels::conv::{pack_into, packed_bias_len, packed_len};
-use crate::kernels::ops::{mean_over_columns, mean_over_rows};
+use crate::kernels::ops::{strip_mean, Strip};
 use crate::kernels::{conv2d, ConvShape, ConvWeights, Isa, Layout, PackedConv};
 use crate::weights::WeightFile;
 
@@ -94,12 +94,9 @@ impl StripCorrelation {
         let vertical = both.channels(0, CHANNELS);
         let horizontal = both.channels(CHANNELS, CHANNELS);
         s.zero_bias.fill(0.0);
-        let mut correlate = |pool: fn(&[f32], Layout, &mut [f32]),
-                             key: Layout,
-                             query: Layout,
-                             count: usize,
-                             out: &mut [f32]| {
-            pool(s.keys, key, s.pooled);
+        // The queries and keys of a branch share a channel range, so one view serves both.
+        let mut correlate = |branch: Layout, strip: Strip, count: usize, out: &mut [f32]| {
+            strip_mean(s.keys, branch, s.pooled, strip);
             let shape = key_shape(count);
             pack_into(&shape, &s.pooled[..count * CHANNELS], s.packed);
             let keys = ConvWeights {
@@ -111,13 +108,13 @@ impl StripCorrelation {
                 isa,
                 keys,
                 s.queries,
-                query,
+                branch,
                 out,
                 Layout::dense(h, w, count),
                 false,
             );
         };
-        correlate(mean_over_rows, vertical, vertical, w, sw);
-        correlate(mean_over_columns, horizontal, horizontal, h, sh);
+        correlate(vertical, Strip::OverRows, w, sw);
+        correlate(horizontal, Strip::OverColumns, h, sh);
     }
 }
