@@ -79,7 +79,7 @@ def main():
         "model": os.path.basename(args.model),
         "torch": torch.__version__,
         "cpu": platform.processor() or platform.machine(),
-        "mask_every_iteration": True,
+        "mask_last_iteration_only": True,
     }))
 
 
