@@ -248,7 +248,7 @@ fn taps_for(s: &ConvShape, il: Layout, oy: usize, ox: usize) -> ArrayVec<[Tap; 4
 const KC: usize = 192;
 
 /// Splits taps into pieces of at most `KC` and groups consecutive pieces into blocks of at most `KC`.
-/// Returns the pieces and the end index of each block.
+/// Returns the pieces and the end index of each block (at least one block).
 fn blocked(taps: &[Tap]) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
     let mut pieces = ArrayVec::new();
     let mut ends = ArrayVec::new();
@@ -270,7 +270,8 @@ fn blocked(taps: &[Tap]) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
             in_block += k;
         }
     }
-    if in_block > 0 {
+    // A row with no taps (all kernel rows outside the input) is one empty block: its outputs are the bias.
+    if in_block > 0 || ends.is_empty() {
         ends.push(pieces.len());
     }
     (pieces, ends)
@@ -323,11 +324,6 @@ fn conv_row(
                 ox += m;
             }
             start = end;
-        }
-        if lo < hi && ends.is_empty() {
-            (lo..hi)
-                .step_by(mr)
-                .for_each(|ox| tile(ox, (hi - ox).min(mr), &[], false, relu));
         }
         for ox in (0..lo).chain(hi..ol.w) {
             tile(ox, 1, &taps_for(s, il, oy, ox), false, relu);
