@@ -209,9 +209,13 @@ typedef enum CsflowIsa {
      */
     CSFLOW_ISA_AVX2 = 2,
     /**
-     * AVX-512 F.
+     * AVX-512 F and BW.
      */
     CSFLOW_ISA_AVX512 = 3,
+    /**
+     * AVX-512 with VNNI (int8 dot products).
+     */
+    CSFLOW_ISA_VNNI = 4,
 } CsflowIsa;
 
 /**

@@ -32,7 +32,7 @@ struct Common {
     /// f32 (f16 and int8 are not implemented yet).
     #[arg(long, default_value = "f32", value_parser = parse_precision)]
     precision: Precision,
-    /// Widest instruction set: scalar, avx2 or avx512.
+    /// Widest instruction set: scalar, avx2, avx512 or vnni.
     #[arg(long, value_parser = parse_isa)]
     max_isa: Option<Isa>,
 }
@@ -73,7 +73,7 @@ fn parse_precision(s: &str) -> Result<Precision, String> {
     Precision::parse(s).ok_or_else(|| format!("{s:?} is not f32, f16 or int8"))
 }
 fn parse_isa(s: &str) -> Result<Isa, String> {
-    Isa::parse(s).ok_or_else(|| format!("{s:?} is not scalar, avx2 or avx512"))
+    Isa::parse(s).ok_or_else(|| format!("{s:?} is not scalar, avx2, avx512 or vnni"))
 }
 
 type CliResult<T> = Result<T, String>;

@@ -452,7 +452,7 @@ fn unknown_enum_values() {
             ("precision", 3, "unknown precision value 3"),
             ("precision", -1, "unknown precision value -1"),
             ("pad_mode", 2, "unknown pad_mode value 2"),
-            ("max_isa", 4, "unknown max_isa value 4"),
+            ("max_isa", 5, "unknown max_isa value 5"),
             ("max_isa", i32::MIN, "unknown max_isa value"),
         ] {
             let mut o = options();

@@ -127,8 +127,10 @@ pub enum CsflowIsa {
     Scalar = 1,
     /// AVX2 + FMA.
     Avx2 = 2,
-    /// AVX-512 F.
+    /// AVX-512 F and BW.
     Avx512 = 3,
+    /// AVX-512 with VNNI (int8 dot products).
+    Vnni = 4,
 }
 
 /// Flags of `csflow_model_load_memory`.
@@ -340,9 +342,10 @@ impl CsflowSessionOptions {
             1 => Some(Isa::Scalar),
             2 => Some(Isa::Avx2),
             3 => Some(Isa::Avx512),
+            4 => Some(Isa::Vnni),
             v => {
                 return Err(fail::invalid(format!(
-                    "unknown max_isa value {v} (CsflowIsa is 0..=3)"
+                    "unknown max_isa value {v} (CsflowIsa is 0..=4)"
                 )))
             }
         };
@@ -779,6 +782,7 @@ pub unsafe extern "C" fn csflow_session_get_info(
                 Isa::Scalar => CsflowIsa::Scalar as i32,
                 Isa::Avx2 => CsflowIsa::Avx2 as i32,
                 Isa::Avx512 => CsflowIsa::Avx512 as i32,
+                Isa::Vnni => CsflowIsa::Vnni as i32,
             },
             precision: precision_value(o.precision),
             pad_mode: match o.pad_mode {

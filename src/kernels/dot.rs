@@ -12,7 +12,7 @@ pub fn dot(isa: Isa, a: &[f32], b: &[f32]) -> f32 {
         // SAFETY: the session selects these paths only after detecting the features; lengths are equal.
         Isa::Avx2 => unsafe { x86::dot_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { x86::dot_avx512(a, b) },
+        Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_avx512(a, b) },
         #[cfg(not(target_arch = "x86_64"))]
         _ => dot_scalar(a, b),
     }

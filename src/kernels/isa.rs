@@ -9,18 +9,24 @@ pub enum Isa {
     Scalar,
     /// AVX2 + FMA (256-bit).
     Avx2,
-    /// AVX-512 F (512-bit).
+    /// AVX-512 F and BW (512-bit).
     Avx512,
+    /// AVX-512 with VNNI (`vpdpbusd`, the int8 dot product); float kernels are those of `Avx512`.
+    Vnni,
 }
 
 impl Isa {
-    pub const ALL: [Isa; 3] = [Isa::Scalar, Isa::Avx2, Isa::Avx512];
+    pub const ALL: [Isa; 4] = [Isa::Scalar, Isa::Avx2, Isa::Avx512, Isa::Vnni];
 
     /// The widest family this CPU supports.
     pub fn detected() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
-            if is_x86_feature_detected!("avx512f") {
+            let avx512 = is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw");
+            if avx512 && is_x86_feature_detected!("avx512vnni") {
+                return Isa::Vnni;
+            }
+            if avx512 {
                 return Isa::Avx512;
             }
             if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
@@ -42,6 +48,7 @@ impl Isa {
             "scalar" => Some(Isa::Scalar),
             "avx2" => Some(Isa::Avx2),
             "avx512" | "avx-512" => Some(Isa::Avx512),
+            "vnni" | "avx512vnni" => Some(Isa::Vnni),
             _ => None,
         }
     }
@@ -57,7 +64,7 @@ impl Isa {
         if let Ok(value) = std::env::var("CSFLOW_MAX_ISA") {
             if !value.is_empty() {
                 let env_cap = Isa::parse(&value).ok_or_else(|| {
-                    format!("CSFLOW_MAX_ISA={value:?} is not one of scalar, avx2, avx512")
+                    format!("CSFLOW_MAX_ISA={value:?} is not one of scalar, avx2, avx512, vnni")
                 })?;
                 isa = isa.min(env_cap);
             }
@@ -70,6 +77,7 @@ impl Isa {
             Isa::Scalar => "scalar",
             Isa::Avx2 => "avx2",
             Isa::Avx512 => "avx512",
+            Isa::Vnni => "vnni",
         }
     }
 }

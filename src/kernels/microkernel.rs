@@ -42,7 +42,7 @@ pub const fn rows_per_tile(isa: Isa) -> usize {
     match isa {
         Isa::Scalar => 4,
         Isa::Avx2 => 6,
-        Isa::Avx512 => 8,
+        Isa::Avx512 | Isa::Vnni => 8,
     }
 }
 
@@ -81,7 +81,7 @@ impl Tile<'_> {
             // every pointer the tile dereferences.
             Isa::Avx2 => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { x86::tile_avx512(self) },
+            Isa::Avx512 | Isa::Vnni => unsafe { x86::tile_avx512(self) },
             #[cfg(not(target_arch = "x86_64"))]
             _ => self.run_scalar(),
         }

@@ -3,6 +3,7 @@
 
 pub mod conv;
 pub mod dot;
+pub mod element;
 pub mod isa;
 pub mod layout;
 pub mod microkernel;
@@ -10,5 +11,6 @@ pub mod ops;
 pub mod sample;
 
 pub use conv::{conv2d, ConvShape, ConvWeights, PackedConv};
+pub use element::{Element, Quant};
 pub use isa::Isa;
 pub use layout::Layout;

@@ -1,0 +1,82 @@
+//! The element types of the three precisions and how a stored value maps to a real number.
+//!
+//! f32 and f16 store reals directly. int8 tensors store `u8` codes with a per-tensor scale and zero
+//! point (TFLite's asymmetric uint8): `real = (code − zero) · scale`. A view's `Quant` travels with its
+//! `Layout`; for the float types it is `Quant::IDENTITY` and ignored.
+
+use half::f16;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Quant {
+    pub scale: f32,
+    pub zero: i32,
+}
+
+impl Quant {
+    pub const IDENTITY: Quant = Quant {
+        scale: 1.0,
+        zero: 0,
+    };
+
+    /// The u8 quantization whose 256 codes cover `[lo, hi]`, widened to contain 0 so that zero (the
+    /// convolutions' padding, ReLU's floor) is exact.
+    pub fn covering(lo: f32, hi: f32) -> Quant {
+        let (lo, hi) = (lo.min(0.0) as f64, hi.max(0.0) as f64);
+        if hi - lo < 1e-12 {
+            return Quant {
+                scale: 1.0,
+                zero: 0,
+            };
+        }
+        let scale = (hi - lo) / 255.0;
+        let zero = (-lo / scale).round().clamp(0.0, 255.0) as i32;
+        Quant {
+            scale: scale as f32,
+            zero,
+        }
+    }
+}
+
+/// A stored tensor element.
+pub trait Element: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug + 'static {
+    const NAME: &'static str;
+    fn decode(self, q: Quant) -> f32;
+    fn encode(v: f32, q: Quant) -> Self;
+}
+
+impl Element for f32 {
+    const NAME: &'static str = "f32";
+    #[inline(always)]
+    fn decode(self, _: Quant) -> f32 {
+        self
+    }
+    #[inline(always)]
+    fn encode(v: f32, _: Quant) -> f32 {
+        v
+    }
+}
+
+impl Element for f16 {
+    const NAME: &'static str = "f16";
+    #[inline(always)]
+    fn decode(self, _: Quant) -> f32 {
+        self.to_f32()
+    }
+    #[inline(always)]
+    fn encode(v: f32, _: Quant) -> f16 {
+        f16::from_f32(v)
+    }
+}
+
+impl Element for u8 {
+    const NAME: &'static str = "int8";
+    #[inline(always)]
+    fn decode(self, q: Quant) -> f32 {
+        (self as i32 - q.zero) as f32 * q.scale
+    }
+    /// Round half away from zero, saturate to 0..=255 (NaN encodes as the zero point).
+    #[inline(always)]
+    fn encode(v: f32, q: Quant) -> u8 {
+        ((v / q.scale).round() as i32 + q.zero).clamp(0, 255) as u8
+    }
+}
