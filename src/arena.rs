@@ -1,16 +1,32 @@
-//! The session's memory: one block of f32 planned when the session is created and carved into the
-//! network's buffers on every frame, without allocating.
+//! The session's memory: one block planned when the session is created and carved into the network's
+//! typed buffers on every frame, without allocating.
 //!
 //! Buffers fall in two groups. Persistent ones live for the whole frame (features, pyramid, GRU state,
 //! coordinates). Scratch ones live for one phase only — encoders, strip correlation, refinement — and
 //! the three phases share one region sized for the largest.
 
+use half::f16;
 use std::mem;
 
-/// Every buffer starts on a 64-byte boundary relative to the arena start.
-const ALIGN: usize = 16;
+/// Every buffer starts on a 64-byte boundary relative to the arena start (in 4-byte words).
+const ALIGN_WORDS: usize = 16;
 
-/// Hands out consecutive, disjoint pieces of a slice.
+/// Element types a buffer may hold: plain data, valid for any bit pattern, alignment at most 4.
+pub trait Pod: Copy + 'static {}
+impl Pod for f32 {}
+impl Pod for f16 {}
+impl Pod for u8 {}
+impl Pod for i8 {}
+impl Pod for i32 {}
+
+/// Words (`f32` slots of the arena) that `len` elements of `E` occupy, rounded up to the alignment.
+pub const fn words<E: Pod>(len: usize) -> usize {
+    (len * mem::size_of::<E>())
+        .div_ceil(4)
+        .next_multiple_of(ALIGN_WORDS)
+}
+
+/// Hands out consecutive, disjoint, typed pieces of a slice of words.
 pub struct Carver<'a> {
     rest: &'a mut [f32],
 }
@@ -20,13 +36,16 @@ impl<'a> Carver<'a> {
         Carver { rest: memory }
     }
 
-    pub fn take(&mut self, len: usize) -> &'a mut [f32] {
-        let (piece, rest) = mem::take(&mut self.rest).split_at_mut(len.next_multiple_of(ALIGN));
+    pub fn take<E: Pod>(&mut self, len: usize) -> &'a mut [E] {
+        const { assert!(mem::align_of::<E>() <= 4) };
+        let (piece, rest) = mem::take(&mut self.rest).split_at_mut(words::<E>(len));
         self.rest = rest;
-        &mut piece[..len]
+        // SAFETY: `piece` is exclusively borrowed for 'a, large enough for `len` elements, aligned for
+        // `E` (alignment ≤ 4), and any bit pattern is a valid `E` (`Pod`).
+        unsafe { std::slice::from_raw_parts_mut(piece.as_mut_ptr().cast::<E>(), len) }
     }
 
-    pub fn take_array<const N: usize>(&mut self, lens: [usize; N]) -> [&'a mut [f32]; N] {
+    pub fn take_array<E: Pod, const N: usize>(&mut self, lens: [usize; N]) -> [&'a mut [E]; N] {
         lens.map(|len| self.take(len))
     }
 
@@ -35,7 +54,7 @@ impl<'a> Carver<'a> {
     }
 }
 
-/// Elements `Carver::take` consumes for these lengths.
-pub fn footprint(lens: &[usize]) -> usize {
-    lens.iter().map(|len| len.next_multiple_of(ALIGN)).sum()
+/// Words `Carver::take::<E>` consumes for these lengths.
+pub fn footprint<E: Pod>(lens: &[usize]) -> usize {
+    lens.iter().map(|&len| words::<E>(len)).sum()
 }

@@ -31,11 +31,13 @@ pub use session::{FlowOutput, Session, SessionOptions};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
 
 use error::invalid;
+use model::build::{Builder, QuantSource};
+use model::csflow::Net;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-/// Arithmetic of a session. Only `F32` (the reference) exists in this version; the others are reserved
-/// so that the C ABI's values stay fixed.
+/// Arithmetic of a session: `F32` is the reference; `F16` stores every tensor as IEEE half and computes
+/// in f32; `Int8` is the fixed-point profile (needs a model quantized by `csflow quantize`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Precision {
     #[default]
@@ -160,8 +162,18 @@ pub struct ModelInfo {
 }
 
 struct ModelInner {
-    net: model::csflow::Net,
+    f32: Net<f32>,
+    f16: Net<half::f16>,
+    int8: Option<Net<u8>>,
     info: ModelInfo,
+}
+
+/// The network of one precision, as a session runs it.
+#[derive(Clone, Copy)]
+pub(crate) enum NetRef<'a> {
+    F32(&'a Net<f32>),
+    F16(&'a Net<half::f16>),
+    Int8(&'a Net<u8>),
 }
 
 /// Loaded, immutable weights. Cloning is cheap; one model serves any number of sessions and threads.
@@ -186,16 +198,32 @@ impl Model {
             })?,
             None => DEFAULT_ITERS,
         };
+        let float = |file| Builder::new(file, QuantSource::Float);
+        let int8 = match &file.int8 {
+            Some(section) => {
+                let b = Builder::new(&file, QuantSource::Load(section));
+                let net = Net::load(&b);
+                b.finish()?;
+                Some(net)
+            }
+            None => None,
+        };
+        let mut precisions = vec![Precision::F32, Precision::F16];
+        if int8.is_some() {
+            precisions.push(Precision::Int8);
+        }
         let info = ModelInfo {
             format_version: FORMAT_VERSION,
             architecture: ARCHITECTURE.to_string(),
             default_iters,
-            precisions: vec![Precision::F32],
+            precisions,
             metadata: file.metadata.clone(),
         };
         Ok(Model {
             inner: Arc::new(ModelInner {
-                net: model::csflow::Net::load(&file),
+                f32: Net::load(&float(&file)),
+                f16: Net::load(&float(&file)),
+                int8,
                 info,
             }),
         })
@@ -225,7 +253,17 @@ impl Model {
         &self.inner.info
     }
 
-    pub(crate) fn net(&self) -> &model::csflow::Net {
-        &self.inner.net
+    /// The network of `precision`, or why this model has none.
+    pub(crate) fn net(&self, precision: Precision) -> Result<NetRef<'_>> {
+        let inner = &*self.inner;
+        Ok(match precision {
+            Precision::F32 => NetRef::F32(&inner.f32),
+            Precision::F16 => NetRef::F16(&inner.f16),
+            Precision::Int8 => NetRef::Int8(inner.int8.as_ref().ok_or_else(|| {
+                Error::Unsupported(
+                    "this model has no int8 quantization: make one with `csflow quantize`".into(),
+                )
+            })?),
+        })
     }
 }

@@ -1,15 +1,19 @@
 //! A session: one camera's worth of planned memory, a thread pool and the options it was made with.
 
 use crate::error::{invalid, Error, Result};
-use crate::model::csflow::{Job, Plan};
+use crate::model::csflow::{Ctx, Job, Plan};
+use crate::model::quant::Calibrator;
 use crate::model::padding::{PadMode, Padding};
-use crate::{Image, Isa, Model, Precision};
+use crate::{Image, Isa, Model, NetRef, Precision};
 use rayon::prelude::*;
 use std::panic::{self, AssertUnwindSafe};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
+
+/// Largest frame side: the int8 strip keys are packed on the stack for up to 512 grid cells.
+pub const MAX_SIDE: usize = 4096;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SessionOptions {
@@ -48,6 +52,12 @@ impl SessionOptions {
                 self.max_width, self.max_height
             )));
         }
+        if self.max_width > MAX_SIDE || self.max_height > MAX_SIDE {
+            return Err(invalid(format!(
+                "max size {}x{} exceeds {MAX_SIDE} pixels on a side",
+                self.max_width, self.max_height
+            )));
+        }
         let pad = Padding::new(self.max_height, self.max_width, PadMode::Sintel);
         Ok(Plan {
             height: pad.height.max(MIN_PADDED_SIDE),
@@ -57,7 +67,16 @@ impl SessionOptions {
 
     /// Bytes of arena a session with these options needs.
     pub fn arena_bytes(&self) -> Result<usize> {
-        Ok(self.plan()?.arena_len() * std::mem::size_of::<f32>())
+        Ok(self.arena_words()? * std::mem::size_of::<f32>())
+    }
+
+    fn arena_words(&self) -> Result<usize> {
+        let plan = self.plan()?;
+        Ok(match self.precision {
+            Precision::F32 => plan.arena_words::<f32>(),
+            Precision::F16 => plan.arena_words::<half::f16>(),
+            Precision::Int8 => plan.arena_words::<u8>(),
+        })
     }
 }
 
@@ -189,7 +208,8 @@ impl Driver {
 impl Session<'static> {
     /// A session owning its arena (allocated here, once).
     pub fn new(model: &Model, options: SessionOptions) -> Result<Session<'static>> {
-        let len = options.plan()?.arena_len();
+        model.net(options.precision)?;
+        let len = options.arena_words()?;
         let mut arena = Vec::new();
         arena.try_reserve_exact(len).map_err(|_| {
             Error::OutOfMemory(format!("cannot allocate a {} MiB arena", len * 4 >> 20))
@@ -206,7 +226,7 @@ impl<'a> Session<'a> {
         options: SessionOptions,
         arena: &'a mut [f32],
     ) -> Result<Session<'a>> {
-        let needed = options.plan()?.arena_len();
+        let needed = options.arena_words()?;
         if arena.len() < needed {
             return Err(invalid(format!(
                 "arena holds {} bytes, the session needs {}",
@@ -218,12 +238,7 @@ impl<'a> Session<'a> {
     }
 
     fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
-        if options.precision != Precision::F32 {
-            return Err(Error::Unsupported(format!(
-                "precision {:?} is not implemented yet (only F32)",
-                options.precision
-            )));
-        }
+        model.net(options.precision)?;
         let isa = Isa::resolve(options.max_isa).map_err(invalid)?;
         let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -261,12 +276,25 @@ impl<'a> Session<'a> {
     }
 
     pub fn arena_bytes(&self) -> usize {
-        self.plan.arena_len() * std::mem::size_of::<f32>()
+        self.options
+            .arena_bytes()
+            .expect("options were validated at creation")
     }
 
     /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size). Allocates
     /// nothing.
     pub fn run(&mut self, frame1: &Image, frame2: &Image, out: &mut FlowOutput) -> Result<()> {
+        self.run_observed(frame1, frame2, out, None)
+    }
+
+    /// `run`, recording the range of every quantization point in `calibrator` (f32 sessions).
+    pub(crate) fn run_observed(
+        &mut self,
+        frame1: &Image,
+        frame2: &Image,
+        out: &mut FlowOutput,
+        calibrator: Option<&Calibrator>,
+    ) -> Result<()> {
         self.check(frame1, frame2, out)?;
         let arena = match &mut self.memory {
             Memory::Owned(v) => v.as_mut_slice(),
@@ -282,11 +310,20 @@ impl<'a> Session<'a> {
             low: out.low.as_deref_mut(),
             initial: out.initial.as_deref_mut(),
         };
-        let (net, isa, plan) = (self.model.net(), self.isa, &self.plan);
+        let net = self.model.net(self.options.precision)?;
+        let ctx = Ctx {
+            isa: self.isa,
+            calibrator,
+        };
+        let plan = &self.plan;
         let mut job = Some(job);
         let mut work = || {
             if let Some(job) = job.take() {
-                net.run(isa, plan, &mut *arena, job)
+                match net {
+                    NetRef::F32(net) => net.run(&ctx, plan, &mut *arena, job),
+                    NetRef::F16(net) => net.run(&ctx, plan, &mut *arena, job),
+                    NetRef::Int8(net) => net.run(&ctx, plan, &mut *arena, job),
+                }
             }
         };
         self.driver.run(&mut work).map_err(|panic| {

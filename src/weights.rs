@@ -3,6 +3,7 @@
 //! dtype against the architecture and reports the first wrong tensor by name.
 
 use crate::error::{format_error, Result};
+use crate::model::quant::{self, Int8Section};
 use half::slice::HalfFloatSliceExt;
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, HashMap};
@@ -134,6 +135,8 @@ pub const TENSOR_COUNT: usize = 203;
 pub struct WeightFile {
     pub metadata: BTreeMap<String, String>,
     tensors: HashMap<String, Vec<f32>>,
+    /// The int8 quantization written by `csflow quantize`, when the file has one.
+    pub int8: Option<Int8Section>,
 }
 
 impl WeightFile {
@@ -193,13 +196,18 @@ impl WeightFile {
             .names()
             .into_iter()
             .map(String::as_str)
-            .filter(|n| !specs.iter().any(|s| s.name == *n))
+            .filter(|n| !n.starts_with(quant::PREFIX) && !specs.iter().any(|s| s.name == *n))
             .collect();
         extra.sort_unstable();
         if let Some(name) = extra.first() {
             return Err(format_error(format!("unexpected tensor `{name}` (a prefixed official checkpoint? convert it with tools/convert.py)")));
         }
-        Ok(WeightFile { metadata, tensors })
+        let int8 = Int8Section::parse(&file)?;
+        Ok(WeightFile {
+            metadata,
+            tensors,
+            int8,
+        })
     }
 
     /// The f32 values of a tensor the architecture has; a misspelt name is a bug, not bad input.

@@ -1,9 +1,16 @@
 //! 2-D convolution of a channels-last tensor as an implicit matrix product: no im2col buffer, each output
 //! row is a set of register tiles whose reduction runs over the kernel taps that fall inside the image.
 
+use super::element::{Element, Quant};
 use super::isa::Isa;
 use super::layout::Layout;
-use super::microkernel::{rows_per_tile, Tap, Tile, NR};
+use super::microkernel::{rows_per_tile, FloatElement, Tap, Tile, NR};
+use super::dot::dot;
+use super::qtile::{
+    dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, zero_sums_into, QTile, Requant,
+};
+use crate::arena::Pod;
+use half::f16;
 use rayon::prelude::*;
 use tinyvec::ArrayVec;
 
@@ -53,22 +60,106 @@ impl ConvShape {
     }
 }
 
+/// A stored element type the convolutions run on, with what its weights, biases and output stage are.
+pub trait ConvElement: Element + Pod {
+    type Weight: Pod + Default + Send + Sync + std::fmt::Debug;
+    type Bias: Pod + Default + Send + Sync + std::fmt::Debug;
+    /// Input channels must be a multiple of this (the int8 tile reads four at a time).
+    const CHANNEL_MULTIPLE: usize;
+    /// Whether long reductions are split into blocks whose partial sums wait in the output: only where
+    /// the output holds partial sums exactly (f32).
+    const BLOCKED: bool;
+    fn rows_per_tile(isa: Isa) -> usize;
+    /// Runs one register tile of panel `p`.
+    fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, span: TileSpan<Self>);
+    /// Packs `rows` (`shape.cout` rows of `shape.cin` reals) as the weights of a bias-free 1×1
+    /// convolution reading input quantized by `input_q` and writing `out_q` (the strip keys).
+    fn pack_rows<'s>(
+        shape: &ConvShape,
+        rows: &[f32],
+        input_q: Quant,
+        out_q: Quant,
+        scratch: RowScratch<'s, Self>,
+    ) -> ConvWeights<'s, Self>;
+    /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
+    fn dot_real(isa: Isa, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
+}
+
+/// Most panels a run-time packed convolution may have (keys of frames up to 4096 pixels on a side).
+pub const MAX_ROW_PANELS: usize = 16;
+
+/// Longest row `pack_rows` takes (the strip features).
+pub const MAX_ROW_CIN: usize = 256;
+
+/// Arena scratch for `pack_rows`; `requant` lives on the caller's stack.
+pub struct RowScratch<'s, T: ConvElement> {
+    pub panels: &'s mut [T::Weight],
+    pub bias: &'s mut [T::Bias],
+    pub zero_sums: &'s mut [i32],
+    pub quantized: &'s mut [i8],
+    pub requant: &'s mut [Requant; MAX_ROW_PANELS],
+}
+
+impl<T: ConvElement> RowScratch<'_, T> {
+    /// Element counts of `panels`, `bias`, `zero_sums` and `quantized` for `count` rows of `cin`.
+    pub fn lens(count: usize, cin: usize) -> [usize; 4] {
+        let shape = ConvShape::new(count, cin, 1, 1, 1, 0, 0);
+        [
+            packed_len(&shape),
+            packed_bias_len(count),
+            packed_bias_len(count),
+            count * cin,
+        ]
+    }
+}
+
+/// A placeholder output stage (float convolutions have none; unused panels of a row scratch).
+pub const NO_REQUANT: Requant = Requant {
+    multiplier: [0; NR],
+    shift: [31; NR],
+    zero: [0; NR],
+    relu: false,
+};
+
+/// The part of a tile the row driver chooses: which pixels, which taps, where the result goes.
+pub struct TileSpan<'a, T> {
+    pub input: &'a [T],
+    pub a_base: isize,
+    pub a_step: usize,
+    pub taps: &'a [Tap],
+    pub out: &'a mut [T],
+    pub out_base: usize,
+    pub out_step: usize,
+    pub m: usize,
+    pub n: usize,
+    pub accumulate: bool,
+    pub relu: bool,
+}
+
 /// Convolution weights packed for the tiles: output channels in panels of `NR`; inside a panel, for each
-/// tap `(ky, kx)` and input channel, one row of `NR` weights (zero beyond `cout`).
+/// tap `(ky, kx)` and input channel, one row of `NR` weights (zero beyond `cout`; int8 interleaves four
+/// rows, see `qtile`). int8 convolutions also carry each panel's requantization and, per panel and tap,
+/// the weight sums times the input zero points (`zero_sums`) that the taps inside the image subtract.
 #[derive(Clone, Debug)]
-pub struct PackedConv {
+pub struct PackedConv<T: ConvElement> {
     pub shape: ConvShape,
-    panels: Vec<f32>,
-    bias: Vec<f32>,
+    panels: Vec<T::Weight>,
+    bias: Vec<T::Bias>,
+    requant: Vec<Requant>,
+    zero_sums: Vec<i32>,
+    /// Quantization of the output (identity for floats).
+    pub out_q: Quant,
 }
 
 /// Packed weights as the kernel reads them: owned by a `PackedConv`, or packed at run time into arena
 /// scratch (the strip-correlation keys).
 #[derive(Clone, Copy, Debug)]
-pub struct ConvWeights<'a> {
+pub struct ConvWeights<'a, T: ConvElement> {
     pub shape: ConvShape,
-    pub panels: &'a [f32],
-    pub bias: &'a [f32],
+    pub panels: &'a [T::Weight],
+    pub bias: &'a [T::Bias],
+    pub requant: &'a [Requant],
+    pub zero_sums: &'a [i32],
 }
 
 /// Elements of the panels for `shape` (bias excluded).
@@ -81,8 +172,8 @@ pub const fn packed_bias_len(cout: usize) -> usize {
     cout.div_ceil(NR) * NR
 }
 
-/// Packs `weight` (PyTorch order `[cout, cin, kh, kw]`) into `panels` (`packed_len` elements).
-pub fn pack_into(shape: &ConvShape, weight: &[f32], panels: &mut [f32]) {
+/// Packs `weight` (PyTorch order `[cout, cin, kh, kw]`) into float `panels` (`packed_len` elements).
+pub fn pack_into<W: Copy + Default>(shape: &ConvShape, weight: &[f32], panels: &mut [W], cast: impl Fn(f32) -> W) {
     let ConvShape {
         cout, cin, kh, kw, ..
     } = *shape;
@@ -93,22 +184,22 @@ pub fn pack_into(shape: &ConvShape, weight: &[f32], panels: &mut [f32]) {
     );
     let panel_len = shape.taps() * cin * NR;
     let panels = &mut panels[..packed_len(shape)];
-    panels.fill(0.0);
+    panels.fill(W::default());
     for (o, filter) in weight.chunks_exact(cin * kh * kw).enumerate() {
         let (p, j) = (o / NR, o % NR);
         for (i, plane) in filter.chunks_exact(kh * kw).enumerate() {
             for (tap, &v) in plane.iter().enumerate() {
-                panels[p * panel_len + (tap * cin + i) * NR + j] = v;
+                panels[p * panel_len + (tap * cin + i) * NR + j] = cast(v);
             }
         }
     }
 }
 
-impl PackedConv {
+impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
     /// `weight` in PyTorch order `[cout, cin, kh, kw]`; `bias` of `cout` values, or none for zero.
-    pub fn pack(shape: ConvShape, weight: &[f32], bias: Option<&[f32]>) -> PackedConv {
-        let mut panels = vec![0f32; packed_len(&shape)];
-        pack_into(&shape, weight, &mut panels);
+    pub fn pack(shape: ConvShape, weight: &[f32], bias: Option<&[f32]>) -> PackedConv<T> {
+        let mut panels = vec![T::default(); packed_len(&shape)];
+        pack_into(&shape, weight, &mut panels, |v| T::encode(v, Quant::IDENTITY));
         let mut padded_bias = vec![0f32; packed_bias_len(shape.cout)];
         if let Some(b) = bias {
             assert_eq!(b.len(), shape.cout);
@@ -118,57 +209,135 @@ impl PackedConv {
             shape,
             panels,
             bias: padded_bias,
+            requant: Vec::new(),
+            zero_sums: Vec::new(),
+            out_q: Quant::IDENTITY,
         }
     }
 
-    /// One convolution computing `a`'s outputs followed by `b`'s (same input, same geometry), so that two
-    /// branches reading one tensor run as one wider matrix product.
-    pub fn concat_outputs(a: &PackedConv, b: &PackedConv) -> PackedConv {
+    /// Multiplies weights and bias by `factor` (the reference's constant output scalings).
+    pub fn scale(&mut self, factor: f32) {
+        for v in &mut self.panels {
+            *v = T::encode(v.decode(Quant::IDENTITY) * factor, Quant::IDENTITY);
+        }
+        self.bias.iter_mut().for_each(|v| *v *= factor);
+    }
+}
+
+impl PackedConv<u8> {
+    /// An int8 convolution: weights `wq` (`[cout, cin, kh, kw]`, `cin` a multiple of 4) with real value
+    /// `wq · w_scale[o]` per unit of input code (the input scales are folded in), bias in the same units,
+    /// `input_zeros` per input channel, requantized to `out_q`.
+    pub fn pack_quantized(
+        shape: ConvShape,
+        wq: &[i8],
+        w_scale: &[f32],
+        bias_q: &[i32],
+        input_zeros: &[i32],
+        out_q: Quant,
+    ) -> PackedConv<u8> {
+        assert_eq!(shape.cin % 4, 0, "int8 convolutions need channels in fours");
+        let panels_n = shape.cout.div_ceil(NR);
+        let mut panels = vec![0i8; packed_len(&shape)];
+        pack_int8_into(&shape, wq, &mut panels);
+        let mut zero_sums = vec![0i32; panels_n * shape.taps() * NR];
+        zero_sums_into(&shape, wq, input_zeros, &mut zero_sums);
+        let mut bias = vec![0i32; packed_bias_len(shape.cout)];
+        bias[..shape.cout].copy_from_slice(bias_q);
+        let requant = (0..panels_n)
+            .map(|p| requant_for(p, shape.cout, w_scale, out_q))
+            .collect();
+        PackedConv {
+            shape,
+            panels,
+            bias,
+            requant,
+            zero_sums,
+            out_q,
+        }
+    }
+
+    /// Multiplies the real output by a power of two (the mask head's 0.25): an exact shift change.
+    pub fn scale(&mut self, factor: f32) {
+        let exponent = factor.log2();
+        assert!(exponent.fract() == 0.0, "int8 output scaling must be a power of two");
+        for r in &mut self.requant {
+            for (shift, m) in r.shift.iter_mut().zip(&r.multiplier) {
+                if *m != 0 {
+                    *shift -= exponent as i32;
+                    assert!((1..=62).contains(shift), "requantization shift out of range");
+                }
+            }
+        }
+    }
+}
+
+/// The output stage of panel `p`: channel `o` is requantized by `w_scale[o] / out_q.scale`.
+pub fn requant_for(p: usize, cout: usize, w_scale: &[f32], out_q: Quant) -> Requant {
+    let mut r = Requant {
+        zero: [out_q.zero; NR],
+        ..NO_REQUANT
+    };
+    for j in 0..NR.min(cout.saturating_sub(p * NR)) {
+        let real = w_scale[p * NR + j] as f64 / out_q.scale as f64;
+        (r.multiplier[j], r.shift[j]) = quantize_multiplier(real);
+    }
+    r
+}
+
+impl<T: ConvElement> PackedConv<T> {
+    /// One convolution computing `a`'s outputs followed by `b`'s (same input, same geometry, same output
+    /// quantization), so that two branches reading one tensor run as one wider matrix product.
+    pub fn concat_outputs(a: &PackedConv<T>, b: &PackedConv<T>) -> PackedConv<T> {
         let s = a.shape;
         assert!(
             s.cout % NR == 0
                 && ConvShape {
                     cout: b.shape.cout,
                     ..s
-                } == b.shape,
+                } == b.shape
+                && a.out_q == b.out_q,
             "outputs cannot be concatenated"
         );
-        let shape = ConvShape {
-            cout: s.cout + b.shape.cout,
-            ..s
-        };
-        let panels = [a.panels.as_slice(), &b.panels].concat();
-        let bias = [a.bias.as_slice(), &b.bias].concat();
         PackedConv {
-            shape,
-            panels,
-            bias,
+            shape: ConvShape {
+                cout: s.cout + b.shape.cout,
+                ..s
+            },
+            panels: [a.panels.as_slice(), &b.panels].concat(),
+            bias: [a.bias.as_slice(), &b.bias].concat(),
+            requant: [a.requant.as_slice(), &b.requant].concat(),
+            zero_sums: [a.zero_sums.as_slice(), &b.zero_sums].concat(),
+            out_q: a.out_q,
         }
     }
 
-    /// Multiplies weights and bias by `factor` (the reference's constant output scalings).
-    pub fn scale(&mut self, factor: f32) {
-        self.panels
-            .iter_mut()
-            .chain(&mut self.bias)
-            .for_each(|v| *v *= factor);
-    }
-
-    pub fn weights(&self) -> ConvWeights<'_> {
+    pub fn weights(&self) -> ConvWeights<'_, T> {
         ConvWeights {
             shape: self.shape,
             panels: &self.panels,
             bias: &self.bias,
+            requant: &self.requant,
+            zero_sums: &self.zero_sums,
         }
     }
 
+    /// The layout of this convolution's output for an input of `h × w`: dense, with its quantization.
+    pub fn output_layout(&self, h: usize, w: usize) -> Layout {
+        let (oh, ow) = self.shape.output_size(h, w);
+        Layout::dense(oh, ow, self.shape.cout).with_q(self.out_q)
+    }
+
     pub fn bytes(&self) -> usize {
-        (self.panels.len() + self.bias.len()) * std::mem::size_of::<f32>()
+        self.panels.len() * std::mem::size_of::<T::Weight>()
+            + self.bias.len() * std::mem::size_of::<T::Bias>()
+            + self.zero_sums.len() * 4
+            + self.requant.len() * std::mem::size_of::<Requant>()
     }
 }
 
-impl ConvWeights<'_> {
-    fn panel(&self, p: usize) -> (&[f32], &[f32]) {
+impl<T: ConvElement> ConvWeights<'_, T> {
+    fn panel(&self, p: usize) -> (&[T::Weight], &[T::Bias]) {
         let len = self.shape.taps() * self.shape.cin * NR;
         (
             &self.panels[p * len..(p + 1) * len],
@@ -177,18 +346,174 @@ impl ConvWeights<'_> {
     }
 }
 
+macro_rules! float_conv_element {
+    ($t:ty) => {
+        impl ConvElement for $t {
+            type Weight = $t;
+            type Bias = f32;
+            const CHANNEL_MULTIPLE: usize = 1;
+            // f16 partial sums would be rounded to half between blocks.
+            const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
+            fn rows_per_tile(isa: Isa) -> usize {
+                rows_per_tile(isa)
+            }
+            fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, t: TileSpan<Self>) {
+                let (panel, bias) = conv.panel(p);
+                Tile {
+                    input: t.input,
+                    a_base: t.a_base,
+                    a_step: t.a_step,
+                    taps: t.taps,
+                    panel,
+                    bias,
+                    out: t.out,
+                    out_base: t.out_base,
+                    out_step: t.out_step,
+                    m: t.m,
+                    n: t.n,
+                    accumulate: t.accumulate,
+                    relu: t.relu,
+                }
+                .run(isa)
+            }
+            fn pack_rows<'s>(
+                shape: &ConvShape,
+                rows: &[f32],
+                _: Quant,
+                _: Quant,
+                scratch: RowScratch<'s, Self>,
+            ) -> ConvWeights<'s, Self> {
+                pack_into(shape, rows, scratch.panels, |v| {
+                    <$t>::encode(v, Quant::IDENTITY)
+                });
+                scratch.bias.fill(0.0);
+                ConvWeights {
+                    shape: *shape,
+                    panels: &scratch.panels[..packed_len(shape)],
+                    bias: &scratch.bias[..packed_bias_len(shape.cout)],
+                    requant: &[],
+                    zero_sums: &[],
+                }
+            }
+            fn dot_real(isa: Isa, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
+                dot(isa, a, b)
+            }
+        }
+    };
+}
+float_conv_element!(f32);
+float_conv_element!(f16);
+
+impl ConvElement for u8 {
+    type Weight = i8;
+    type Bias = i32;
+    const CHANNEL_MULTIPLE: usize = 4;
+    const BLOCKED: bool = false;
+    fn rows_per_tile(isa: Isa) -> usize {
+        q_rows_per_tile(isa)
+    }
+    /// The bias is corrected by the zero-point sums of exactly the taps this tile reads, so padding
+    /// (skipped taps) contributes real zero.
+    fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, t: TileSpan<Self>) {
+        let s = &conv.shape;
+        let (panel, bias) = conv.panel(p);
+        let mut corrected = [0i32; NR];
+        corrected.copy_from_slice(bias);
+        let sums = &conv.zero_sums[p * s.taps() * NR..(p + 1) * s.taps() * NR];
+        for tap in t.taps {
+            let first = tap.b / (s.cin * NR);
+            for k in first..first + tap.k / s.cin {
+                for (c, z) in corrected.iter_mut().zip(&sums[k * NR..(k + 1) * NR]) {
+                    *c -= z;
+                }
+            }
+        }
+        let requant = Requant {
+            relu: t.relu,
+            ..conv.requant[p]
+        };
+        QTile {
+            input: t.input,
+            a_base: t.a_base,
+            a_step: t.a_step,
+            taps: t.taps,
+            panel,
+            bias: &corrected,
+            requant: &requant,
+            out: t.out,
+            out_base: t.out_base,
+            out_step: t.out_step,
+            m: t.m,
+            n: t.n,
+        }
+        .run(isa)
+    }
+
+    /// Keys are quantized per row, symmetric, with the input scale folded in, at run time.
+    fn pack_rows<'s>(
+        shape: &ConvShape,
+        rows: &[f32],
+        input_q: Quant,
+        out_q: Quant,
+        scratch: RowScratch<'s, Self>,
+    ) -> ConvWeights<'s, Self> {
+        let (count, cin) = (shape.cout, shape.cin);
+        let panels_n = count.div_ceil(NR);
+        assert!(panels_n <= MAX_ROW_PANELS, "too many rows to pack");
+        let mut w_scale = [0f32; MAX_ROW_PANELS * NR];
+        let quantized = &mut scratch.quantized[..count * cin];
+        for ((row, wq), ws) in rows
+            .chunks_exact(cin)
+            .zip(quantized.chunks_exact_mut(cin))
+            .zip(&mut w_scale)
+        {
+            *ws = quantize_row(row, input_q.scale, wq);
+        }
+        pack_int8_into(shape, quantized, scratch.panels);
+        assert!(cin <= MAX_ROW_CIN, "rows too long to pack");
+        let zeros = [input_q.zero; MAX_ROW_CIN];
+        zero_sums_into(shape, quantized, &zeros[..cin], scratch.zero_sums);
+        scratch.bias.fill(0);
+        for (p, r) in scratch.requant.iter_mut().enumerate().take(panels_n) {
+            *r = requant_for(p, count, &w_scale, out_q);
+        }
+        ConvWeights {
+            shape: *shape,
+            panels: &scratch.panels[..packed_len(shape)],
+            bias: &scratch.bias[..packed_bias_len(count)],
+            requant: &scratch.requant[..panels_n],
+            zero_sums: &scratch.zero_sums[..panels_n * NR],
+        }
+    }
+
+    fn dot_real(isa: Isa, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
+        dot_u8(isa, a, qa.zero, b, qb.zero) as f32 * (qa.scale * qb.scale)
+    }
+}
+
+/// Symmetric int8 codes of `row · input_scale` (per unit of input code); returns their scale.
+pub fn quantize_row(row: &[f32], input_scale: f32, out: &mut [i8]) -> f32 {
+    let max = row.iter().fold(0f32, |m, v| m.max((v * input_scale).abs()));
+    let scale = if max > 0.0 { max / 127.0 } else { 1.0 };
+    for (q, v) in out.iter_mut().zip(row) {
+        *q = (v * input_scale / scale).round().clamp(-127.0, 127.0) as i8;
+    }
+    scale
+}
+
 /// `out = act(conv(input))` with output channels written into `out_layout`'s channel range.
-pub fn conv2d(
+pub fn conv2d<T: ConvElement>(
     isa: Isa,
-    conv: ConvWeights,
-    input: &[f32],
+    conv: ConvWeights<T>,
+    input: &[T],
     il: Layout,
-    out: &mut [f32],
+    out: &mut [T],
     ol: Layout,
     relu: bool,
 ) {
     let s = conv.shape;
     assert_eq!(il.c, s.cin, "input channels");
+    assert_eq!(s.cin % T::CHANNEL_MULTIPLE, 0, "input channels");
     assert_eq!(ol.c, s.cout, "output channels");
     assert_eq!((ol.h, ol.w), s.output_size(il.h, il.w), "output size");
     assert!(input.len() >= il.span() && out.len() >= ol.span());
@@ -247,20 +572,20 @@ fn taps_for(s: &ConvShape, il: Layout, oy: usize, ox: usize) -> ArrayVec<[Tap; 4
 /// tile of the output row uses them.
 const KC: usize = 192;
 
-/// Splits taps into pieces of at most `KC` and groups consecutive pieces into blocks of at most `KC`.
+/// Splits taps into pieces of at most `kc` and groups consecutive pieces into blocks of at most `kc`.
 /// Returns the pieces and the end index of each block (at least one block).
-fn blocked(taps: &[Tap]) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
+fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
     let mut pieces = ArrayVec::new();
     let mut ends = ArrayVec::new();
     let mut in_block = 0;
     for tap in taps {
         let mut done = 0;
         while done < tap.k {
-            if in_block == KC {
+            if in_block == kc {
                 ends.push(pieces.len());
                 in_block = 0;
             }
-            let k = (tap.k - done).min(KC - in_block);
+            let k = (tap.k - done).min(kc - in_block);
             pieces.push(Tap {
                 a: tap.a + done as isize,
                 b: tap.b + done * NR,
@@ -278,32 +603,30 @@ fn blocked(taps: &[Tap]) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn conv_row(
+fn conv_row<T: ConvElement>(
     isa: Isa,
-    conv: ConvWeights,
-    input: &[f32],
+    conv: ConvWeights<T>,
+    input: &[T],
     il: Layout,
-    row: &mut [f32],
+    row: &mut [T],
     ol: Layout,
     oy: usize,
     relu: bool,
 ) {
     let s = &conv.shape;
-    let mr = rows_per_tile(isa);
+    let mr = T::rows_per_tile(isa);
     let (lo, hi) = interior_columns(s, il.w, ol.w);
-    let (pieces, ends) = blocked(&taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1))));
+    let kc = if T::BLOCKED { KC } else { usize::MAX };
+    let (pieces, ends) = blocked(&taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1))), kc);
     let a_step = s.stride * il.stride;
     for p in 0..s.cout.div_ceil(NR) {
-        let (panel, bias) = conv.panel(p);
         let n = (s.cout - p * NR).min(NR);
         let mut tile = |ox: usize, m: usize, taps: &[Tap], accumulate: bool, relu: bool| {
-            Tile {
+            let span = TileSpan {
                 input,
                 a_base: (ox * a_step) as isize,
                 a_step,
                 taps,
-                panel,
-                bias,
                 out: &mut *row,
                 out_base: ox * ol.stride + ol.offset + p * NR,
                 out_step: ol.stride,
@@ -311,8 +634,8 @@ fn conv_row(
                 n,
                 accumulate,
                 relu,
-            }
-            .run(isa)
+            };
+            T::tile(isa, &conv, p, span)
         };
         let mut start = 0;
         for (b, &end) in ends.iter().enumerate() {

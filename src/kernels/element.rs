@@ -40,8 +40,14 @@ impl Quant {
 /// A stored tensor element.
 pub trait Element: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug + 'static {
     const NAME: &'static str;
+    /// Every value of the type, where there are few enough to tabulate a function of them (int8).
+    const CODES: Option<[Self; 256]> = None;
     fn decode(self, q: Quant) -> f32;
     fn encode(v: f32, q: Quant) -> Self;
+    /// Position in `CODES` (only called for types that have them).
+    fn code(self) -> usize {
+        unreachable!("{} has no code table", Self::NAME)
+    }
 }
 
 impl Element for f32 {
@@ -68,8 +74,23 @@ impl Element for f16 {
     }
 }
 
+const fn all_codes() -> [u8; 256] {
+    let mut codes = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        codes[i] = i as u8;
+        i += 1;
+    }
+    codes
+}
+
 impl Element for u8 {
     const NAME: &'static str = "int8";
+    const CODES: Option<[u8; 256]> = Some(all_codes());
+    #[inline(always)]
+    fn code(self) -> usize {
+        self as usize
+    }
     #[inline(always)]
     fn decode(self, q: Quant) -> f32 {
         (self as i32 - q.zero) as f32 * q.scale

@@ -1,15 +1,20 @@
-//! Where a channels-last tensor (batch 1, rows × columns × channels) sits inside a flat slice.
+//! Where a channels-last tensor (batch 1, rows × columns × channels) sits inside a flat slice, and how its
+//! stored values map to reals.
+
+use super::element::Quant;
 
 /// A view's geometry: `h × w` pixels of `c` channels, pixel `(y, x)` channel `k` at
 /// `(y * w + x) * stride + offset + k`. `stride > c` lets several tensors share one buffer as channel
-/// ranges, which is how the network's concatenations cost nothing.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// ranges, which is how the network's concatenations cost nothing. `q` is the quantization of the
+/// channel range (int8 tensors; identity for floats): channel ranges of one buffer may differ.
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Layout {
     pub h: usize,
     pub w: usize,
     pub c: usize,
     pub stride: usize,
     pub offset: usize,
+    pub q: Quant,
 }
 
 impl Layout {
@@ -20,7 +25,12 @@ impl Layout {
             c,
             stride: c,
             offset: 0,
+            q: Quant::IDENTITY,
         }
+    }
+
+    pub const fn with_q(self, q: Quant) -> Layout {
+        Layout { q, ..self }
     }
 
     /// Channels `start .. start + count` of this view.

@@ -1,6 +1,9 @@
-//! Memory-bound element-wise kernels, normalisation and pooling over channels-last views. They are plain
-//! loops the compiler vectorises; the compute-bound kernels are in `conv` and `dot`.
+//! Memory-bound element-wise kernels, normalisation and pooling over channels-last views, generic over
+//! the stored element: values are decoded with the source view's quantization, computed in f32 and
+//! encoded with the destination's. They are plain loops the compiler vectorises; the compute-bound
+//! kernels are in `conv` and `dot`.
 
+use super::element::{Element, Quant};
 use super::layout::Layout;
 use rayon::prelude::*;
 
@@ -23,7 +26,7 @@ impl Activation {
 }
 
 /// Applies `f(pixel index, channels)` to the channel range of every pixel, rows in parallel.
-pub fn for_each_pixel(data: &mut [f32], l: Layout, f: impl Fn(usize, &mut [f32]) + Sync) {
+pub fn for_each_pixel<T: Element>(data: &mut [T], l: Layout, f: impl Fn(usize, &mut [T]) + Sync) {
     let row = l.w * l.stride;
     data[..l.span()]
         .par_chunks_mut(row)
@@ -35,15 +38,51 @@ pub fn for_each_pixel(data: &mut [f32], l: Layout, f: impl Fn(usize, &mut [f32])
         });
 }
 
-pub fn activate(data: &mut [f32], l: Layout, act: Activation) {
-    for_each_pixel(data, l, |_, px| {
-        px.iter_mut().for_each(|v| *v = act.apply(*v))
-    });
+/// A unary function of stored values, from view quantization `from` to `to`. For int8 it is a
+/// 256-entry table built once per call (exact: the table holds what the direct computation gives).
+pub enum Unary<T> {
+    Direct(Quant, Quant, fn(f32) -> f32),
+    Table([T; 256]),
 }
 
-/// `dst = src` channel range by channel range (both views the same size).
-pub fn copy(src: &[f32], sl: Layout, dst: &mut [f32], dl: Layout) {
+impl<T: Element> Unary<T> {
+    pub fn new(from: Quant, to: Quant, f: fn(f32) -> f32) -> Unary<T> {
+        match T::CODES {
+            Some(codes) => {
+                let mut table = [T::default(); 256];
+                for (slot, code) in table.iter_mut().zip(codes) {
+                    *slot = T::encode(f(code.decode(from)), to);
+                }
+                Unary::Table(table)
+            }
+            None => Unary::Direct(from, to, f),
+        }
+    }
+
+    #[inline(always)]
+    pub fn apply(&self, v: T) -> T {
+        match self {
+            Unary::Direct(from, to, f) => T::encode(f(v.decode(*from)), *to),
+            Unary::Table(table) => table[v.code()],
+        }
+    }
+}
+
+/// `data ← act(data)` on the channel range `l`, re-encoded with `to` (the activation's output range).
+pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quant) {
+    let f: fn(f32) -> f32 = match act {
+        Activation::Relu => |v| v.max(0.0),
+        Activation::Tanh => f32::tanh,
+        Activation::Sigmoid => |v| 1.0 / (1.0 + (-v).exp()),
+    };
+    let unary = Unary::new(l.q, to, f);
+    for_each_pixel(data, l, |_, px| px.iter_mut().for_each(|v| *v = unary.apply(*v)));
+}
+
+/// `dst = src` channel range by channel range (both views the same size and quantization).
+pub fn copy<T: Element>(src: &[T], sl: Layout, dst: &mut [T], dl: Layout) {
     assert_eq!((sl.h, sl.w, sl.c), (dl.h, dl.w, dl.c));
+    assert_eq!(sl.q, dl.q, "copy between differently quantized views");
     let row = dl.w * dl.stride;
     dst[..dl.span()]
         .par_chunks_mut(row)
@@ -57,27 +96,29 @@ pub fn copy(src: &[f32], sl: Layout, dst: &mut [f32], dl: Layout) {
         });
 }
 
-/// `acc = relu(acc + add)`, the residual join of the encoders' blocks (dense views of one size).
-pub fn add_relu(acc: &mut [f32], add: &[f32]) {
-    assert_eq!(acc.len(), add.len());
-    acc.par_chunks_mut(4096)
-        .zip(add.par_chunks(4096))
+/// `acc = relu(acc + add)`, the residual join of the encoders' blocks (dense views of one size); the
+/// result is encoded with `to`.
+pub fn add_relu<T: Element>(acc: &mut [T], al: Layout, add: &[T], bl: Layout, to: Quant) {
+    assert!(al.is_dense() && bl.is_dense() && al.span() == bl.span());
+    acc[..al.span()]
+        .par_chunks_mut(4096)
+        .zip(add[..bl.span()].par_chunks(4096))
         .for_each(|(a, b)| {
             for (x, y) in a.iter_mut().zip(b) {
-                *x = (*x + *y).max(0.0);
+                *x = T::encode((x.decode(al.q) + y.decode(bl.q)).max(0.0), to);
             }
         });
 }
 
 /// Instance normalisation (per channel over all pixels, biased variance, no affine), optionally followed
-/// by ReLU, in place on a dense view. Statistics are accumulated in f64 per group of channels, in pixel order, so the
-/// result does not depend on the thread count.
-pub fn instance_norm(data: &mut [f32], l: Layout, eps: f32, relu: bool) {
+/// by ReLU, in place on a dense view, encoded with `to`. Statistics are accumulated in f64 per group of
+/// channels, in pixel order, so the result does not depend on the thread count.
+pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool, to: Quant) {
     assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS);
     const GROUP: usize = 16;
     let mut stats = [0f32; 2 * MAX_NORM_CHANNELS];
     {
-        let view: &[f32] = data;
+        let view: &[T] = data;
         stats[..2 * l.c]
             .par_chunks_mut(2 * GROUP)
             .enumerate()
@@ -88,7 +129,7 @@ pub fn instance_norm(data: &mut [f32], l: Layout, eps: f32, relu: bool) {
                 let mut sq = [0f64; GROUP];
                 for px in view[..l.span()].chunks_exact(l.c) {
                     for j in 0..n {
-                        let v = px[c0 + j] as f64;
+                        let v = px[c0 + j].decode(l.q) as f64;
                         sum[j] += v;
                         sq[j] += v * v;
                     }
@@ -105,8 +146,8 @@ pub fn instance_norm(data: &mut [f32], l: Layout, eps: f32, relu: bool) {
     let stats = &stats[..2 * l.c];
     for_each_pixel(data, l, |_, px| {
         for (v, s) in px.iter_mut().zip(stats.chunks_exact(2)) {
-            let n = (*v - s[0]) * s[1];
-            *v = if relu { n.max(0.0) } else { n };
+            let n = (v.decode(l.q) - s[0]) * s[1];
+            *v = T::encode(if relu { n.max(0.0) } else { n }, to);
         }
     });
 }
@@ -114,7 +155,7 @@ pub fn instance_norm(data: &mut [f32], l: Layout, eps: f32, relu: bool) {
 pub const MAX_NORM_CHANNELS: usize = 256;
 
 /// 2×2 average pooling with stride 2 and floor sizes (an odd trailing row or column is dropped).
-pub fn avg_pool2(src: &[f32], sl: Layout, dst: &mut [f32], dl: Layout) {
+pub fn avg_pool2<T: Element>(src: &[T], sl: Layout, dst: &mut [T], dl: Layout) {
     assert_eq!((dl.h, dl.w, dl.c), (sl.h / 2, sl.w / 2, sl.c));
     let row = dl.w * dl.stride;
     dst[..dl.span()]
@@ -126,7 +167,8 @@ pub fn avg_pool2(src: &[f32], sl: Layout, dst: &mut [f32], dl: Layout) {
                 let (c, d) = (sl.at(2 * y + 1, 2 * x), sl.at(2 * y + 1, 2 * x + 1));
                 let o = x * dl.stride + dl.offset;
                 for k in 0..dl.c {
-                    r[o + k] = (src[a + k] + src[b + k] + src[c + k] + src[d + k]) * 0.25;
+                    let v = |i: usize| src[i + k].decode(sl.q);
+                    r[o + k] = T::encode((v(a) + v(b) + v(c) + v(d)) * 0.25, dl.q);
                 }
             }
         });
@@ -141,8 +183,9 @@ pub enum Strip {
     OverColumns,
 }
 
-/// Average pooling with the full extent of one axis as the kernel (the strip pooling of CSC).
-pub fn strip_mean(src: &[f32], sl: Layout, dst: &mut [f32], strip: Strip) {
+/// Average pooling with the full extent of one axis as the kernel (the strip pooling of CSC), in f32
+/// (the pooled keys are repacked as weights).
+pub fn strip_mean<T: Element>(src: &[T], sl: Layout, dst: &mut [f32], strip: Strip) {
     let (kept, pooled) = match strip {
         Strip::OverRows => (sl.w, sl.h),
         Strip::OverColumns => (sl.h, sl.w),
@@ -159,14 +202,15 @@ pub fn strip_mean(src: &[f32], sl: Layout, dst: &mut [f32], strip: Strip) {
                 };
                 out.iter_mut()
                     .zip(&src[s..s + sl.c])
-                    .for_each(|(o, v)| *o += v);
+                    .for_each(|(o, v)| *o += v.decode(sl.q));
             }
             out.iter_mut().for_each(|o| *o /= pooled as f32);
         });
 }
 
-/// 1-D average pooling by 2 with floor length along each row of a `rows × len` matrix.
-pub fn pool_pairs(src: &[f32], rows: usize, len: usize, dst: &mut [f32]) {
+/// 1-D average pooling by 2 with floor length along each row of a `rows × len` matrix (one
+/// quantization for source and destination).
+pub fn pool_pairs<T: Element>(src: &[T], rows: usize, len: usize, dst: &mut [T], q: Quant) {
     let half = len / 2;
     dst[..rows * half]
         .par_chunks_mut(half.max(1))
@@ -174,7 +218,7 @@ pub fn pool_pairs(src: &[f32], rows: usize, len: usize, dst: &mut [f32]) {
         .for_each(|(r, out)| {
             let s = &src[r * len..r * len + len];
             for (i, o) in out.iter_mut().enumerate() {
-                *o = (s[2 * i] + s[2 * i + 1]) * 0.5;
+                *o = T::encode((s[2 * i].decode(q) + s[2 * i + 1].decode(q)) * 0.5, q);
             }
         });
 }

@@ -6,10 +6,10 @@
 //! pooling the broadcast sum is the sum of the pooled strips. The lookup computes exactly the reference's
 //! sampled values from those small arrays (hundreds of kilobytes instead of half a gigabyte).
 
-use crate::kernels::dot::dot;
+use crate::kernels::conv::ConvElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
-use crate::kernels::{Isa, Layout};
+use crate::kernels::{Element, Isa, Layout, Quant};
 use rayon::prelude::*;
 
 pub const LEVELS: usize = 4;
@@ -40,24 +40,48 @@ pub fn pyramid_lens(h: usize, w: usize) -> [usize; 3] {
         })
 }
 
+/// Quantization points of the lookup's output: per level, the all-pairs and the strip channel.
+pub const LOOKUP_POINTS: [[&str; 2]; LEVELS] = [
+    ["corr.0.all_pairs", "corr.0.strip"],
+    ["corr.1.all_pairs", "corr.1.strip"],
+    ["corr.2.all_pairs", "corr.2.strip"],
+    ["corr.3.all_pairs", "corr.3.strip"],
+];
+
+/// Channels of lookup group `(level, volume channel)`.
+pub fn lookup_group(l: Layout, level: usize, channel: usize) -> Layout {
+    l.channels((2 * level + channel) * WINDOW * WINDOW, WINDOW * WINDOW)
+}
+
+/// Quantizations of the pyramid's arrays (each shared by all levels) and of the lookup's groups.
+#[derive(Clone, Copy, Debug)]
+pub struct PyramidQuant {
+    pub features: Quant,
+    pub columns: Quant,
+    pub rows: Quant,
+    pub lookup: [[Quant; 2]; LEVELS],
+}
+
 /// The pyramid, levels stored one after the other in each array.
-pub struct Pyramid<'a> {
+pub struct Pyramid<'a, T> {
     sizes: [(usize, usize); LEVELS],
     n: usize,
-    features: &'a [f32],
-    columns: &'a [f32],
-    rows: &'a [f32],
+    features: &'a [T],
+    columns: &'a [T],
+    rows: &'a [T],
+    q: PyramidQuant,
 }
 
 /// Pools levels 1..3 in place after level 0 of each array was written (features by the feature encoder,
 /// strips by the strip correlation).
-pub fn build<'a>(
+pub fn build<'a, T: Element>(
     h: usize,
     w: usize,
-    features: &'a mut [f32],
-    columns: &'a mut [f32],
-    rows: &'a mut [f32],
-) -> Pyramid<'a> {
+    features: &'a mut [T],
+    columns: &'a mut [T],
+    rows: &'a mut [T],
+    q: PyramidQuant,
+) -> Pyramid<'a, T> {
     let sizes = level_sizes(h, w);
     let n = h * w;
     let mut offsets = [0usize; 3];
@@ -67,14 +91,14 @@ pub fn build<'a>(
         let (done, rest) = features.split_at_mut(offsets[0] + prev[0]);
         avg_pool2(
             &done[offsets[0]..],
-            Layout::dense(ph, pw, FEATURES),
+            Layout::dense(ph, pw, FEATURES).with_q(q.features),
             rest,
-            Layout::dense(hl, wl, FEATURES),
+            Layout::dense(hl, wl, FEATURES).with_q(q.features),
         );
         let (done, rest) = columns.split_at_mut(offsets[1] + prev[1]);
-        pool_pairs(&done[offsets[1]..], n, pw, rest);
+        pool_pairs(&done[offsets[1]..], n, pw, rest, q.columns);
         let (done, rest) = rows.split_at_mut(offsets[2] + prev[2]);
-        pool_pairs(&done[offsets[2]..], n, ph, rest);
+        pool_pairs(&done[offsets[2]..], n, ph, rest, q.rows);
         for (o, p) in offsets.iter_mut().zip(prev) {
             *o += p;
         }
@@ -85,14 +109,15 @@ pub fn build<'a>(
         features,
         columns,
         rows,
+        q,
     }
 }
 
-impl Pyramid<'_> {
+impl<T: ConvElement> Pyramid<'_, T> {
     /// Samples the 9×9 window around `coords` (absolute level-0 positions, x then y, `h·w × 2`) on every
     /// level for every pixel of `f1` (`h·w × 256`). Output channel `162·l + 81·ch + 9·a + b` holds volume
     /// channel `ch` at offset `(a − 4, b − 4)` in (x, y): the reference's transposed-meshgrid order.
-    pub fn lookup(&self, isa: Isa, f1: &[f32], coords: &[f32], out: &mut [f32]) {
+    pub fn lookup(&self, isa: Isa, f1: &[T], coords: &[f32], out: &mut [T]) {
         out[..self.n * LOOKUP_CHANNELS]
             .par_chunks_mut(LOOKUP_CHANNELS)
             .enumerate()
@@ -102,7 +127,8 @@ impl Pyramid<'_> {
             });
     }
 
-    fn lookup_pixel(&self, isa: Isa, p: usize, query: &[f32], cx: f32, cy: f32, out: &mut [f32]) {
+    fn lookup_pixel(&self, isa: Isa, p: usize, query: &[T], cx: f32, cy: f32, out: &mut [T]) {
+        let (cq, rq, fq) = (self.q.columns, self.q.rows, self.q.features);
         let (mut features, mut columns, mut rows) = (self.features, self.columns, self.rows);
         for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
             let level_scale = (1u32 << l) as f32;
@@ -111,20 +137,24 @@ impl Pyramid<'_> {
             let row_strip = &rows[p * hl..(p + 1) * hl];
             let all_pairs = |gx: usize, gy: usize| {
                 let at = (gy * wl + gx) * FEATURES;
-                dot(isa, query, &features[at..at + FEATURES]) * ALL_PAIRS_SCALE
+                T::dot_real(isa, query, fq, &features[at..at + FEATURES], fq) * ALL_PAIRS_SCALE
             };
             let table = DotTable::new(x, y, wl, hl, all_pairs);
             let level_out = &mut out[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
+            let [pairs_q, strip_q] = self.q.lookup[l];
             for a in 0..WINDOW {
                 let sx = align_corners_round_trip(x + (a as i32 - RADIUS) as f32, wl);
                 for b in 0..WINDOW {
                     let sy = align_corners_round_trip(y + (b as i32 - RADIUS) as f32, hl);
                     let taps = bilinear(sx, sy);
-                    level_out[WINDOW * a + b] = taps.sample(wl, hl, |gx, gy| {
+                    let pairs = taps.sample(wl, hl, |gx, gy| {
                         table.get(gx, gy).unwrap_or_else(|| all_pairs(gx, gy))
                     });
-                    level_out[WINDOW * WINDOW + WINDOW * a + b] =
-                        taps.sample(wl, hl, |gx, gy| column_strip[gx] + row_strip[gy]);
+                    let strip = taps.sample(wl, hl, |gx, gy| {
+                        column_strip[gx].decode(cq) + row_strip[gy].decode(rq)
+                    });
+                    level_out[WINDOW * a + b] = T::encode(pairs, pairs_q);
+                    level_out[WINDOW * WINDOW + WINDOW * a + b] = T::encode(strip, strip_q);
                 }
             }
             features = &features[hl * wl * FEATURES..];

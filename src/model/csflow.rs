@@ -1,26 +1,49 @@
-//! The whole network (the reference's `CSFlow.forward` in test mode), run on one planned arena.
+//! The whole network (the reference's `CSFlow.forward` in test mode), run on one planned arena, for any
+//! precision: `Net<f32>` is the reference, `Net<f16>` stores half floats, `Net<u8>` is the int8 profile.
 
-use super::corr;
+use super::build::{Builder, NetElement};
+use super::corr::{self, PyramidQuant, LOOKUP_CHANNELS, LOOKUP_POINTS};
 use super::cri::initial_flow;
 use super::encoder::{Encoder, Norm};
 use super::padding::{normalise_padded, PadMode, Padding};
+use super::quant::Calibrator;
 use super::strip_corr::{StripCorrelation, StripScratch};
-use super::update::{UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, MASK_CHANNELS};
+use super::update::{hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS};
 use super::upsample::{convex_upsample, Crop};
 use crate::arena::{footprint, Carver};
 use crate::kernels::ops::{activate, Activation};
-use crate::kernels::{Isa, Layout};
-use crate::weights::WeightFile;
+use crate::kernels::{Element, Isa, Layout, Quant};
 use crate::Image;
 use rayon::prelude::*;
 
 const FEATURES: usize = 256;
+const FEATURES_POINT: &str = "fnet.conv2";
+const CONTEXT_POINT: &str = "cnet.conv2";
 
-pub struct Net {
-    fnet: Encoder,
-    cnet: Encoder,
-    strip: StripCorrelation,
-    update: UpdateBlock,
+/// What every kernel call of one frame shares: the instruction set, and a calibrator that records the
+/// range of each quantization point when the f32 network runs for `csflow quantize`.
+pub struct Ctx<'a> {
+    pub isa: Isa,
+    pub calibrator: Option<&'a Calibrator>,
+}
+
+impl Ctx<'_> {
+    #[inline]
+    pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
+        if let Some(c) = self.calibrator {
+            c.observe(name, data, l);
+        }
+    }
+}
+
+pub struct Net<T: NetElement> {
+    image_q: Quant,
+    fnet: Encoder<T>,
+    cnet: Encoder<T>,
+    context_q: Quant,
+    strip: StripCorrelation<T>,
+    pyramid_q: PyramidQuant,
+    update: UpdateBlock<T>,
 }
 
 /// Buffer sizes for padded frames up to `height × width` (multiples of 8).
@@ -35,44 +58,48 @@ impl Plan {
         (self.height / 8, self.width / 8)
     }
 
-    /// f1, pooled features, column strips, row strips, hx, coords1, V0.
-    fn persistent(&self) -> [usize; 7] {
+    /// Stored tensors that live for the whole frame: f1, pooled features, column strips, row strips, hx.
+    fn persistent(&self) -> [usize; 5] {
         let (h, w) = self.grid();
         let n = h * w;
         let [features, columns, rows] = corr::pyramid_lens(h, w);
-        [
-            n * FEATURES,
-            features,
-            columns,
-            rows,
-            n * HX_CHANNELS,
-            2 * n,
-            2 * n,
-        ]
+        [n * FEATURES, features, columns, rows, n * HX_CHANNELS]
+    }
+
+    /// coords1, V0 and the f32 flow, `h·w × 2` each.
+    fn coordinates(&self) -> [usize; 3] {
+        let (h, w) = self.grid();
+        [2 * h * w; 3]
     }
 
     /// Image, then the encoders' three working buffers.
-    fn encoder_scratch(&self) -> [usize; 4] {
-        let e = Encoder::scratch_len(self.height, self.width);
-        [self.height * self.width * 3, e, e, e]
+    fn encoder_scratch<T: NetElement>(&self) -> [usize; 4] {
+        let e = Encoder::<T>::scratch_len(self.height, self.width);
+        [self.height * self.width * Encoder::<T>::IMAGE_CHANNELS, e, e, e]
     }
 
-    fn update_scratch(&self) -> [usize; 7] {
+    fn update_scratch<T: NetElement>(&self) -> [usize; 7] {
         let (h, w) = self.grid();
-        UpdateScratch::CHANNELS.map(|c| c * h * w)
+        UpdateScratch::<T>::CHANNELS.map(|c| c * h * w)
     }
 
-    fn strip_scratch(&self) -> [usize; 5] {
+    fn strip_words<T: NetElement>(&self) -> usize {
         let (h, w) = self.grid();
-        StripScratch::lens(h, w)
+        let ([queries, keys, pooled], [panels, bias, sums, quantized]) = StripScratch::<T>::lens(h, w);
+        footprint::<T>(&[queries, keys])
+            + footprint::<f32>(&[pooled])
+            + footprint::<T::Weight>(&[panels])
+            + footprint::<T::Bias>(&[bias])
+            + footprint::<i32>(&[sums])
+            + footprint::<i8>(&[quantized])
     }
 
-    /// Elements of the arena.
-    pub fn arena_len(&self) -> usize {
-        let scratch = footprint(&self.encoder_scratch())
-            .max(footprint(&self.strip_scratch()))
-            .max(footprint(&self.update_scratch()));
-        footprint(&self.persistent()) + scratch
+    /// Words (4 bytes) of the arena for precision `T`.
+    pub fn arena_words<T: NetElement>(&self) -> usize {
+        let scratch = footprint::<T>(&self.encoder_scratch::<T>())
+            .max(self.strip_words::<T>())
+            .max(footprint::<T>(&self.update_scratch::<T>()));
+        footprint::<T>(&self.persistent()) + footprint::<f32>(&self.coordinates()) + scratch
     }
 }
 
@@ -90,91 +117,107 @@ pub struct Job<'a> {
     pub initial: Option<&'a mut [f32]>,
 }
 
-impl Net {
-    pub fn load(w: &WeightFile) -> Net {
+impl<T: NetElement> Net<T> {
+    pub fn load(b: &Builder) -> Net<T> {
+        let image_q = b.fixed(-1.0, 1.0);
+        let features_q = b.point(FEATURES_POINT);
+        let context_q = b.point(CONTEXT_POINT);
+        let fnet = Encoder::load(b, "fnet", Norm::Instance, image_q, features_q);
+        let cnet = Encoder::load(b, "cnet", Norm::Batch, image_q, context_q);
+        let strip = StripCorrelation::load(b, features_q);
+        let pyramid_q = PyramidQuant {
+            features: features_q,
+            columns: strip.columns_q,
+            rows: strip.rows_q,
+            lookup: LOOKUP_POINTS.map(|group| group.map(|name| b.point(name))),
+        };
+        let update = UpdateBlock::load(b, &pyramid_q, hidden_q(b), b.point(INP));
         Net {
-            fnet: Encoder::load(w, "fnet", Norm::Instance),
-            cnet: Encoder::load(w, "cnet", Norm::Batch),
-            strip: StripCorrelation::load(w),
-            update: UpdateBlock::load(w),
+            image_q,
+            fnet,
+            cnet,
+            context_q,
+            strip,
+            pyramid_q,
+            update,
         }
     }
 
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
-    pub fn run(&self, isa: Isa, plan: &Plan, arena: &mut [f32], job: Job) {
+    pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) {
         let (height, width) = (job.frame1.height, job.frame1.width);
         let pad = Padding::new(height, width, job.pad);
         let (h, w) = (pad.height / 8, pad.width / 8);
         let n = h * w;
-        let grid = Layout::dense(h, w, FEATURES);
+        let grid = Layout::dense(h, w, FEATURES).with_q(self.pyramid_q.features);
         let mut carver = Carver::new(arena);
-        let [f1, features, columns, rows, hx, coords, v0] = carver.take_array(plan.persistent());
+        let [f1, features, columns, rows, hx] = carver.take_array::<T, 5>(plan.persistent());
+        let [coords, v0, flow] = carver.take_array::<f32, 3>(plan.coordinates());
         let scratch = carver.rest();
 
-        let [image, a, b, c] = Carver::new(scratch).take_array(plan.encoder_scratch());
-        let il = Layout::dense(pad.height, pad.width, 3);
-        normalise_padded(job.frame1, pad, image);
-        self.fnet
-            .run(isa, image, il, [&mut *a, &mut *b, &mut *c], f1, grid);
+        let [image, a, b, c] = Carver::new(&mut *scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
+        let il = Layout::dense(pad.height, pad.width, Encoder::<T>::IMAGE_CHANNELS).with_q(self.image_q);
+        normalise_padded(job.frame1, pad, image, il);
+        self.fnet.run(ctx, image, il, [&mut *a, &mut *b, &mut *c], f1, grid);
         let hxl = Layout::dense(h, w, HX_CHANNELS);
-        self.cnet.run(
-            isa,
-            image,
-            il,
-            [&mut *a, &mut *b, &mut *c],
-            hx,
-            hxl.channels(0, 2 * HIDDEN),
-        );
-        activate(hx, hxl.channels(0, HIDDEN), Activation::Tanh);
-        activate(hx, hxl.channels(HIDDEN, HIDDEN), Activation::Relu);
-        normalise_padded(job.frame2, pad, image);
-        self.fnet.run(isa, image, il, [a, b, c], features, grid);
+        self.cnet.run(ctx, image, il, [&mut *a, &mut *b, &mut *c], hx, hxl.channels(0, 2 * HIDDEN));
+        let uq = self.update.q;
+        activate(hx, hxl.channels(0, HIDDEN).with_q(self.context_q), Activation::Tanh, uq.hidden);
+        let inp = hxl.channels(HIDDEN, HIDDEN);
+        activate(hx, inp.with_q(self.context_q), Activation::Relu, uq.inp);
+        ctx.observe(INP, hx, inp.with_q(uq.inp));
+        normalise_padded(job.frame2, pad, image, il);
+        self.fnet.run(ctx, image, il, [a, b, c], features, grid);
 
-        let [queries, keys, pooled, packed, zero_bias] =
-            Carver::new(scratch).take_array(plan.strip_scratch());
+        let ([ql, kl, pl], [panels, bias, sums, quantized]) = StripScratch::<T>::lens(h, w);
+        let mut carver = Carver::new(&mut *scratch);
         let strip_scratch = StripScratch {
-            queries,
-            keys,
-            pooled,
-            packed,
-            zero_bias,
+            queries: carver.take(ql),
+            keys: carver.take(kl),
+            pooled: carver.take(pl),
+            packed: carver.take(panels),
+            bias: carver.take(bias),
+            zero_sums: carver.take(sums),
+            quantized: carver.take(quantized),
         };
-        self.strip.run(
-            isa,
-            f1,
-            features,
-            grid,
-            strip_scratch,
-            &mut columns[..n * w],
-            &mut rows[..n * h],
-        );
-        initial_flow(columns, rows, h, w, v0);
-        let pyramid = corr::build(h, w, features, columns, rows);
+        self.strip.run(ctx, f1, features, grid, strip_scratch, &mut columns[..n * w], &mut rows[..n * h]);
+        let pq = self.pyramid_q;
+        initial_flow(columns, rows, pq.columns, pq.rows, h, w, v0);
+        let pyramid = corr::build(h, w, features, columns, rows, pq);
 
         let coords = &mut coords[..2 * n];
         offset_grid(coords, w, v0);
-        let [corr_buf, wide, motion_in, flow_features, flow, rhx, delta] =
-            Carver::new(scratch).take_array(plan.update_scratch());
+        let [corr_buf, wide, motion_in, flow_features, flow_in, rhx, delta] =
+            Carver::new(scratch).take_array::<T, 7>(plan.update_scratch::<T>());
         let mut s = UpdateScratch {
             corr: corr_buf,
             wide,
             motion_in,
             flow_features,
-            flow,
+            flow: flow_in,
             rhx,
             delta,
         };
+        let corr_l = Layout::dense(h, w, LOOKUP_CHANNELS);
+        let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[4]).with_q(uq.flow);
+        let delta_q = self.update.delta_q();
         for iter in 0..job.iters {
-            pyramid.lookup(isa, f1, coords, s.corr);
-            flow_from_coords(coords, w, s.flow);
-            self.update
-                .step(isa, (h, w), hx, &mut s, iter + 1 == job.iters);
+            pyramid.lookup(ctx.isa, f1, coords, s.corr);
+            for (l, names) in LOOKUP_POINTS.iter().enumerate() {
+                for (ch, name) in names.iter().enumerate() {
+                    ctx.observe(name, s.corr, corr::lookup_group(corr_l, l, ch).with_q(pq.lookup[l][ch]));
+                }
+            }
+            flow_from_coords(coords, w, flow);
+            encode_flow(flow, s.flow, flow_l);
+            ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
+            self.update.step(ctx, (h, w), hx, &mut s, corr_l, iter + 1 == job.iters);
             coords
                 .par_iter_mut()
                 .zip(&s.delta[..2 * n])
-                .for_each(|(c, d)| *c += d);
+                .for_each(|(c, d)| *c += d.decode(delta_q));
         }
-        flow_from_coords(coords, w, s.flow);
+        flow_from_coords(coords, w, flow);
         let crop = Crop {
             top: pad.top,
             left: pad.left,
@@ -182,15 +225,16 @@ impl Net {
             width,
         };
         convex_upsample(
-            s.flow,
+            flow,
             &s.corr[..n * MASK_CHANNELS],
+            self.update.mask_q(),
             (h, w),
             crop,
             job.flow,
             job.flow_stride,
         );
         if let Some(low) = job.low {
-            low[..2 * n].copy_from_slice(&s.flow[..2 * n]);
+            low[..2 * n].copy_from_slice(&flow[..2 * n]);
         }
         if let Some(initial) = job.initial {
             initial[..2 * n].copy_from_slice(&v0[..2 * n]);
@@ -219,5 +263,17 @@ fn flow_from_coords(coords: &[f32], w: usize, flow: &mut [f32]) {
         .for_each(|(p, (f, c))| {
             f[0] = c[0] - (p % w) as f32;
             f[1] = c[1] - (p / w) as f32;
+        });
+}
+
+/// The flow as the motion encoder's input (`l`: its stored channels; padding channels hold zero).
+fn encode_flow<T: Element>(flow: &[f32], out: &mut [T], l: Layout) {
+    out[..l.span()]
+        .par_chunks_mut(l.stride)
+        .zip(flow.par_chunks(2))
+        .for_each(|(px, f)| {
+            for (k, v) in px.iter_mut().enumerate() {
+                *v = T::encode(f.get(k).copied().unwrap_or(0.0), l.q);
+            }
         });
 }

@@ -3,9 +3,11 @@
 //! The feature encoder uses instance normalisation and is shared by both frames; the context encoder
 //! uses BatchNorm in eval mode, folded into its convolutions when the model loads.
 
+use super::build::{stored_channels, Builder, ConvSpec, NetElement};
+use super::csflow::Ctx;
 use crate::kernels::ops::{add_relu, instance_norm};
-use crate::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv};
-use crate::weights::{WeightFile, ENCODER_BLOCKS};
+use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
+use crate::weights::ENCODER_BLOCKS;
 
 const EPS: f32 = 1e-5;
 
@@ -17,109 +19,115 @@ pub enum Norm {
     Batch,
 }
 
-struct ResidualBlock {
-    conv1: PackedConv,
-    conv2: PackedConv,
-    downsample: Option<PackedConv>,
+/// A convolution followed by its normalisation. Quantization points: the convolution's output (named
+/// after it) and, for instance norm, the normalised output (named after the norm).
+struct Stage<T: NetElement> {
+    conv: PackedConv<T>,
+    name: String,
+    norm: String,
+    norm_q: Quant,
 }
 
-pub struct Encoder {
+struct ResidualBlock<T: NetElement> {
+    conv1: Stage<T>,
+    conv2: Stage<T>,
+    downsample: Option<Stage<T>>,
+    /// Point of the block's output `relu(x + y)`.
+    name: String,
+    out_q: Quant,
+}
+
+pub struct Encoder<T: NetElement> {
     norm: Norm,
-    stem: PackedConv,
-    blocks: Vec<ResidualBlock>,
-    head: PackedConv,
+    stem: Stage<T>,
+    blocks: Vec<ResidualBlock<T>>,
+    head: PackedConv<T>,
+    head_name: String,
 }
 
-/// Loads a convolution, folding `bn` (a BatchNorm key prefix) into it when given:
-/// `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`, computed in f64.
-pub(crate) fn load_conv(
-    w: &WeightFile,
-    name: &str,
-    shape: ConvShape,
-    has_bias: bool,
-    bn: Option<&str>,
-) -> PackedConv {
-    let mut weight = w.get(&format!("{name}.weight")).to_vec();
-    let mut bias = if has_bias {
-        w.get(&format!("{name}.bias")).to_vec()
-    } else {
-        vec![0.0; shape.cout]
-    };
-    if let Some(bn) = bn {
-        let field = |f: &str| w.get(&format!("{bn}.{f}"));
-        let (gamma, beta, mean, var) = (
-            field("weight"),
-            field("bias"),
-            field("running_mean"),
-            field("running_var"),
-        );
-        let per_out = weight.len() / shape.cout;
-        for o in 0..shape.cout {
-            let scale = gamma[o] as f64 / (var[o] as f64 + EPS as f64).sqrt();
-            weight[o * per_out..(o + 1) * per_out]
-                .iter_mut()
-                .for_each(|v| *v = (*v as f64 * scale) as f32);
-            bias[o] = ((bias[o] as f64 - mean[o] as f64) * scale + beta[o] as f64) as f32;
-        }
-    }
-    PackedConv::pack(shape, &weight, Some(&bias))
-}
-
-impl Encoder {
-    pub fn load(w: &WeightFile, net: &str, norm: Norm) -> Encoder {
-        let batch = |name: String| (norm == Norm::Batch).then_some(name);
-        let stem_bn = batch(format!("{net}.norm1"));
-        let stem = load_conv(
-            w,
-            &format!("{net}.conv1"),
+impl<T: NetElement> Encoder<T> {
+    /// `input` is the quantization of the normalised image; the head writes `head_q`.
+    pub fn load(b: &Builder, net: &str, norm: Norm, input: Quant, head_q: Quant) -> Encoder<T> {
+        let stage = |name: String, norm_name: String, shape, x: Quant| {
+            let bn = (norm == Norm::Batch).then_some(norm_name.as_str());
+            let spec = ConvSpec {
+                name: &name,
+                shape,
+                has_bias: true,
+                bn,
+            };
+            let conv = T::conv(b, &spec, &[(x, shape.cin)], b.point(&name));
+            let norm_q = match norm {
+                Norm::Batch => conv.out_q,
+                Norm::Instance => b.point(&norm_name),
+            };
+            Stage {
+                conv,
+                name,
+                norm: norm_name,
+                norm_q,
+            }
+        };
+        let stem = stage(
+            format!("{net}.conv1"),
+            format!("{net}.norm1"),
             ConvShape::new(64, 3, 7, 7, 2, 3, 3),
-            true,
-            stem_bn.as_deref(),
+            input,
         );
-        let blocks = ENCODER_BLOCKS
-            .iter()
-            .map(|&(layer, index, cin, cout, stride)| {
-                let b = format!("{net}.layer{layer}.{index}");
-                let conv = |name: &str, shape, bn: &str| {
-                    load_conv(
-                        w,
-                        &format!("{b}.{name}"),
-                        shape,
-                        true,
-                        batch(format!("{b}.{bn}")).as_deref(),
-                    )
-                };
-                ResidualBlock {
-                    conv1: conv(
-                        "conv1",
-                        ConvShape::new(cout, cin, 3, 3, stride, 1, 1),
-                        "norm1",
-                    ),
-                    conv2: conv("conv2", ConvShape::new(cout, cout, 3, 3, 1, 1, 1), "norm2"),
-                    // `norm3` and `downsample.1` are one module in the reference; loading a state_dict
-                    // leaves it with the values stored under `downsample.1` (copied last).
-                    downsample: (stride == 2).then(|| {
-                        conv(
-                            "downsample.0",
-                            ConvShape::new(cout, cin, 1, 1, 2, 0, 0),
-                            "downsample.1",
-                        )
-                    }),
-                }
-            })
-            .collect();
-        let head = load_conv(
-            w,
-            &format!("{net}.conv2"),
-            ConvShape::new(256, 128, 1, 1, 1, 0, 0),
-            true,
-            None,
+        let mut x = stem.norm_q;
+        let mut blocks = Vec::new();
+        for &(layer, index, cin, cout, stride) in &ENCODER_BLOCKS {
+            let p = format!("{net}.layer{layer}.{index}");
+            let conv1 = stage(
+                format!("{p}.conv1"),
+                format!("{p}.norm1"),
+                ConvShape::new(cout, cin, 3, 3, stride, 1, 1),
+                x,
+            );
+            let conv2 = stage(
+                format!("{p}.conv2"),
+                format!("{p}.norm2"),
+                ConvShape::new(cout, cout, 3, 3, 1, 1, 1),
+                conv1.norm_q,
+            );
+            // `norm3` and `downsample.1` are one module in the reference; loading a state_dict leaves
+            // it with the values stored under `downsample.1` (copied last).
+            let downsample = (stride == 2).then(|| {
+                stage(
+                    format!("{p}.downsample.0"),
+                    format!("{p}.downsample.1"),
+                    ConvShape::new(cout, cin, 1, 1, 2, 0, 0),
+                    x,
+                )
+            });
+            let out_q = b.point(&p);
+            blocks.push(ResidualBlock {
+                conv1,
+                conv2,
+                downsample,
+                name: p,
+                out_q,
+            });
+            x = out_q;
+        }
+        let head_name = format!("{net}.conv2");
+        let head = T::conv(
+            b,
+            &ConvSpec {
+                name: &head_name,
+                shape: ConvShape::new(256, 128, 1, 1, 1, 0, 0),
+                has_bias: true,
+                bn: None,
+            },
+            &[(x, 128)],
+            head_q,
         );
         Encoder {
             norm,
             stem,
             blocks,
             head,
+            head_name,
         }
     }
 
@@ -128,53 +136,51 @@ impl Encoder {
         (h / 2) * (w / 2) * 64
     }
 
-    /// Normalised conv: with BatchNorm the affine part is already in the weights and ReLU is fused.
-    fn conv_norm(
-        &self,
-        isa: Isa,
-        conv: &PackedConv,
-        input: &[f32],
-        il: Layout,
-        out: &mut [f32],
-        relu: bool,
-    ) -> Layout {
-        let (h, w) = conv.shape.output_size(il.h, il.w);
-        let ol = Layout::dense(h, w, conv.shape.cout);
+    /// Channels of the image buffer the encoder reads.
+    pub const IMAGE_CHANNELS: usize = stored_channels::<T>(3);
+
+    /// Convolution, then normalisation: with BatchNorm the affine part is in the weights and ReLU is
+    /// fused; instance norm runs on the convolution's output in place.
+    fn stage(&self, ctx: &Ctx, s: &Stage<T>, input: &[T], il: Layout, out: &mut [T], relu: bool) -> Layout {
+        let ol = s.conv.output_layout(il.h, il.w);
         match self.norm {
-            Norm::Batch => conv2d(isa, conv.weights(), input, il, out, ol, relu),
+            Norm::Batch => {
+                conv2d(ctx.isa, s.conv.weights(), input, il, out, ol, relu);
+                ctx.observe(&s.name, out, ol);
+                ol
+            }
             Norm::Instance => {
-                conv2d(isa, conv.weights(), input, il, out, ol, false);
-                instance_norm(&mut out[..ol.span()], ol, EPS, relu);
+                conv2d(ctx.isa, s.conv.weights(), input, il, out, ol, false);
+                ctx.observe(&s.name, out, ol);
+                instance_norm(&mut out[..ol.span()], ol, EPS, relu, s.norm_q);
+                let nl = ol.with_q(s.norm_q);
+                ctx.observe(&s.norm, out, nl);
+                nl
             }
         }
-        ol
     }
 
-    /// Encodes a normalised, padded image (`il`, 3 channels) into `out` (`ol`: 256 channels at 1/8 size).
-    pub fn run(
-        &self,
-        isa: Isa,
-        image: &[f32],
-        il: Layout,
-        scratch: [&mut [f32]; 3],
-        out: &mut [f32],
-        ol: Layout,
-    ) {
+    /// Encodes a normalised, padded image (`il`) into `out` (`ol`: 256 channels at 1/8 size).
+    pub fn run(&self, ctx: &Ctx, image: &[T], il: Layout, scratch: [&mut [T]; 3], out: &mut [T], ol: Layout) {
         let [mut x, mut t1, t2] = scratch;
-        let mut xl = self.conv_norm(isa, &self.stem, image, il, x, true);
+        let mut xl = self.stage(ctx, &self.stem, image, il, x, true);
         for block in &self.blocks {
-            let yl = self.conv_norm(isa, &block.conv1, x, xl, t1, true);
-            let yl = self.conv_norm(isa, &block.conv2, t1, yl, t2, true);
+            let yl = self.stage(ctx, &block.conv1, x, xl, t1, true);
+            let yl = self.stage(ctx, &block.conv2, t1, yl, t2, true);
+            let out_l = yl.with_q(block.out_q);
             match &block.downsample {
-                None => add_relu(&mut x[..xl.span()], &t2[..yl.span()]),
+                None => add_relu(x, xl, t2, yl, block.out_q),
                 Some(down) => {
-                    self.conv_norm(isa, down, x, xl, t1, false);
-                    add_relu(&mut t1[..yl.span()], &t2[..yl.span()]);
+                    let dl = self.stage(ctx, down, x, xl, t1, false);
+                    add_relu(t1, dl, t2, yl, block.out_q);
                     std::mem::swap(&mut x, &mut t1);
                 }
             }
-            xl = yl;
+            ctx.observe(&block.name, x, out_l);
+            xl = out_l;
         }
-        conv2d(isa, self.head.weights(), x, xl, out, ol, false);
+        let hl = Layout { q: self.head.out_q, ..ol };
+        conv2d(ctx.isa, self.head.weights(), x, xl, out, hl, false);
+        ctx.observe(&self.head_name, out, hl);
     }
 }

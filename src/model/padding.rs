@@ -1,6 +1,6 @@
 //! Replicate padding to a multiple of 8 (the reference's `InputPadder`), and input normalisation.
 
-use crate::kernels::Layout;
+use crate::kernels::{Element, Layout};
 use crate::{Image, PixelFormat};
 use rayon::prelude::*;
 
@@ -52,10 +52,11 @@ impl Padding {
     }
 }
 
-/// Writes `2·(v/255) − 1` of the RGB values of `image`, replicate-padded by `pad`, into a dense
-/// `pad.height × pad.width × 3` view.
-pub fn normalise_padded(image: &Image, pad: Padding, out: &mut [f32]) {
-    let l = Layout::dense(pad.height, pad.width, 3);
+/// Writes `2·(v/255) − 1` of the RGB values of `image`, replicate-padded by `pad`, into the dense
+/// `pad.height × pad.width` view `l` (3 channels, or 4 with a zero fourth where int8 needs it).
+pub fn normalise_padded<T: Element>(image: &Image, pad: Padding, out: &mut [T], l: Layout) {
+    assert!(l.is_dense() && (l.h, l.w) == (pad.height, pad.width) && l.c >= 3);
+    let zero = T::encode(0.0, l.q);
     let (channels, order) = match image.format {
         PixelFormat::Rgb8 => (3, [0, 1, 2]),
         PixelFormat::Bgr8 => (3, [2, 1, 0]),
@@ -64,16 +65,17 @@ pub fn normalise_padded(image: &Image, pad: Padding, out: &mut [f32]) {
         PixelFormat::Gray8 => (1, [0, 0, 0]),
     };
     out[..l.span()]
-        .par_chunks_mut(pad.width * 3)
+        .par_chunks_mut(pad.width * l.c)
         .enumerate()
         .for_each(|(y, row)| {
             let sy = y.saturating_sub(pad.top).min(image.height - 1);
             let src = &image.data[sy * image.stride..];
-            for (x, px) in row.chunks_exact_mut(3).enumerate() {
+            for (x, px) in row.chunks_exact_mut(l.c).enumerate() {
                 let sx = x.saturating_sub(pad.left).min(image.width - 1);
                 for (v, &c) in px.iter_mut().zip(&order) {
-                    *v = 2.0 * (src[sx * channels + c] as f32 / 255.0) - 1.0;
+                    *v = T::encode(2.0 * (src[sx * channels + c] as f32 / 255.0) - 1.0, l.q);
                 }
+                px[3..].fill(zero);
             }
         });
 }

@@ -3,238 +3,246 @@
 //! Channel plan of the GRU's input buffer `hx` (384 channels per pixel), so that every concatenation of
 //! the reference is a view: `[h (128) | inp (128) | motion features (126) | flow (2)]`. `x` = channels
 //! 128..384 is the GRU input `[inp, motion]`; `rhx` holds `[r⊙h | x]` for the candidate convolution.
+//! In the int8 profile each of those four channel ranges has its own quantization.
 
-use super::encoder::load_conv;
-use crate::kernels::ops::{activate, copy, for_each_pixel, Activation};
-use crate::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv};
-use crate::weights::WeightFile;
+use super::build::{stored_channels, Builder, ConvSpec, NetElement};
+use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
+use super::csflow::Ctx;
+use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, Unary};
+use crate::kernels::{conv2d, ConvShape, Element, Layout, PackedConv, Quant};
 
 pub const HIDDEN: usize = 128;
 pub const HX_CHANNELS: usize = 384;
 pub const MASK_CHANNELS: usize = 576;
 const _: () = assert!(
-    MASK_CHANNELS <= super::corr::LOOKUP_CHANNELS,
+    MASK_CHANNELS <= LOOKUP_CHANNELS,
     "the mask reuses the lookup buffer"
 );
 const MOTION: usize = 126;
 
-struct GruPass {
+/// Quantization point names of the block's tensors.
+pub const FLOW: &str = "update_block.flow";
+pub const INP: &str = "cnet.inp";
+const MOTION_IN: &str = "update_block.encoder.cor_flo";
+
+/// Fixed ranges: the hidden state and `r⊙h` lie in [−1, 1] (tanh, convex combinations), gates in [0, 1].
+pub fn hidden_q(b: &Builder) -> Quant {
+    b.fixed(-1.0, 1.0)
+}
+
+struct GruPass<T: NetElement> {
     /// `convz` and `convr` as one convolution (256 outputs: z then r).
-    zr: PackedConv,
-    q: PackedConv,
+    zr: PackedConv<T>,
+    q: PackedConv<T>,
+    names: [&'static str; 2],
 }
 
-pub struct UpdateBlock {
-    convc1: PackedConv,
-    convc2: PackedConv,
-    convf1: PackedConv,
-    convf2: PackedConv,
-    conv: PackedConv,
-    gru: [GruPass; 2],
-    flow_head1: PackedConv,
-    flow_head2: PackedConv,
-    mask1: PackedConv,
+/// Quantizations of the block's inputs and state.
+#[derive(Clone, Copy, Debug)]
+pub struct StateQuant {
+    pub hidden: Quant,
+    pub inp: Quant,
+    pub motion: Quant,
+    pub flow: Quant,
+    gate: Quant,
+}
+
+impl StateQuant {
+    /// Channel groups of `hx` (and of `rhx`, whose `r⊙h` has the hidden state's range).
+    fn hx_groups(&self) -> [(Quant, usize); 4] {
+        [
+            (self.hidden, HIDDEN),
+            (self.inp, HIDDEN),
+            (self.motion, MOTION),
+            (self.flow, 2),
+        ]
+    }
+}
+
+pub struct UpdateBlock<T: NetElement> {
+    convc1: PackedConv<T>,
+    convc2: PackedConv<T>,
+    convf1: PackedConv<T>,
+    convf2: PackedConv<T>,
+    conv: PackedConv<T>,
+    gru: [GruPass<T>; 2],
+    flow_head1: PackedConv<T>,
+    flow_head2: PackedConv<T>,
+    mask1: PackedConv<T>,
     /// `mask.2` with the reference's 0.25 folded in (exact: a power of two).
-    mask2: PackedConv,
+    mask2: PackedConv<T>,
+    pub q: StateQuant,
 }
 
-/// Arena scratch of one iteration (`h·w` pixels each; channel counts in `UpdateScratch::CHANNELS`).
-pub struct UpdateScratch<'a> {
-    pub corr: &'a mut [f32],
-    pub wide: &'a mut [f32],
-    pub motion_in: &'a mut [f32],
-    pub flow_features: &'a mut [f32],
-    pub flow: &'a mut [f32],
-    pub rhx: &'a mut [f32],
-    pub delta: &'a mut [f32],
+/// Arena scratch of one iteration (`h·w` pixels each; channel counts in `UpdateScratch::channels`).
+pub struct UpdateScratch<'a, T> {
+    pub corr: &'a mut [T],
+    pub wide: &'a mut [T],
+    pub motion_in: &'a mut [T],
+    pub flow_features: &'a mut [T],
+    pub flow: &'a mut [T],
+    pub rhx: &'a mut [T],
+    pub delta: &'a mut [T],
 }
 
-impl UpdateScratch<'_> {
+impl<T: NetElement> UpdateScratch<'_, T> {
     /// Per-pixel channels of the fields, in order. `corr` also holds the mask (576 ≤ 648) and `wide`
     /// every 256-channel intermediate (convc1, z|r, flow-head and mask-head hidden layers).
     pub const CHANNELS: [usize; 7] = [
-        super::corr::LOOKUP_CHANNELS,
+        LOOKUP_CHANNELS,
         256,
         256,
         128,
-        2,
+        stored_channels::<T>(2),
         HX_CHANNELS,
         2,
     ];
 }
 
-fn scaled(mut conv: PackedConv, factor: f32) -> PackedConv {
-    conv.scale(factor);
-    conv
-}
+const GRU_POINTS: [[&str; 2]; 2] = [
+    ["update_block.gru.zr1", "update_block.gru.q1"],
+    ["update_block.gru.zr2", "update_block.gru.q2"],
+];
 
-impl UpdateBlock {
-    pub fn load(w: &WeightFile) -> UpdateBlock {
-        let conv = |name: &str, cout, cin, kh, kw| {
-            load_conv(
-                w,
-                &format!("update_block.{name}"),
-                ConvShape::new(cout, cin, kh, kw, 1, kh / 2, kw / 2),
-                true,
-                None,
-            )
+impl<T: NetElement> UpdateBlock<T> {
+    pub fn load(b: &Builder, pyramid: &PyramidQuant, hidden: Quant, inp: Quant) -> UpdateBlock<T> {
+        let conv = |name: &str, cout, cin, kh, kw, input: &[(Quant, usize)], out: Quant| {
+            let name = format!("update_block.{name}");
+            let spec = ConvSpec {
+                name: &name,
+                shape: ConvShape::new(cout, cin, kh, kw, 1, kh / 2, kw / 2),
+                has_bias: true,
+                bn: None,
+            };
+            T::conv(b, &spec, input, out)
         };
-        let gru = |suffix: &str, kh, kw| GruPass {
-            zr: PackedConv::concat_outputs(
-                &conv(&format!("gru.convz{suffix}"), 128, 384, kh, kw),
-                &conv(&format!("gru.convr{suffix}"), 128, 384, kh, kw),
-            ),
-            q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw),
+        let point = |name: &str| b.point(&format!("update_block.{name}"));
+        let corr_groups: Vec<(Quant, usize)> = (0..LEVELS)
+            .flat_map(|l| pyramid.lookup[l].map(|q| (q, 81)))
+            .collect();
+        let motion_in = b.point(MOTION_IN);
+        let flow = b.point(FLOW);
+        let c1 = point("encoder.convc1");
+        let f1 = point("encoder.convf1");
+        let motion = point("encoder.conv");
+        let q = StateQuant {
+            hidden,
+            inp,
+            motion,
+            flow,
+            gate: b.fixed(0.0, 1.0),
         };
+        let hx = q.hx_groups();
+        let gru = |i: usize, kh, kw| {
+            let [zr_name, q_name] = GRU_POINTS[i];
+            let suffix = i + 1;
+            let (zr_q, q_q) = (b.point(zr_name), b.point(q_name));
+            GruPass {
+                zr: PackedConv::concat_outputs(
+                    &conv(&format!("gru.convz{suffix}"), 128, 384, kh, kw, &hx, zr_q),
+                    &conv(&format!("gru.convr{suffix}"), 128, 384, kh, kw, &hx, zr_q),
+                ),
+                q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw, &hx, q_q),
+                names: GRU_POINTS[i],
+            }
+        };
+        let h = [(hidden, HIDDEN)];
+        let fh1 = point("flow_head.conv1");
+        let m0 = point("mask.0");
         UpdateBlock {
-            convc1: conv("encoder.convc1", 256, 648, 1, 1),
-            convc2: conv("encoder.convc2", 192, 256, 3, 3),
-            convf1: conv("encoder.convf1", 128, 2, 7, 7),
-            convf2: conv("encoder.convf2", 64, 128, 3, 3),
-            conv: conv("encoder.conv", MOTION, 256, 3, 3),
-            gru: [gru("1", 1, 5), gru("2", 5, 1)],
-            flow_head1: conv("flow_head.conv1", 256, 128, 3, 3),
-            flow_head2: conv("flow_head.conv2", 2, 256, 3, 3),
-            mask1: conv("mask.0", 256, 128, 3, 3),
-            mask2: scaled(conv("mask.2", 576, 256, 1, 1), 0.25),
+            convc1: conv("encoder.convc1", 256, 648, 1, 1, &corr_groups, c1),
+            convc2: conv("encoder.convc2", 192, 256, 3, 3, &[(c1, 256)], motion_in),
+            convf1: conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1),
+            convf2: conv("encoder.convf2", 64, 128, 3, 3, &[(f1, 128)], motion_in),
+            conv: conv("encoder.conv", MOTION, 256, 3, 3, &[(motion_in, 256)], motion),
+            gru: [gru(0, 1, 5), gru(1, 5, 1)],
+            flow_head1: conv("flow_head.conv1", 256, 128, 3, 3, &h, fh1),
+            flow_head2: conv("flow_head.conv2", 2, 256, 3, 3, &[(fh1, 256)], point("flow_head.conv2")),
+            mask1: conv("mask.0", 256, 128, 3, 3, &h, m0),
+            mask2: T::scaled(conv("mask.2", 576, 256, 1, 1, &[(m0, 256)], point("mask.2")), 0.25),
+            q,
         }
+    }
+
+    /// Quantization of the flow increment and of the upsampling mask.
+    pub fn delta_q(&self) -> Quant {
+        self.flow_head2.out_q
+    }
+
+    pub fn mask_q(&self) -> Quant {
+        self.mask2.out_q
     }
 
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
     /// `s.delta`, and, when `mask` is set, the upsampling mask to `s.corr`.
-    pub fn step(
-        &self,
-        isa: Isa,
-        grid: (usize, usize),
-        hx: &mut [f32],
-        s: &mut UpdateScratch,
-        mask: bool,
-    ) {
+    pub fn step(&self, ctx: &Ctx, grid: (usize, usize), hx: &mut [T], s: &mut UpdateScratch<T>, corr: Layout, mask: bool) {
         let (h, w) = grid;
         let dense = |c| Layout::dense(h, w, c);
         let hxl = dense(HX_CHANNELS);
+        let conv = |c: &PackedConv<T>, input: &[T], il: Layout, out: &mut [T], ol: Layout, relu: bool, name: &str| {
+            let ol = ol.with_q(c.out_q);
+            conv2d(ctx.isa, c.weights(), input, il, out, ol, relu);
+            ctx.observe(name, out, ol);
+        };
         // Motion encoder: [relu(convc2(relu(convc1(corr)))) (192), relu(convf2(relu(convf1(flow)))) (64)].
-        conv2d(
-            isa,
-            self.convc1.weights(),
-            s.corr,
-            dense(648),
-            s.wide,
-            dense(256),
-            true,
-        );
-        conv2d(
-            isa,
-            self.convc2.weights(),
-            s.wide,
-            dense(256),
-            s.motion_in,
-            dense(256).channels(0, 192),
-            true,
-        );
-        conv2d(
-            isa,
-            self.convf1.weights(),
-            s.flow,
-            dense(2),
-            s.flow_features,
-            dense(128),
-            true,
-        );
-        conv2d(
-            isa,
-            self.convf2.weights(),
-            s.flow_features,
-            dense(128),
-            s.motion_in,
-            dense(256).channels(192, 64),
-            true,
-        );
-        conv2d(
-            isa,
-            self.conv.weights(),
-            s.motion_in,
-            dense(256),
-            hx,
-            hxl.channels(2 * HIDDEN, MOTION),
-            true,
-        );
-        copy(s.flow, dense(2), hx, hxl.channels(2 * HIDDEN + MOTION, 2));
-        copy(
-            hx,
-            hxl.channels(HIDDEN, 256),
-            s.rhx,
-            hxl.channels(HIDDEN, 256),
-        );
+        let motion_in = dense(256);
+        conv(&self.convc1, s.corr, corr, s.wide, dense(256), true, "update_block.encoder.convc1");
+        conv(&self.convc2, s.wide, dense(256), s.motion_in, motion_in.channels(0, 192), true, MOTION_IN);
+        let flow_l = dense(UpdateScratch::<T>::CHANNELS[4]).with_q(self.q.flow);
+        conv(&self.convf1, s.flow, flow_l, s.flow_features, dense(128), true, "update_block.encoder.convf1");
+        let ffl = dense(128).with_q(self.convf1.out_q);
+        conv(&self.convf2, s.flow_features, ffl, s.motion_in, motion_in.channels(192, 64), true, MOTION_IN);
+        let motion_l = motion_in.with_q(self.convc2.out_q);
+        conv(&self.conv, s.motion_in, motion_l, hx, hxl.channels(2 * HIDDEN, MOTION), true, "update_block.encoder.conv");
+        copy(s.flow, flow_l.channels(0, 2), hx, hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow));
+        let x = hxl.channels(HIDDEN, 256);
+        copy(hx, x, s.rhx, x);
         for pass in &self.gru {
-            self.gru_pass(isa, pass, grid, hx, s);
+            self.gru_pass(ctx, pass, grid, hx, s);
         }
-        let hl = hxl.channels(0, HIDDEN);
-        conv2d(
-            isa,
-            self.flow_head1.weights(),
-            hx,
-            hl,
-            s.wide,
-            dense(256),
-            true,
-        );
-        conv2d(
-            isa,
-            self.flow_head2.weights(),
-            s.wide,
-            dense(256),
-            s.delta,
-            dense(2),
-            false,
-        );
+        let hl = hxl.channels(0, HIDDEN).with_q(self.q.hidden);
+        let wide = dense(256).with_q(self.flow_head1.out_q);
+        conv(&self.flow_head1, hx, hl, s.wide, wide, true, "update_block.flow_head.conv1");
+        conv(&self.flow_head2, s.wide, wide, s.delta, dense(2), false, "update_block.flow_head.conv2");
         if mask {
-            conv2d(isa, self.mask1.weights(), hx, hl, s.wide, dense(256), true);
-            conv2d(
-                isa,
-                self.mask2.weights(),
-                s.wide,
-                dense(256),
-                s.corr,
-                dense(MASK_CHANNELS),
-                false,
-            );
+            let wide = dense(256).with_q(self.mask1.out_q);
+            conv(&self.mask1, hx, hl, s.wide, wide, true, "update_block.mask.0");
+            conv(&self.mask2, s.wide, wide, s.corr, dense(MASK_CHANNELS), false, "update_block.mask.2");
         }
     }
 
     /// `z = σ(convz[h, x])`, `r = σ(convr[h, x])`, `q = tanh(convq[r⊙h, x])`, `h ← (1 − z)⊙h + z⊙q`.
-    fn gru_pass(
-        &self,
-        isa: Isa,
-        pass: &GruPass,
-        grid: (usize, usize),
-        hx: &mut [f32],
-        s: &mut UpdateScratch,
-    ) {
+    fn gru_pass(&self, ctx: &Ctx, pass: &GruPass<T>, grid: (usize, usize), hx: &mut [T], s: &mut UpdateScratch<T>) {
         let (h, w) = grid;
+        let sq = self.q;
         let hxl = Layout::dense(h, w, HX_CHANNELS);
-        let zrl = Layout::dense(h, w, 2 * HIDDEN);
-        conv2d(isa, pass.zr.weights(), hx, hxl, s.wide, zrl, false);
-        activate(s.wide, zrl, Activation::Sigmoid);
-        let (state, gates): (&[f32], &[f32]) = (hx, s.wide);
+        let zrl = Layout::dense(h, w, 2 * HIDDEN).with_q(pass.zr.out_q);
+        conv2d(ctx.isa, pass.zr.weights(), hx, hxl, s.wide, zrl, false);
+        ctx.observe(pass.names[0], s.wide, zrl);
+        activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
+        let (state, gates): (&[T], &[T]) = (hx, s.wide);
         for_each_pixel(s.rhx, hxl.channels(0, HIDDEN), |p, out| {
             let hp = &state[p * HX_CHANNELS..p * HX_CHANNELS + HIDDEN];
             let r = &gates[p * 2 * HIDDEN + HIDDEN..(p + 1) * 2 * HIDDEN];
             for k in 0..HIDDEN {
-                out[k] = r[k] * hp[k];
+                out[k] = T::encode(r[k].decode(sq.gate) * hp[k].decode(sq.hidden), sq.hidden);
             }
         });
-        let ql = Layout::dense(h, w, HIDDEN);
+        let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
-        conv2d(isa, pass.q.weights(), s.rhx, hxl, candidate, ql, false);
-        let wide: &[f32] = s.wide;
-        let candidate: &[f32] = candidate;
+        conv2d(ctx.isa, pass.q.weights(), s.rhx, hxl, candidate, ql, false);
+        ctx.observe(pass.names[1], candidate, ql);
+        let tanh = Unary::<T>::new(ql.q, sq.hidden, f32::tanh);
+        let wide: &[T] = s.wide;
+        let candidate: &[T] = candidate;
         for_each_pixel(hx, hxl.channels(0, HIDDEN), |p, state| {
             let z = &wide[p * 2 * HIDDEN..p * 2 * HIDDEN + HIDDEN];
             let q = &candidate[p * HIDDEN..(p + 1) * HIDDEN];
             for k in 0..HIDDEN {
-                state[k] = (1.0 - z[k]) * state[k] + z[k] * q[k].tanh();
+                let (z, h) = (z[k].decode(sq.gate), state[k].decode(sq.hidden));
+                let q = tanh.apply(q[k]).decode(sq.hidden);
+                state[k] = T::encode((1.0 - z) * h + z * q, sq.hidden);
             }
         });
     }

@@ -1,6 +1,7 @@
 //! Convex upsampling ×8 (RAFT's `upsample_flow`): each full-resolution pixel is a softmax-weighted
 //! combination of the 3×3 low-resolution neighbours' flow (zero outside the grid), scaled by 8.
 
+use crate::kernels::{Element, Quant};
 use rayon::prelude::*;
 
 /// The part of the padded full-resolution grid that is written out: padded pixel `(top + Y, left + X)`
@@ -14,10 +15,12 @@ pub struct Crop {
 }
 
 /// Mask channel `64·k + 8·i + j` weights neighbour `k = 3·ky + kx` for sub-pixel `(i, j)`.
-/// `flow` is `h·w × 2`, `mask` `h·w × 576`; `out` rows are `out_stride` floats of interleaved (u, v).
-pub fn convex_upsample(
+/// `flow` is `h·w × 2`, `mask` `h·w × 576` (quantized by `mask_q`); `out` rows are `out_stride` floats
+/// of interleaved (u, v).
+pub fn convex_upsample<T: Element>(
     flow: &[f32],
-    mask: &[f32],
+    mask: &[T],
+    mask_q: Quant,
     grid: (usize, usize),
     crop: Crop,
     out: &mut [f32],
@@ -34,7 +37,7 @@ pub fn convex_upsample(
                 let px = col + crop.left;
                 let (x, j) = (px / 8, px % 8);
                 let logits = &mask[(y * w + x) * 576 + 8 * i + j..];
-                let logit = |k: usize| logits[64 * k];
+                let logit = |k: usize| logits[64 * k].decode(mask_q);
                 let max = (0..9).map(logit).fold(f32::NEG_INFINITY, f32::max);
                 let mut weights = [0f32; 9];
                 let mut total = 0.0;

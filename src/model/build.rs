@@ -1,0 +1,206 @@
+//! How the network's convolutions are made for each precision: f32 and f16 from the float weights
+//! (BatchNorm folded in), int8 from the model file's int8 section or, when quantizing, from the float
+//! weights and calibrated ranges — one structural description of the network serves all three.
+
+use super::quant::{quantize_conv, Int8Section, QuantizedConv, Ranges};
+use crate::error::{format_error, Result};
+use crate::kernels::conv::ConvElement;
+use crate::kernels::{ConvShape, PackedConv, Quant};
+use crate::weights::WeightFile;
+use half::f16;
+use std::cell::RefCell;
+
+const BN_EPS: f64 = 1e-5;
+
+/// Where the int8 quantization comes from while a network is built.
+pub enum QuantSource<'a> {
+    /// f32 and f16: every point is the identity.
+    Float,
+    /// An int8 model file's section.
+    Load(&'a Int8Section),
+    /// Quantizing: points from calibrated ranges, convolutions from the float weights.
+    Quantize(&'a Ranges),
+}
+
+/// What a network is built from. Problems (a missing int8 tensor, an uncalibrated point) are collected
+/// rather than panicking, and reported by `finish`.
+pub struct Builder<'a> {
+    pub weights: &'a WeightFile,
+    source: QuantSource<'a>,
+    made: RefCell<Int8Section>,
+    error: RefCell<Option<String>>,
+}
+
+/// One convolution of the architecture: its state_dict name, geometry, and BatchNorm to fold.
+pub struct ConvSpec<'s> {
+    pub name: &'s str,
+    pub shape: ConvShape,
+    pub has_bias: bool,
+    pub bn: Option<&'s str>,
+}
+
+impl<'a> Builder<'a> {
+    pub fn new(weights: &'a WeightFile, source: QuantSource<'a>) -> Builder<'a> {
+        Builder {
+            weights,
+            source,
+            made: RefCell::default(),
+            error: RefCell::default(),
+        }
+    }
+
+    fn fail(&self, message: String) {
+        self.error.borrow_mut().get_or_insert(message);
+    }
+
+    /// The quantization of a calibrated point.
+    pub fn point(&self, name: &str) -> Quant {
+        let q = match self.source {
+            QuantSource::Float => return Quant::IDENTITY,
+            QuantSource::Load(section) => section.points.get(name).copied(),
+            QuantSource::Quantize(ranges) => ranges.get(name).map(|&(lo, hi)| Quant::covering(lo, hi)),
+        };
+        let q = q.unwrap_or_else(|| {
+            self.fail(format!("int8 quantization point `{name}` is missing"));
+            Quant::IDENTITY
+        });
+        self.made.borrow_mut().points.insert(name.to_string(), q);
+        q
+    }
+
+    /// A point whose range the network fixes (tanh and sigmoid outputs, the normalised image).
+    pub fn fixed(&self, lo: f32, hi: f32) -> Quant {
+        match self.source {
+            QuantSource::Float => Quant::IDENTITY,
+            _ => Quant::covering(lo, hi),
+        }
+    }
+
+    /// The float weights of a convolution with its BatchNorm folded in (in f64):
+    /// `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`.
+    pub fn folded(&self, spec: &ConvSpec) -> (Vec<f32>, Vec<f32>) {
+        let w = self.weights;
+        let mut weight = w.get(&format!("{}.weight", spec.name)).to_vec();
+        let mut bias = if spec.has_bias {
+            w.get(&format!("{}.bias", spec.name)).to_vec()
+        } else {
+            vec![0.0; spec.shape.cout]
+        };
+        if let Some(bn) = spec.bn {
+            let field = |f: &str| w.get(&format!("{bn}.{f}"));
+            let (gamma, beta, mean, var) = (
+                field("weight"),
+                field("bias"),
+                field("running_mean"),
+                field("running_var"),
+            );
+            let per_out = weight.len() / spec.shape.cout;
+            for o in 0..spec.shape.cout {
+                let scale = gamma[o] as f64 / (var[o] as f64 + BN_EPS).sqrt();
+                weight[o * per_out..(o + 1) * per_out]
+                    .iter_mut()
+                    .for_each(|v| *v = (*v as f64 * scale) as f32);
+                bias[o] = ((bias[o] as f64 - mean[o] as f64) * scale + beta[o] as f64) as f32;
+            }
+        }
+        (weight, bias)
+    }
+
+    /// The int8 codes of a convolution whose input channels are quantized as `input` (per channel).
+    fn quantized(&self, spec: &ConvSpec, input: &[Quant]) -> QuantizedConv {
+        let s = spec.shape;
+        let shape = [s.cout, s.cin, s.kh, s.kw];
+        let conv = match self.source {
+            QuantSource::Load(section) => match section.convs.get(spec.name) {
+                Some(c) if c.shape == shape => c.clone(),
+                found => {
+                    self.fail(match found {
+                        Some(c) => format!(
+                            "int8 convolution `{}` has shape {:?}, expected {shape:?}",
+                            spec.name, c.shape
+                        ),
+                        None => format!("int8 convolution `{}` is missing", spec.name),
+                    });
+                    quantize_conv(shape, &vec![0.0; s.cout * s.cin * s.taps()], &vec![0.0; s.cout], &vec![1.0; s.cin])
+                }
+            },
+            _ => {
+                let (weight, bias) = self.folded(spec);
+                let scales: Vec<f32> = input.iter().map(|q| q.scale).collect();
+                quantize_conv(shape, &weight, &bias, &scales)
+            }
+        };
+        self.made
+            .borrow_mut()
+            .convs
+            .insert(spec.name.to_string(), conv.clone());
+        conv
+    }
+
+    /// The int8 section this build used (for writing a quantized model), or the first problem met.
+    pub fn finish(self) -> Result<Int8Section> {
+        match self.error.into_inner() {
+            Some(message) => Err(format_error(message)),
+            None => Ok(self.made.into_inner()),
+        }
+    }
+}
+
+/// Per-channel quantization of an input made of channel groups `(quantization, channels)`.
+fn per_channel(groups: &[(Quant, usize)]) -> Vec<Quant> {
+    groups
+        .iter()
+        .flat_map(|&(q, c)| std::iter::repeat_n(q, c))
+        .collect()
+}
+
+/// Element types a whole network can be built for.
+pub trait NetElement: ConvElement {
+    /// The convolution `spec` reading an input quantized per channel group as `input`, writing `out`.
+    fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant) -> PackedConv<Self>;
+}
+
+fn float_conv<T>(b: &Builder, spec: &ConvSpec) -> PackedConv<T>
+where
+    T: crate::kernels::microkernel::FloatElement + ConvElement<Weight = T, Bias = f32>,
+{
+    let (weight, bias) = b.folded(spec);
+    PackedConv::pack(spec.shape, &weight, Some(&bias))
+}
+
+impl NetElement for f32 {
+    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: Quant) -> PackedConv<f32> {
+        float_conv(b, spec)
+    }
+}
+
+impl NetElement for f16 {
+    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: Quant) -> PackedConv<f16> {
+        float_conv(b, spec)
+    }
+}
+
+impl NetElement for u8 {
+    /// Input channels are padded to a multiple of four with zero weights.
+    fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant) -> PackedConv<u8> {
+        let input = per_channel(input);
+        assert_eq!(input.len(), spec.shape.cin, "input quantization of `{}`", spec.name);
+        let q = b.quantized(spec, &input);
+        let s = spec.shape;
+        let cin = s.cin.next_multiple_of(u8::CHANNEL_MULTIPLE);
+        let taps = s.taps();
+        let mut codes = vec![0i8; s.cout * cin * taps];
+        for (o, filter) in q.codes.chunks_exact(s.cin * taps).enumerate() {
+            codes[o * cin * taps..o * cin * taps + s.cin * taps].copy_from_slice(filter);
+        }
+        let mut zeros: Vec<i32> = input.iter().map(|q| q.zero).collect();
+        zeros.resize(cin, 0);
+        let shape = ConvShape { cin, ..s };
+        PackedConv::pack_quantized(shape, &codes, &q.scale, &q.bias, &zeros, out)
+    }
+}
+
+/// Elements a buffer of `c` logical channels holds per pixel for element type `T`.
+pub const fn stored_channels<T: ConvElement>(c: usize) -> usize {
+    c.next_multiple_of(T::CHANNEL_MULTIPLE)
+}

@@ -1,0 +1,191 @@
+//! The int8 profile's quantization: named quantization points (tensors, or channel ranges of one, whose
+//! codes share a scale and zero point), their calibration on f32 runs, the quantized convolutions, and
+//! the `int8.` section of a model file that stores both.
+
+use crate::error::{format_error, Result};
+use crate::kernels::{Element, Layout, Quant};
+use safetensors::{Dtype, SafeTensors};
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+
+/// Tensor names of the int8 section start with this.
+pub const PREFIX: &str = "int8.";
+
+/// A quantized convolution as stored: codes `[cout, cin, kh, kw]`; per output channel the real value of
+/// one unit of `code × input code` (input scales are folded in); the bias in those units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuantizedConv {
+    pub shape: [usize; 4],
+    pub codes: Vec<i8>,
+    pub scale: Vec<f32>,
+    pub bias: Vec<i32>,
+}
+
+/// What an int8 model adds to the float weights.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Int8Section {
+    pub points: BTreeMap<String, Quant>,
+    pub convs: BTreeMap<String, QuantizedConv>,
+}
+
+/// Real value ranges seen at each quantization point.
+pub type Ranges = BTreeMap<String, (f32, f32)>;
+
+/// Symmetric per-output-channel int8 codes of `weight` (`[cout, cin, taps]`) with the input channels'
+/// scales folded in, and the bias in the resulting units.
+pub fn quantize_conv(
+    shape: [usize; 4],
+    weight: &[f32],
+    bias: &[f32],
+    input_scales: &[f32],
+) -> QuantizedConv {
+    let [cout, cin, kh, kw] = shape;
+    let taps = kh * kw;
+    let mut codes = vec![0i8; weight.len()];
+    let mut scale = vec![0f32; cout];
+    let mut bias_q = vec![0i32; cout];
+    for o in 0..cout {
+        let filter = &weight[o * cin * taps..(o + 1) * cin * taps];
+        let folded = |k: usize| filter[k] as f64 * input_scales[k / taps] as f64;
+        let max = (0..cin * taps).fold(0f64, |m, k| m.max(folded(k).abs()));
+        let s = if max > 0.0 { max / 127.0 } else { 1.0 };
+        for k in 0..cin * taps {
+            codes[o * cin * taps + k] = (folded(k) / s).round().clamp(-127.0, 127.0) as i8;
+        }
+        scale[o] = s as f32;
+        bias_q[o] = (bias[o] as f64 / s as f32 as f64)
+            .round()
+            .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+    }
+    QuantizedConv {
+        shape,
+        codes,
+        scale,
+        bias: bias_q,
+    }
+}
+
+/// Records the value range of every observed point over calibration runs of the f32 network.
+#[derive(Default)]
+pub struct Calibrator {
+    ranges: Mutex<Ranges>,
+}
+
+impl Calibrator {
+    pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
+        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for p in 0..l.pixels() {
+            let at = p * l.stride + l.offset;
+            for v in &data[at..at + l.c] {
+                let v = v.decode(l.q);
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+        let mut ranges = self.ranges.lock().unwrap_or_else(|e| e.into_inner());
+        let r = ranges.entry(name.to_string()).or_insert((lo, hi));
+        *r = (r.0.min(lo), r.1.max(hi));
+    }
+
+    pub fn ranges(&self) -> Ranges {
+        self.ranges.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+impl Int8Section {
+    /// The section of a model file, or `None` when it has no int8 tensors.
+    pub fn parse(file: &SafeTensors) -> Result<Option<Int8Section>> {
+        let mut section = Int8Section::default();
+        let mut names: Vec<&String> = file.names();
+        names.sort_unstable();
+        for name in names.into_iter().filter(|n| n.starts_with(PREFIX)) {
+            let key = &name[PREFIX.len()..];
+            let view = file
+                .tensor(name)
+                .map_err(|e| format_error(format!("tensor `{name}`: {e}")))?;
+            let bad = |what: &str| format_error(format!("int8 tensor `{name}` {what}"));
+            if let Some(point) = key.strip_prefix("point.") {
+                if view.dtype() != Dtype::F32 || view.shape() != [2] {
+                    return Err(bad("must be F32 [scale, zero]"));
+                }
+                let v = f32s(view.data());
+                let zero = v[1] as i32;
+                if !(v[0].is_finite() && v[0] > 0.0) || v[1] != zero as f32 || !(0..=255).contains(&zero) {
+                    return Err(bad("has a scale that is not positive or a zero point outside 0..=255"));
+                }
+                section.points.insert(point.to_string(), Quant { scale: v[0], zero });
+            } else if let Some(conv) = key.strip_suffix(".codes") {
+                if view.dtype() != Dtype::I8 || view.shape().len() != 4 {
+                    return Err(bad("must be I8 with 4 dimensions"));
+                }
+                let s = view.shape();
+                let entry = section.convs.entry(conv.to_string()).or_insert_with(empty);
+                entry.shape = [s[0], s[1], s[2], s[3]];
+                entry.codes = view.data().iter().map(|&b| b as i8).collect();
+            } else if let Some(conv) = key.strip_suffix(".scale") {
+                if view.dtype() != Dtype::F32 || view.shape().len() != 1 {
+                    return Err(bad("must be F32 with 1 dimension"));
+                }
+                let v = f32s(view.data());
+                if v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+                    return Err(bad("holds a scale that is not positive and finite"));
+                }
+                section.convs.entry(conv.to_string()).or_insert_with(empty).scale = v;
+            } else if let Some(conv) = key.strip_suffix(".bias") {
+                if view.dtype() != Dtype::I32 || view.shape().len() != 1 {
+                    return Err(bad("must be I32 with 1 dimension"));
+                }
+                section.convs.entry(conv.to_string()).or_insert_with(empty).bias = view
+                    .data()
+                    .chunks_exact(4)
+                    .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect();
+            } else {
+                return Err(bad("is not a point, codes, scale or bias"));
+            }
+        }
+        for (name, c) in &section.convs {
+            let cout = c.shape[0];
+            if c.codes.is_empty() || c.scale.len() != cout || c.bias.len() != cout {
+                return Err(format_error(format!(
+                    "int8 convolution `{name}` lacks codes, or its scale or bias does not have {cout} values"
+                )));
+            }
+        }
+        Ok((!section.points.is_empty() || !section.convs.is_empty()).then_some(section))
+    }
+
+    /// The section as safetensors entries (name, dtype, shape, little-endian bytes), in name order.
+    pub fn tensors(&self) -> Vec<(String, Dtype, Vec<usize>, Vec<u8>)> {
+        let mut out = Vec::new();
+        for (name, q) in &self.points {
+            let bytes = [q.scale, q.zero as f32].iter().flat_map(|v| v.to_le_bytes()).collect();
+            out.push((format!("{PREFIX}point.{name}"), Dtype::F32, vec![2], bytes));
+        }
+        for (name, c) in &self.convs {
+            let codes = c.codes.iter().map(|&v| v as u8).collect();
+            out.push((format!("{PREFIX}{name}.codes"), Dtype::I8, c.shape.to_vec(), codes));
+            let scale = c.scale.iter().flat_map(|v| v.to_le_bytes()).collect();
+            out.push((format!("{PREFIX}{name}.scale"), Dtype::F32, vec![c.shape[0]], scale));
+            let bias = c.bias.iter().flat_map(|v| v.to_le_bytes()).collect();
+            out.push((format!("{PREFIX}{name}.bias"), Dtype::I32, vec![c.shape[0]], bias));
+        }
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    }
+}
+
+fn empty() -> QuantizedConv {
+    QuantizedConv {
+        shape: [0; 4],
+        codes: Vec::new(),
+        scale: Vec::new(),
+        bias: Vec::new(),
+    }
+}
+
+fn f32s(data: &[u8]) -> Vec<f32> {
+    data.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
