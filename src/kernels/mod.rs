@@ -8,6 +8,7 @@ pub mod isa;
 pub mod layout;
 pub mod microkernel;
 pub mod ops;
+pub mod qtile;
 pub mod sample;
 
 pub use conv::{conv2d, ConvShape, ConvWeights, PackedConv};
