@@ -5,8 +5,18 @@
 //! optionally followed by ReLU. The scalar tile is the specification; the AVX2 and AVX-512 tiles compute
 //! the same sums in the same order, with fused multiply-adds where the scalar tile rounds the product
 //! first (so they agree to float rounding, not bit for bit).
+//!
+//! Inputs, panels and outputs are stored as f32 or f16 (`FloatElement`); arithmetic is always f32. A tile
+//! decodes what it reads, accumulates in f32 and encodes each output once (f16: round to nearest even).
 
+use super::element::{Element, Quant};
 use super::isa::Isa;
+use half::f16;
+
+/// Stored float types the tiles read and write (sealed: f32 and f16).
+pub trait FloatElement: Element + simd::Simd {}
+impl FloatElement for f32 {}
+impl FloatElement for f16 {}
 
 /// Output channels per packed weight panel (two AVX-512 registers).
 pub const NR: usize = 32;
@@ -20,14 +30,14 @@ pub struct Tap {
     pub k: usize,
 }
 
-pub struct Tile<'a> {
-    pub input: &'a [f32],
+pub struct Tile<'a, T: FloatElement> {
+    pub input: &'a [T],
     pub a_base: isize,
     pub a_step: usize,
     pub taps: &'a [Tap],
-    pub panel: &'a [f32],
+    pub panel: &'a [T],
     pub bias: &'a [f32],
-    pub out: &'a mut [f32],
+    pub out: &'a mut [T],
     pub out_base: usize,
     pub out_step: usize,
     pub m: usize,
@@ -46,7 +56,14 @@ pub const fn rows_per_tile(isa: Isa) -> usize {
     }
 }
 
-impl Tile<'_> {
+/// Whether the AVX2 kernels (tile and dot product) may run: they enable F16C for the f16 conversions, and
+/// `Isa::Avx2` does not imply it (every AVX2 CPU has it in practice, so this only guards odd VMs).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn avx2_usable() -> bool {
+    std::arch::is_x86_feature_detected!("f16c")
+}
+
+impl<T: FloatElement> Tile<'_, T> {
     /// Checks every index the tile will touch, so the SIMD tiles below may use unchecked pointers.
     fn check(&self, mr: usize) {
         assert!(
@@ -75,24 +92,25 @@ impl Tile<'_> {
     pub fn run(&mut self, isa: Isa) {
         self.check(rows_per_tile(isa));
         match isa {
-            Isa::Scalar => self.run_scalar(),
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: the session only selects AVX2 or AVX-512 after detecting them, and `check` bounded
-            // every pointer the tile dereferences.
-            Isa::Avx2 => unsafe { x86::tile_avx2(self) },
+            // SAFETY: the session only selects AVX2 or AVX-512 after detecting them (F16C is checked
+            // here), and `check` bounded every pointer the tile dereferences.
+            Isa::Avx2 if avx2_usable() => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 | Isa::Vnni => unsafe { x86::tile_avx512(self) },
-            #[cfg(not(target_arch = "x86_64"))]
             _ => self.run_scalar(),
         }
     }
 
     fn run_scalar(&mut self) {
+        let q = Quant::IDENTITY;
         for i in 0..self.m {
             let o = self.out_base + i * self.out_step;
             let mut acc = [0f32; NR];
             if self.accumulate {
-                acc[..self.n].copy_from_slice(&self.out[o..o + self.n]);
+                for (acc_j, v) in acc.iter_mut().zip(&self.out[o..o + self.n]) {
+                    *acc_j = v.decode(q);
+                }
             } else {
                 acc.copy_from_slice(&self.bias[..NR]);
             }
@@ -101,21 +119,164 @@ impl Tile<'_> {
                 let a = &self.input[a0..a0 + tap.k];
                 let b = &self.panel[tap.b..tap.b + tap.k * NR];
                 for (av, row) in a.iter().zip(b.chunks_exact(NR)) {
+                    let av = av.decode(q);
                     for (acc_j, b_j) in acc.iter_mut().zip(row) {
-                        *acc_j += av * b_j;
+                        *acc_j += av * b_j.decode(q);
                     }
                 }
             }
             for (dst, v) in self.out[o..o + self.n].iter_mut().zip(acc) {
-                *dst = if self.relu { v.max(0.0) } else { v };
+                *dst = T::encode(if self.relu { v.max(0.0) } else { v }, q);
             }
+        }
+    }
+}
+
+/// Vector loads and stores of the stored types, as f32 lanes. They are `inline(always)` without target
+/// features of their own so that they inline into the `target_feature` kernels calling them, which
+/// enable what the intrinsics need: AVX-512 F + BW for the 16-lane helpers, AVX2 + F16C for the 8-lane ones.
+pub(crate) mod simd {
+    use half::f16;
+    #[cfg(target_arch = "x86_64")]
+    use std::arch::x86_64::*;
+
+    /// f32 values a tile's row buffer holds (per row): f16 input rows are widened this many at a time.
+    pub const BUF: usize = 128;
+
+    pub trait Simd: Copy + Default {
+        /// How many reduction values of an input row are widened at once into a tile's f32 row buffer
+        /// (at most `BUF`, a multiple of 16); `usize::MAX` for f32, whose rows are read in place.
+        const CHUNK: usize;
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn load16(p: *const Self) -> __m512;
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn load16_masked(p: *const Self, mask: __mmask16) -> __m512;
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn store16_masked(p: *mut Self, mask: __mmask16, v: __m512);
+        /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst`.
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn widen16(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn load8(p: *const Self) -> __m256;
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn store8(p: *mut Self, v: __m256);
+        /// As `widen16`, with 8-lane F16C conversions.
+        #[cfg(target_arch = "x86_64")]
+        unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
+    }
+
+    impl Simd for f32 {
+        const CHUNK: usize = usize::MAX;
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn load16(p: *const f32) -> __m512 {
+            _mm512_loadu_ps(p)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn load16_masked(p: *const f32, mask: __mmask16) -> __m512 {
+            _mm512_maskz_loadu_ps(mask, p)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn store16_masked(p: *mut f32, mask: __mmask16, v: __m512) {
+            _mm512_mask_storeu_ps(p, mask, v)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn widen16(src: *const f32, _: usize, _: *mut f32) -> *const f32 {
+            src
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn load8(p: *const f32) -> __m256 {
+            _mm256_loadu_ps(p)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn store8(p: *mut f32, v: __m256) {
+            _mm256_storeu_ps(p, v)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn widen8(src: *const f32, _: usize, _: *mut f32) -> *const f32 {
+            src
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    const ROUND: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+
+    impl Simd for f16 {
+        const CHUNK: usize = BUF;
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn load16(p: *const f16) -> __m512 {
+            _mm512_cvtph_ps(_mm256_loadu_si256(p.cast()))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn load16_masked(p: *const f16, mask: __mmask16) -> __m512 {
+            // A 32-lane masked load (AVX-512 BW; the 16-lane form would need VL) of which 16 are used.
+            let h = _mm512_maskz_loadu_epi16(mask as __mmask32, p.cast());
+            _mm512_cvtph_ps(_mm512_castsi512_si256(h))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn store16_masked(p: *mut f16, mask: __mmask16, v: __m512) {
+            let h = _mm512_castsi256_si512(_mm512_cvtps_ph::<ROUND>(v));
+            _mm512_mask_storeu_epi16(p.cast(), mask as __mmask32, h)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn widen16(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
+            debug_assert!(len <= BUF);
+            // Whole vectors even for the tail: `dst` has room for BUF, a multiple of 16.
+            for j in (0..len).step_by(16) {
+                let v = if j + 16 <= len {
+                    Self::load16(src.add(j))
+                } else {
+                    Self::load16_masked(src.add(j), ((1u32 << (len - j)) - 1) as __mmask16)
+                };
+                _mm512_storeu_ps(dst.add(j), v);
+            }
+            dst
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn load8(p: *const f16) -> __m256 {
+            _mm256_cvtph_ps(_mm_loadu_si128(p.cast()))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn store8(p: *mut f16, v: __m256) {
+            _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<ROUND>(v))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
+            debug_assert!(len <= BUF);
+            for j in (0..len).step_by(8) {
+                let v = if j + 8 <= len {
+                    Self::load8(src.add(j))
+                } else {
+                    // AVX2 has no 16-bit masked load: copy the tail out first.
+                    let mut tail = [f16::ZERO; 8];
+                    core::ptr::copy_nonoverlapping(src.add(j), tail.as_mut_ptr(), len - j);
+                    Self::load8(tail.as_ptr())
+                };
+                _mm256_storeu_ps(dst.add(j), v);
+            }
+            dst
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{Tile, NR};
+    use super::simd::BUF;
+    use super::{FloatElement, Tile, NR};
+    use core::mem::MaybeUninit;
     use std::arch::x86_64::*;
 
     /// Lane mask of the `n` valid channels among the 16 of vector `v`.
@@ -124,8 +285,37 @@ mod x86 {
         ((1u32 << valid) - 1) as __mmask16
     }
 
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn tile_avx512(t: &mut Tile) {
+    /// f32 pointers to reduction values `k0..k0 + len` of the tile's rows: in place for f32, widened into
+    /// `buf` (a row per tile row) for f16, so the FMA loops broadcast f32 scalars either way instead of
+    /// converting one activation per multiply. Rows past `m` repeat the last valid row: wasted work, but
+    /// no out-of-bounds read.
+    #[inline(always)]
+    /// `LANES` picks the widening: 16 (AVX-512) or 8 (AVX2 + F16C).
+    unsafe fn rows<T: FloatElement, const MR: usize, const LANES: usize>(
+        origin: *const T,
+        t: &Tile<T>,
+        k0: usize,
+        len: usize,
+        buf: *mut f32,
+    ) -> [*const f32; MR] {
+        let mut rows = [core::ptr::null(); MR];
+        for i in 0..MR {
+            rows[i] = if i < t.m {
+                let (src, dst) = (origin.add(i * t.a_step + k0), buf.add(i * BUF));
+                if LANES == 16 {
+                    T::widen16(src, len, dst)
+                } else {
+                    T::widen8(src, len, dst)
+                }
+            } else {
+                rows[t.m - 1]
+            };
+        }
+        rows
+    }
+
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
         const MR: usize = super::rows_per_tile(super::Isa::Avx512);
         const V: usize = NR / 16;
         let input = t.input.as_ptr();
@@ -138,23 +328,26 @@ mod x86 {
             for (i, row) in acc.iter_mut().enumerate().take(t.m) {
                 let o = out.add(t.out_base + i * t.out_step);
                 for v in 0..V {
-                    row[v] = _mm512_maskz_loadu_ps(masks[v], o.add(16 * v));
+                    row[v] = T::load16_masked(o.add(16 * v), masks[v]);
                 }
             }
         }
+        let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
         for tap in t.taps {
             let origin = input.offset(t.a_base + tap.a);
-            // Rows past `m` repeat the last valid row: wasted work, but no out-of-bounds read.
-            let rows: [*const f32; MR] =
-                core::array::from_fn(|i| origin.add(i.min(t.m - 1) * t.a_step));
             let mut b = t.panel.as_ptr().add(tap.b);
-            for k in 0..tap.k {
-                let bv: [__m512; V] = core::array::from_fn(|v| _mm512_loadu_ps(b.add(16 * v)));
-                b = b.add(NR);
-                for i in 0..MR {
-                    let a = _mm512_set1_ps(*rows[i].add(k));
-                    for v in 0..V {
-                        acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+            for k0 in (0..tap.k).step_by(T::CHUNK) {
+                let len = (tap.k - k0).min(T::CHUNK);
+                let rows = rows::<T, MR, 16>(origin, t, k0, len, buf.as_mut_ptr().cast());
+                for k in 0..len {
+                    // One conversion per 16 f16 weights, shared by the MR rows.
+                    let bv: [__m512; V] = core::array::from_fn(|v| T::load16(b.add(16 * v)));
+                    b = b.add(NR);
+                    for i in 0..MR {
+                        let a = _mm512_set1_ps(*rows[i].add(k));
+                        for v in 0..V {
+                            acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+                        }
                     }
                 }
             }
@@ -168,17 +361,18 @@ mod x86 {
                 } else {
                     row[v]
                 };
-                _mm512_mask_storeu_ps(o.add(16 * v), masks[v], value);
+                T::store16_masked(o.add(16 * v), masks[v], value);
             }
         }
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn tile_avx2(t: &mut Tile) {
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
         const MR: usize = 6;
         let input = t.input.as_ptr();
         let panel = t.panel.as_ptr();
         let out = t.out.as_mut_ptr();
+        let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
         // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
         for part in 0..NR / 16 {
             let col = part * 16;
@@ -190,29 +384,31 @@ mod x86 {
             let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
             if t.accumulate {
                 for i in 0..t.m {
-                    let mut tmp = [0f32; 16];
+                    let mut tmp = [T::default(); 16];
                     core::ptr::copy_nonoverlapping(
                         out.add(t.out_base + i * t.out_step + col),
                         tmp.as_mut_ptr(),
                         n_here,
                     );
-                    acc_a[i] = _mm256_loadu_ps(tmp.as_ptr());
-                    acc_b[i] = _mm256_loadu_ps(tmp.as_ptr().add(8));
+                    acc_a[i] = T::load8(tmp.as_ptr());
+                    acc_b[i] = T::load8(tmp.as_ptr().add(8));
                 }
             }
             for tap in t.taps {
                 let origin = input.offset(t.a_base + tap.a);
-                let rows: [*const f32; MR] =
-                    core::array::from_fn(|i| origin.add(i.min(t.m - 1) * t.a_step));
                 let mut b = panel.add(tap.b + col);
-                for k in 0..tap.k {
-                    let b_a = _mm256_loadu_ps(b);
-                    let b_b = _mm256_loadu_ps(b.add(8));
-                    b = b.add(NR);
-                    for i in 0..MR {
-                        let a = _mm256_broadcast_ss(&*rows[i].add(k));
-                        acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
-                        acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
+                for k0 in (0..tap.k).step_by(T::CHUNK) {
+                    let len = (tap.k - k0).min(T::CHUNK);
+                    let rows = rows::<T, MR, 8>(origin, t, k0, len, buf.as_mut_ptr().cast());
+                    for k in 0..len {
+                        let b_a = T::load8(b);
+                        let b_b = T::load8(b.add(8));
+                        b = b.add(NR);
+                        for i in 0..MR {
+                            let a = _mm256_broadcast_ss(&*rows[i].add(k));
+                            acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
+                            acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
+                        }
                     }
                 }
             }
@@ -225,12 +421,12 @@ mod x86 {
                 }
                 let o = out.add(t.out_base + i * t.out_step + col);
                 if n_here == 16 {
-                    _mm256_storeu_ps(o, va);
-                    _mm256_storeu_ps(o.add(8), vb);
+                    T::store8(o, va);
+                    T::store8(o.add(8), vb);
                 } else {
-                    let mut tmp = [0f32; 16];
-                    _mm256_storeu_ps(tmp.as_mut_ptr(), va);
-                    _mm256_storeu_ps(tmp.as_mut_ptr().add(8), vb);
+                    let mut tmp = [T::default(); 16];
+                    T::store8(tmp.as_mut_ptr(), va);
+                    T::store8(tmp.as_mut_ptr().add(8), vb);
                     core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
                 }
             }
