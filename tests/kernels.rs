@@ -2,7 +2,7 @@
 //! a direct textbook loop, on odd shapes with tails in every dimension.
 
 use csflow::kernels::dot::dot;
-use csflow::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv};
+use csflow::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv, Quant};
 
 /// A small deterministic generator (xorshift), values in [-1, 1).
 struct Rng(u64);
@@ -74,13 +74,14 @@ fn convolutions_match_direct_loops_on_every_isa() {
         let shape = ConvShape::new(cout, cin, kh, kw, stride, pad_h, pad_w);
         let weights = rng.vec(cout * cin * kh * kw);
         let bias = rng.vec(cout);
-        let conv = PackedConv::pack(shape, &weights, Some(&bias));
+        let conv = PackedConv::<f32>::pack(shape, &weights, Some(&bias));
         let il = Layout {
             h,
             w,
             c: cin,
             stride: cin + extra,
             offset: extra / 2,
+            q: Quant::IDENTITY,
         };
         let input = rng.vec(il.span());
         let (oh, ow) = shape.output_size(h, w);
@@ -92,6 +93,7 @@ fn convolutions_match_direct_loops_on_every_isa() {
             c: cout,
             stride: cout + 3,
             offset: 1,
+            q: Quant::IDENTITY,
         };
         for isa in Isa::available() {
             for relu in [false, true] {

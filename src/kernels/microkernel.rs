@@ -250,7 +250,7 @@ pub(crate) mod simd {
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn store8(p: *mut f16, v: __m256) {
-            _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<ROUND>(v))
+            _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v))
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]

@@ -158,6 +158,8 @@ fn per_channel(groups: &[(Quant, usize)]) -> Vec<Quant> {
 pub trait NetElement: ConvElement {
     /// The convolution `spec` reading an input quantized per channel group as `input`, writing `out`.
     fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant) -> PackedConv<Self>;
+    /// `conv` with its real output multiplied by `factor`.
+    fn scaled(conv: PackedConv<Self>, factor: f32) -> PackedConv<Self>;
 }
 
 fn float_conv<T>(b: &Builder, spec: &ConvSpec) -> PackedConv<T>
@@ -172,11 +174,19 @@ impl NetElement for f32 {
     fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: Quant) -> PackedConv<f32> {
         float_conv(b, spec)
     }
+    fn scaled(mut conv: PackedConv<f32>, factor: f32) -> PackedConv<f32> {
+        conv.scale(factor);
+        conv
+    }
 }
 
 impl NetElement for f16 {
     fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: Quant) -> PackedConv<f16> {
         float_conv(b, spec)
+    }
+    fn scaled(mut conv: PackedConv<f16>, factor: f32) -> PackedConv<f16> {
+        conv.scale(factor);
+        conv
     }
 }
 
@@ -197,6 +207,10 @@ impl NetElement for u8 {
         zeros.resize(cin, 0);
         let shape = ConvShape { cin, ..s };
         PackedConv::pack_quantized(shape, &codes, &q.scale, &q.bias, &zeros, out)
+    }
+    fn scaled(mut conv: PackedConv<u8>, factor: f32) -> PackedConv<u8> {
+        conv.scale(factor);
+        conv
     }
 }
 

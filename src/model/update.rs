@@ -9,7 +9,7 @@ use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, Unary};
-use crate::kernels::{conv2d, ConvShape, Element, Layout, PackedConv, Quant};
+use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
 
 pub const HIDDEN: usize = 128;
 pub const HX_CHANNELS: usize = 384;
