@@ -20,6 +20,7 @@ mod error;
 pub mod flo;
 pub mod kernels;
 pub mod model;
+mod quantize;
 mod session;
 pub mod visualize;
 mod weights;
@@ -27,6 +28,7 @@ mod weights;
 pub use error::{Error, Result};
 pub use kernels::Isa;
 pub use model::padding::PadMode;
+pub use quantize::{quantize, QuantizeOptions};
 pub use session::{FlowOutput, Session, SessionOptions};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
 

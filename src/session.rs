@@ -2,8 +2,8 @@
 
 use crate::error::{invalid, Error, Result};
 use crate::model::csflow::{Ctx, Job, Plan};
-use crate::model::quant::Calibrator;
 use crate::model::padding::{PadMode, Padding};
+use crate::model::quant::Calibrator;
 use crate::{Image, Isa, Model, NetRef, Precision};
 use rayon::prelude::*;
 use std::panic::{self, AssertUnwindSafe};

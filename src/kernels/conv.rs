@@ -1,11 +1,11 @@
 //! 2-D convolution of a channels-last tensor as an implicit matrix product: no im2col buffer, each output
 //! row is a set of register tiles whose reduction runs over the kernel taps that fall inside the image.
 
+use super::dot::dot;
 use super::element::{Element, Quant};
 use super::isa::Isa;
 use super::layout::Layout;
 use super::microkernel::{rows_per_tile, FloatElement, Tap, Tile, NR};
-use super::dot::dot;
 use super::qtile::{
     dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, zero_sums_into, QTile, Requant,
 };
@@ -173,7 +173,12 @@ pub const fn packed_bias_len(cout: usize) -> usize {
 }
 
 /// Packs `weight` (PyTorch order `[cout, cin, kh, kw]`) into float `panels` (`packed_len` elements).
-pub fn pack_into<W: Copy + Default>(shape: &ConvShape, weight: &[f32], panels: &mut [W], cast: impl Fn(f32) -> W) {
+pub fn pack_into<W: Copy + Default>(
+    shape: &ConvShape,
+    weight: &[f32],
+    panels: &mut [W],
+    cast: impl Fn(f32) -> W,
+) {
     let ConvShape {
         cout, cin, kh, kw, ..
     } = *shape;
@@ -199,7 +204,9 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
     /// `weight` in PyTorch order `[cout, cin, kh, kw]`; `bias` of `cout` values, or none for zero.
     pub fn pack(shape: ConvShape, weight: &[f32], bias: Option<&[f32]>) -> PackedConv<T> {
         let mut panels = vec![T::default(); packed_len(&shape)];
-        pack_into(&shape, weight, &mut panels, |v| T::encode(v, Quant::IDENTITY));
+        pack_into(&shape, weight, &mut panels, |v| {
+            T::encode(v, Quant::IDENTITY)
+        });
         let mut padded_bias = vec![0f32; packed_bias_len(shape.cout)];
         if let Some(b) = bias {
             assert_eq!(b.len(), shape.cout);
@@ -260,12 +267,18 @@ impl PackedConv<u8> {
     /// Multiplies the real output by a power of two (the mask head's 0.25): an exact shift change.
     pub fn scale(&mut self, factor: f32) {
         let exponent = factor.log2();
-        assert!(exponent.fract() == 0.0, "int8 output scaling must be a power of two");
+        assert!(
+            exponent.fract() == 0.0,
+            "int8 output scaling must be a power of two"
+        );
         for r in &mut self.requant {
             for (shift, m) in r.shift.iter_mut().zip(&r.multiplier) {
                 if *m != 0 {
                     *shift -= exponent as i32;
-                    assert!((1..=62).contains(shift), "requantization shift out of range");
+                    assert!(
+                        (1..=62).contains(shift),
+                        "requantization shift out of range"
+                    );
                 }
             }
         }

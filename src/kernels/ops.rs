@@ -76,7 +76,9 @@ pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quan
         Activation::Sigmoid => |v| 1.0 / (1.0 + (-v).exp()),
     };
     let unary = Unary::new(l.q, to, f);
-    for_each_pixel(data, l, |_, px| px.iter_mut().for_each(|v| *v = unary.apply(*v)));
+    for_each_pixel(data, l, |_, px| {
+        px.iter_mut().for_each(|v| *v = unary.apply(*v))
+    });
 }
 
 /// `dst = src` channel range by channel range (both views the same size and quantization).

@@ -58,7 +58,9 @@ impl<'a> Builder<'a> {
         let q = match self.source {
             QuantSource::Float => return Quant::IDENTITY,
             QuantSource::Load(section) => section.points.get(name).copied(),
-            QuantSource::Quantize(ranges) => ranges.get(name).map(|&(lo, hi)| Quant::covering(lo, hi)),
+            QuantSource::Quantize(ranges) => {
+                ranges.get(name).map(|&(lo, hi)| Quant::covering(lo, hi))
+            }
         };
         let q = q.unwrap_or_else(|| {
             self.fail(format!("int8 quantization point `{name}` is missing"));
@@ -121,7 +123,12 @@ impl<'a> Builder<'a> {
                         ),
                         None => format!("int8 convolution `{}` is missing", spec.name),
                     });
-                    quantize_conv(shape, &vec![0.0; s.cout * s.cin * s.taps()], &vec![0.0; s.cout], &vec![1.0; s.cin])
+                    quantize_conv(
+                        shape,
+                        &vec![0.0; s.cout * s.cin * s.taps()],
+                        &vec![0.0; s.cout],
+                        &vec![1.0; s.cin],
+                    )
                 }
             },
             _ => {
@@ -157,7 +164,8 @@ fn per_channel(groups: &[(Quant, usize)]) -> Vec<Quant> {
 /// Element types a whole network can be built for.
 pub trait NetElement: ConvElement {
     /// The convolution `spec` reading an input quantized per channel group as `input`, writing `out`.
-    fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant) -> PackedConv<Self>;
+    fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant)
+        -> PackedConv<Self>;
     /// `conv` with its real output multiplied by `factor`.
     fn scaled(conv: PackedConv<Self>, factor: f32) -> PackedConv<Self>;
 }
@@ -194,7 +202,12 @@ impl NetElement for u8 {
     /// Input channels are padded to a multiple of four with zero weights.
     fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant) -> PackedConv<u8> {
         let input = per_channel(input);
-        assert_eq!(input.len(), spec.shape.cin, "input quantization of `{}`", spec.name);
+        assert_eq!(
+            input.len(),
+            spec.shape.cin,
+            "input quantization of `{}`",
+            spec.name
+        );
         let q = b.quantized(spec, &input);
         let s = spec.shape;
         let cin = s.cin.next_multiple_of(u8::CHANNEL_MULTIPLE);

@@ -9,7 +9,15 @@ use rayon::prelude::*;
 
 /// Writes V0 (`h·w × 2`, x then y) from the level-0 strips (`sw`: `h·w × w`, `sh`: `h·w × h`, stored
 /// with quantizations `sw_q` and `sh_q`).
-pub fn initial_flow<T: Element>(sw: &[T], sh: &[T], sw_q: Quant, sh_q: Quant, h: usize, w: usize, v0: &mut [f32]) {
+pub fn initial_flow<T: Element>(
+    sw: &[T],
+    sh: &[T],
+    sw_q: Quant,
+    sh_q: Quant,
+    h: usize,
+    w: usize,
+    v0: &mut [f32],
+) {
     v0[..2 * h * w]
         .par_chunks_mut(2)
         .enumerate()

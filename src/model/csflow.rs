@@ -8,7 +8,9 @@ use super::encoder::{Encoder, Norm};
 use super::padding::{normalise_padded, PadMode, Padding};
 use super::quant::Calibrator;
 use super::strip_corr::{StripCorrelation, StripScratch};
-use super::update::{hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS};
+use super::update::{
+    hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
+};
 use super::upsample::{convex_upsample, Crop};
 use crate::arena::{footprint, Carver};
 use crate::kernels::ops::{activate, Activation};
@@ -75,7 +77,12 @@ impl Plan {
     /// Image, then the encoders' three working buffers.
     fn encoder_scratch<T: NetElement>(&self) -> [usize; 4] {
         let e = Encoder::<T>::scratch_len(self.height, self.width);
-        [self.height * self.width * Encoder::<T>::IMAGE_CHANNELS, e, e, e]
+        [
+            self.height * self.width * Encoder::<T>::IMAGE_CHANNELS,
+            e,
+            e,
+            e,
+        ]
     }
 
     fn update_scratch<T: NetElement>(&self) -> [usize; 7] {
@@ -85,7 +92,8 @@ impl Plan {
 
     fn strip_words<T: NetElement>(&self) -> usize {
         let (h, w) = self.grid();
-        let ([queries, keys, pooled], [panels, bias, sums, quantized]) = StripScratch::<T>::lens(h, w);
+        let ([queries, keys, pooled], [panels, bias, sums, quantized]) =
+            StripScratch::<T>::lens(h, w);
         footprint::<T>(&[queries, keys])
             + footprint::<f32>(&[pooled])
             + footprint::<T::Weight>(&[panels])
@@ -155,14 +163,29 @@ impl<T: NetElement> Net<T> {
         let [coords, v0, flow] = carver.take_array::<f32, 3>(plan.coordinates());
         let scratch = carver.rest();
 
-        let [image, a, b, c] = Carver::new(&mut *scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
-        let il = Layout::dense(pad.height, pad.width, Encoder::<T>::IMAGE_CHANNELS).with_q(self.image_q);
+        let [image, a, b, c] =
+            Carver::new(&mut *scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
+        let il =
+            Layout::dense(pad.height, pad.width, Encoder::<T>::IMAGE_CHANNELS).with_q(self.image_q);
         normalise_padded(job.frame1, pad, image, il);
-        self.fnet.run(ctx, image, il, [&mut *a, &mut *b, &mut *c], f1, grid);
+        self.fnet
+            .run(ctx, image, il, [&mut *a, &mut *b, &mut *c], f1, grid);
         let hxl = Layout::dense(h, w, HX_CHANNELS);
-        self.cnet.run(ctx, image, il, [&mut *a, &mut *b, &mut *c], hx, hxl.channels(0, 2 * HIDDEN));
+        self.cnet.run(
+            ctx,
+            image,
+            il,
+            [&mut *a, &mut *b, &mut *c],
+            hx,
+            hxl.channels(0, 2 * HIDDEN),
+        );
         let uq = self.update.q;
-        activate(hx, hxl.channels(0, HIDDEN).with_q(self.context_q), Activation::Tanh, uq.hidden);
+        activate(
+            hx,
+            hxl.channels(0, HIDDEN).with_q(self.context_q),
+            Activation::Tanh,
+            uq.hidden,
+        );
         let inp = hxl.channels(HIDDEN, HIDDEN);
         activate(hx, inp.with_q(self.context_q), Activation::Relu, uq.inp);
         ctx.observe(INP, hx, inp.with_q(uq.inp));
@@ -180,7 +203,15 @@ impl<T: NetElement> Net<T> {
             zero_sums: carver.take(sums),
             quantized: carver.take(quantized),
         };
-        self.strip.run(ctx, f1, features, grid, strip_scratch, &mut columns[..n * w], &mut rows[..n * h]);
+        self.strip.run(
+            ctx,
+            f1,
+            features,
+            grid,
+            strip_scratch,
+            &mut columns[..n * w],
+            &mut rows[..n * h],
+        );
         let pq = self.pyramid_q;
         initial_flow(columns, rows, pq.columns, pq.rows, h, w, v0);
         let pyramid = corr::build(h, w, features, columns, rows, pq);
@@ -205,13 +236,18 @@ impl<T: NetElement> Net<T> {
             pyramid.lookup(ctx.isa, f1, coords, s.corr);
             for (l, names) in LOOKUP_POINTS.iter().enumerate() {
                 for (ch, name) in names.iter().enumerate() {
-                    ctx.observe(name, s.corr, corr::lookup_group(corr_l, l, ch).with_q(pq.lookup[l][ch]));
+                    ctx.observe(
+                        name,
+                        s.corr,
+                        corr::lookup_group(corr_l, l, ch).with_q(pq.lookup[l][ch]),
+                    );
                 }
             }
             flow_from_coords(coords, w, flow);
             encode_flow(flow, s.flow, flow_l);
             ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
-            self.update.step(ctx, (h, w), hx, &mut s, corr_l, iter + 1 == job.iters);
+            self.update
+                .step(ctx, (h, w), hx, &mut s, corr_l, iter + 1 == job.iters);
             coords
                 .par_iter_mut()
                 .zip(&s.delta[..2 * n])

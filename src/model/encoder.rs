@@ -141,7 +141,15 @@ impl<T: NetElement> Encoder<T> {
 
     /// Convolution, then normalisation: with BatchNorm the affine part is in the weights and ReLU is
     /// fused; instance norm runs on the convolution's output in place.
-    fn stage(&self, ctx: &Ctx, s: &Stage<T>, input: &[T], il: Layout, out: &mut [T], relu: bool) -> Layout {
+    fn stage(
+        &self,
+        ctx: &Ctx,
+        s: &Stage<T>,
+        input: &[T],
+        il: Layout,
+        out: &mut [T],
+        relu: bool,
+    ) -> Layout {
         let ol = s.conv.output_layout(il.h, il.w);
         match self.norm {
             Norm::Batch => {
@@ -161,7 +169,15 @@ impl<T: NetElement> Encoder<T> {
     }
 
     /// Encodes a normalised, padded image (`il`) into `out` (`ol`: 256 channels at 1/8 size).
-    pub fn run(&self, ctx: &Ctx, image: &[T], il: Layout, scratch: [&mut [T]; 3], out: &mut [T], ol: Layout) {
+    pub fn run(
+        &self,
+        ctx: &Ctx,
+        image: &[T],
+        il: Layout,
+        scratch: [&mut [T]; 3],
+        out: &mut [T],
+        ol: Layout,
+    ) {
         let [mut x, mut t1, t2] = scratch;
         let mut xl = self.stage(ctx, &self.stem, image, il, x, true);
         for block in &self.blocks {
@@ -179,7 +195,10 @@ impl<T: NetElement> Encoder<T> {
             ctx.observe(&block.name, x, out_l);
             xl = out_l;
         }
-        let hl = Layout { q: self.head.out_q, ..ol };
+        let hl = Layout {
+            q: self.head.out_q,
+            ..ol
+        };
         conv2d(ctx.isa, self.head.weights(), x, xl, out, hl, false);
         ctx.observe(&self.head_name, out, hl);
     }

@@ -88,7 +88,10 @@ impl Calibrator {
     }
 
     pub fn ranges(&self) -> Ranges {
-        self.ranges.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.ranges
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 }
 
@@ -110,10 +113,17 @@ impl Int8Section {
                 }
                 let v = f32s(view.data());
                 let zero = v[1] as i32;
-                if !(v[0].is_finite() && v[0] > 0.0) || v[1] != zero as f32 || !(0..=255).contains(&zero) {
-                    return Err(bad("has a scale that is not positive or a zero point outside 0..=255"));
+                if !(v[0].is_finite() && v[0] > 0.0)
+                    || v[1] != zero as f32
+                    || !(0..=255).contains(&zero)
+                {
+                    return Err(bad(
+                        "has a scale that is not positive or a zero point outside 0..=255",
+                    ));
                 }
-                section.points.insert(point.to_string(), Quant { scale: v[0], zero });
+                section
+                    .points
+                    .insert(point.to_string(), Quant { scale: v[0], zero });
             } else if let Some(conv) = key.strip_suffix(".codes") {
                 if view.dtype() != Dtype::I8 || view.shape().len() != 4 {
                     return Err(bad("must be I8 with 4 dimensions"));
@@ -130,12 +140,20 @@ impl Int8Section {
                 if v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
                     return Err(bad("holds a scale that is not positive and finite"));
                 }
-                section.convs.entry(conv.to_string()).or_insert_with(empty).scale = v;
+                section
+                    .convs
+                    .entry(conv.to_string())
+                    .or_insert_with(empty)
+                    .scale = v;
             } else if let Some(conv) = key.strip_suffix(".bias") {
                 if view.dtype() != Dtype::I32 || view.shape().len() != 1 {
                     return Err(bad("must be I32 with 1 dimension"));
                 }
-                section.convs.entry(conv.to_string()).or_insert_with(empty).bias = view
+                section
+                    .convs
+                    .entry(conv.to_string())
+                    .or_insert_with(empty)
+                    .bias = view
                     .data()
                     .chunks_exact(4)
                     .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
@@ -159,16 +177,34 @@ impl Int8Section {
     pub fn tensors(&self) -> Vec<(String, Dtype, Vec<usize>, Vec<u8>)> {
         let mut out = Vec::new();
         for (name, q) in &self.points {
-            let bytes = [q.scale, q.zero as f32].iter().flat_map(|v| v.to_le_bytes()).collect();
+            let bytes = [q.scale, q.zero as f32]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect();
             out.push((format!("{PREFIX}point.{name}"), Dtype::F32, vec![2], bytes));
         }
         for (name, c) in &self.convs {
             let codes = c.codes.iter().map(|&v| v as u8).collect();
-            out.push((format!("{PREFIX}{name}.codes"), Dtype::I8, c.shape.to_vec(), codes));
+            out.push((
+                format!("{PREFIX}{name}.codes"),
+                Dtype::I8,
+                c.shape.to_vec(),
+                codes,
+            ));
             let scale = c.scale.iter().flat_map(|v| v.to_le_bytes()).collect();
-            out.push((format!("{PREFIX}{name}.scale"), Dtype::F32, vec![c.shape[0]], scale));
+            out.push((
+                format!("{PREFIX}{name}.scale"),
+                Dtype::F32,
+                vec![c.shape[0]],
+                scale,
+            ));
             let bias = c.bias.iter().flat_map(|v| v.to_le_bytes()).collect();
-            out.push((format!("{PREFIX}{name}.bias"), Dtype::I32, vec![c.shape[0]], bias));
+            out.push((
+                format!("{PREFIX}{name}.bias"),
+                Dtype::I32,
+                vec![c.shape[0]],
+                bias,
+            ));
         }
         out.sort_by(|a, b| a.0.cmp(&b.0));
         out

@@ -98,7 +98,15 @@ impl<T: NetElement> StripCorrelation<T> {
     ) {
         let (h, w) = (grid.h, grid.w);
         let both = Layout::dense(h, w, 2 * CHANNELS).with_q(self.queries.out_q);
-        conv2d(ctx.isa, self.queries.weights(), f1, grid, s.queries, both, true);
+        conv2d(
+            ctx.isa,
+            self.queries.weights(),
+            f1,
+            grid,
+            s.queries,
+            both,
+            true,
+        );
         ctx.observe(QUERIES, s.queries, both);
         conv2d(ctx.isa, self.keys.weights(), f2, grid, s.keys, both, true);
         ctx.observe(KEYS, s.keys, both);
@@ -106,7 +114,12 @@ impl<T: NetElement> StripCorrelation<T> {
         let horizontal = both.channels(CHANNELS, CHANNELS);
         let mut requant = [NO_REQUANT; MAX_ROW_PANELS];
         // The queries and keys of a branch share a channel range, so one view serves both.
-        let mut correlate = |branch: Layout, strip: Strip, count: usize, out: &mut [T], out_q: Quant, name: &str| {
+        let mut correlate = |branch: Layout,
+                             strip: Strip,
+                             count: usize,
+                             out: &mut [T],
+                             out_q: Quant,
+                             name: &str| {
             strip_mean(s.keys, branch, s.pooled, strip);
             let shape = ConvShape::new(count, CHANNELS, 1, 1, 1, 0, 0);
             let scratch = RowScratch {
@@ -116,7 +129,13 @@ impl<T: NetElement> StripCorrelation<T> {
                 quantized: &mut *s.quantized,
                 requant: &mut requant,
             };
-            let keys = T::pack_rows(&shape, &s.pooled[..count * CHANNELS], branch.q, out_q, scratch);
+            let keys = T::pack_rows(
+                &shape,
+                &s.pooled[..count * CHANNELS],
+                branch.q,
+                out_q,
+                scratch,
+            );
             let ol = Layout::dense(h, w, count).with_q(out_q);
             conv2d(ctx.isa, keys, s.queries, branch, out, ol, false);
             ctx.observe(name, out, ol);

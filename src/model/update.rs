@@ -154,12 +154,31 @@ impl<T: NetElement> UpdateBlock<T> {
             convc2: conv("encoder.convc2", 192, 256, 3, 3, &[(c1, 256)], motion_in),
             convf1: conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1),
             convf2: conv("encoder.convf2", 64, 128, 3, 3, &[(f1, 128)], motion_in),
-            conv: conv("encoder.conv", MOTION, 256, 3, 3, &[(motion_in, 256)], motion),
+            conv: conv(
+                "encoder.conv",
+                MOTION,
+                256,
+                3,
+                3,
+                &[(motion_in, 256)],
+                motion,
+            ),
             gru: [gru(0, 1, 5), gru(1, 5, 1)],
             flow_head1: conv("flow_head.conv1", 256, 128, 3, 3, &h, fh1),
-            flow_head2: conv("flow_head.conv2", 2, 256, 3, 3, &[(fh1, 256)], point("flow_head.conv2")),
+            flow_head2: conv(
+                "flow_head.conv2",
+                2,
+                256,
+                3,
+                3,
+                &[(fh1, 256)],
+                point("flow_head.conv2"),
+            ),
             mask1: conv("mask.0", 256, 128, 3, 3, &h, m0),
-            mask2: T::scaled(conv("mask.2", 576, 256, 1, 1, &[(m0, 256)], point("mask.2")), 0.25),
+            mask2: T::scaled(
+                conv("mask.2", 576, 256, 1, 1, &[(m0, 256)], point("mask.2")),
+                0.25,
+            ),
             q,
         }
     }
@@ -176,26 +195,85 @@ impl<T: NetElement> UpdateBlock<T> {
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
     /// `s.delta`, and, when `mask` is set, the upsampling mask to `s.corr`.
-    pub fn step(&self, ctx: &Ctx, grid: (usize, usize), hx: &mut [T], s: &mut UpdateScratch<T>, corr: Layout, mask: bool) {
+    pub fn step(
+        &self,
+        ctx: &Ctx,
+        grid: (usize, usize),
+        hx: &mut [T],
+        s: &mut UpdateScratch<T>,
+        corr: Layout,
+        mask: bool,
+    ) {
         let (h, w) = grid;
         let dense = |c| Layout::dense(h, w, c);
         let hxl = dense(HX_CHANNELS);
-        let conv = |c: &PackedConv<T>, input: &[T], il: Layout, out: &mut [T], ol: Layout, relu: bool, name: &str| {
+        let conv = |c: &PackedConv<T>,
+                    input: &[T],
+                    il: Layout,
+                    out: &mut [T],
+                    ol: Layout,
+                    relu: bool,
+                    name: &str| {
             let ol = ol.with_q(c.out_q);
             conv2d(ctx.isa, c.weights(), input, il, out, ol, relu);
             ctx.observe(name, out, ol);
         };
         // Motion encoder: [relu(convc2(relu(convc1(corr)))) (192), relu(convf2(relu(convf1(flow)))) (64)].
         let motion_in = dense(256);
-        conv(&self.convc1, s.corr, corr, s.wide, dense(256), true, "update_block.encoder.convc1");
-        conv(&self.convc2, s.wide, dense(256), s.motion_in, motion_in.channels(0, 192), true, MOTION_IN);
+        conv(
+            &self.convc1,
+            s.corr,
+            corr,
+            s.wide,
+            dense(256),
+            true,
+            "update_block.encoder.convc1",
+        );
+        conv(
+            &self.convc2,
+            s.wide,
+            dense(256),
+            s.motion_in,
+            motion_in.channels(0, 192),
+            true,
+            MOTION_IN,
+        );
         let flow_l = dense(UpdateScratch::<T>::CHANNELS[4]).with_q(self.q.flow);
-        conv(&self.convf1, s.flow, flow_l, s.flow_features, dense(128), true, "update_block.encoder.convf1");
+        conv(
+            &self.convf1,
+            s.flow,
+            flow_l,
+            s.flow_features,
+            dense(128),
+            true,
+            "update_block.encoder.convf1",
+        );
         let ffl = dense(128).with_q(self.convf1.out_q);
-        conv(&self.convf2, s.flow_features, ffl, s.motion_in, motion_in.channels(192, 64), true, MOTION_IN);
+        conv(
+            &self.convf2,
+            s.flow_features,
+            ffl,
+            s.motion_in,
+            motion_in.channels(192, 64),
+            true,
+            MOTION_IN,
+        );
         let motion_l = motion_in.with_q(self.convc2.out_q);
-        conv(&self.conv, s.motion_in, motion_l, hx, hxl.channels(2 * HIDDEN, MOTION), true, "update_block.encoder.conv");
-        copy(s.flow, flow_l.channels(0, 2), hx, hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow));
+        conv(
+            &self.conv,
+            s.motion_in,
+            motion_l,
+            hx,
+            hxl.channels(2 * HIDDEN, MOTION),
+            true,
+            "update_block.encoder.conv",
+        );
+        copy(
+            s.flow,
+            flow_l.channels(0, 2),
+            hx,
+            hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow),
+        );
         let x = hxl.channels(HIDDEN, 256);
         copy(hx, x, s.rhx, x);
         for pass in &self.gru {
@@ -203,17 +281,56 @@ impl<T: NetElement> UpdateBlock<T> {
         }
         let hl = hxl.channels(0, HIDDEN).with_q(self.q.hidden);
         let wide = dense(256).with_q(self.flow_head1.out_q);
-        conv(&self.flow_head1, hx, hl, s.wide, wide, true, "update_block.flow_head.conv1");
-        conv(&self.flow_head2, s.wide, wide, s.delta, dense(2), false, "update_block.flow_head.conv2");
+        conv(
+            &self.flow_head1,
+            hx,
+            hl,
+            s.wide,
+            wide,
+            true,
+            "update_block.flow_head.conv1",
+        );
+        conv(
+            &self.flow_head2,
+            s.wide,
+            wide,
+            s.delta,
+            dense(2),
+            false,
+            "update_block.flow_head.conv2",
+        );
         if mask {
             let wide = dense(256).with_q(self.mask1.out_q);
-            conv(&self.mask1, hx, hl, s.wide, wide, true, "update_block.mask.0");
-            conv(&self.mask2, s.wide, wide, s.corr, dense(MASK_CHANNELS), false, "update_block.mask.2");
+            conv(
+                &self.mask1,
+                hx,
+                hl,
+                s.wide,
+                wide,
+                true,
+                "update_block.mask.0",
+            );
+            conv(
+                &self.mask2,
+                s.wide,
+                wide,
+                s.corr,
+                dense(MASK_CHANNELS),
+                false,
+                "update_block.mask.2",
+            );
         }
     }
 
     /// `z = σ(convz[h, x])`, `r = σ(convr[h, x])`, `q = tanh(convq[r⊙h, x])`, `h ← (1 − z)⊙h + z⊙q`.
-    fn gru_pass(&self, ctx: &Ctx, pass: &GruPass<T>, grid: (usize, usize), hx: &mut [T], s: &mut UpdateScratch<T>) {
+    fn gru_pass(
+        &self,
+        ctx: &Ctx,
+        pass: &GruPass<T>,
+        grid: (usize, usize),
+        hx: &mut [T],
+        s: &mut UpdateScratch<T>,
+    ) {
         let (h, w) = grid;
         let sq = self.q;
         let hxl = Layout::dense(h, w, HX_CHANNELS);
