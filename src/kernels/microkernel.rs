@@ -204,8 +204,9 @@ pub(crate) mod simd {
         }
     }
 
+    /// Round to nearest even (as `f16::from_f32`), whatever MXCSR says.
     #[cfg(target_arch = "x86_64")]
-    const ROUND: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+    const ROUND: i32 = _MM_FROUND_TO_NEAREST_INT;
 
     impl Simd for f16 {
         const CHUNK: usize = BUF;
