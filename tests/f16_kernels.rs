@@ -325,35 +325,36 @@ fn tile_throughput() {
         let panel: Vec<T> = (0..k * NR).map(|i| encode(i * 13)).collect();
         let (bias, mut out) = (vec![0.1f32; NR], vec![T::default(); m * NR]);
         let taps = [Tap { a: 0, b: 0, k }];
-        let reps = 4000;
-        let mut best = f64::MAX;
-        for _ in 0..7 {
-            let start = std::time::Instant::now();
-            for _ in 0..reps {
-                Tile {
-                    input: &input,
-                    a_base: 0,
-                    a_step: k,
-                    taps: &taps,
-                    panel: &panel,
-                    bias: &bias,
-                    out: &mut out,
-                    out_base: 0,
-                    out_step: NR,
-                    m,
-                    n: NR,
-                    accumulate: false,
-                    relu: false,
-                }
-                .run(isa);
-                std::hint::black_box(&mut out);
+        let reps = 2000;
+        let start = std::time::Instant::now();
+        for _ in 0..reps {
+            Tile {
+                input: &input,
+                a_base: 0,
+                a_step: k,
+                taps: &taps,
+                panel: &panel,
+                bias: &bias,
+                out: &mut out,
+                out_base: 0,
+                out_step: NR,
+                m,
+                n: NR,
+                accumulate: false,
+                relu: false,
             }
-            best = best.min(start.elapsed().as_secs_f64());
+            .run(isa);
+            std::hint::black_box(&mut out);
         }
-        (reps * m * k * NR) as f64 / best / 1e9
+        (reps * m * k * NR) as f64 / start.elapsed().as_secs_f64() / 1e9
     }
-    for isa in Isa::available() {
-        let (a, b) = (measure::<f32>(isa), measure::<f16>(isa));
+    // The machine may be shared: alternate the two types and keep each one's best run.
+    for isa in Isa::available().filter(|isa| *isa != Isa::Scalar) {
+        let (mut a, mut b) = (0f64, 0f64);
+        for _ in 0..15 {
+            a = a.max(measure::<f32>(isa));
+            b = b.max(measure::<f16>(isa));
+        }
         println!("{isa}: f32 {a:.1} GMAC/s, f16 {b:.1} GMAC/s");
     }
 }
