@@ -190,6 +190,14 @@ pub const DEFAULT_ITERS: usize = 12;
 #[cfg(feature = "bundled-model")]
 static BUNDLED: &[u8] = include_bytes!("../models/csflow-default.safetensors");
 
+/// The bytes of the model file compiled into the library, if this build has one.
+pub fn bundled_model_bytes() -> Option<&'static [u8]> {
+    #[cfg(feature = "bundled-model")]
+    return Some(BUNDLED);
+    #[cfg(not(feature = "bundled-model"))]
+    None
+}
+
 impl Model {
     /// Parses and validates a model file held in memory (the bytes are not kept).
     pub fn from_bytes(bytes: &[u8]) -> Result<Model> {

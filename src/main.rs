@@ -45,7 +45,7 @@ enum Command {
         /// Worker threads (default: all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// f32 (f16 and int8 are not implemented yet).
+        /// f32 (reference), f16 or int8 (int8 needs a quantized model, as the bundled one is).
         #[arg(long, default_value = "f32", value_parser = parse_precision)]
         precision: Precision,
         #[command(flatten)]
@@ -54,6 +54,21 @@ enum Command {
     /// Per precision profile: median time per frame, arena, peak RSS, speed and flow error against f32
     /// (frames are resized copies of FRAME1/FRAME2; each profile runs in its own process).
     Bench(BenchArgs),
+    /// Calibrate the int8 profile on frame pairs and write a model file with its int8 quantization
+    /// (the float weights are kept, so the file serves every precision).
+    Quantize {
+        /// Calibration pairs: a directory (its images in name order, taken two at a time) or
+        /// `FRAME1,FRAME2`; repeatable.
+        #[arg(long, required = true, num_args = 1..)]
+        calib: Vec<String>,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Worker threads (0: all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        #[command(flatten)]
+        common: Common,
+    },
 }
 
 #[derive(clap::Args)]
@@ -190,6 +205,83 @@ fn flow(
         session.iters(),
         session.isa(),
         seconds
+    );
+    Ok(())
+}
+
+/// The calibration pairs named by `--calib` values, in order.
+fn calibration_pairs(values: &[String]) -> CliResult<Vec<(PathBuf, PathBuf)>> {
+    let mut pairs = Vec::new();
+    for value in values {
+        let path = Path::new(value);
+        if path.is_dir() {
+            let mut images: Vec<PathBuf> = std::fs::read_dir(path)
+                .map_err(|e| format!("cannot list {value}: {e}"))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
+                    ["png", "jpg", "jpeg", "ppm"].contains(&ext.to_ascii_lowercase().as_str())
+                })
+                .collect();
+            images.sort();
+            if images.is_empty() || images.len() % 2 != 0 {
+                return Err(format!(
+                    "{value} holds {} images: a calibration directory needs pairs (an even, non-zero count)",
+                    images.len()
+                ));
+            }
+            pairs.extend(images.chunks_exact(2).map(|p| (p[0].clone(), p[1].clone())));
+        } else {
+            match value.split_once(',') {
+                Some((a, b)) => pairs.push((a.into(), b.into())),
+                None => return Err(format!("--calib {value}: not a directory nor FRAME1,FRAME2")),
+            }
+        }
+    }
+    Ok(pairs)
+}
+
+fn quantize(calib: &[String], output: &Path, threads: usize, common: &Common) -> CliResult<()> {
+    let pairs = calibration_pairs(calib)?;
+    let images: Vec<(image::RgbImage, image::RgbImage)> = pairs
+        .iter()
+        .map(|(a, b)| Ok((load_rgb(a)?, load_rgb(b)?)))
+        .collect::<CliResult<_>>()?;
+    let frames: Vec<(Image, Image)> = images
+        .iter()
+        .map(|(a, b)| frames(a, b))
+        .collect::<CliResult<_>>()?;
+    let model_bytes = match &common.model {
+        Some(p) => std::fs::read(p).map_err(|e| format!("cannot read model {}: {e}", p.display()))?,
+        None => csflow::bundled_model_bytes()
+            .ok_or("this build has no bundled model: pass --model")?
+            .to_vec(),
+    };
+    let name = |p: &Path| p.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let description = pairs
+        .iter()
+        .map(|(a, b)| format!("{}+{}", name(a), name(b)))
+        .collect::<Vec<_>>()
+        .join(" ");
+    if common.iters == Some(0) {
+        return Err("--iters must be at least 1".into());
+    }
+    let options = csflow::QuantizeOptions {
+        iters: common.iters.unwrap_or(0),
+        pad_mode: common.pad,
+        threads,
+        max_isa: common.max_isa,
+        description,
+    };
+    let start = Instant::now();
+    let bytes = csflow::quantize(&model_bytes, &frames, &options).map_err(|e| e.to_string())?;
+    std::fs::write(output, &bytes).map_err(|e| format!("cannot write {}: {e}", output.display()))?;
+    eprintln!(
+        "calibrated on {} pairs in {:.1} s; wrote {} ({} bytes)",
+        pairs.len(),
+        start.elapsed().as_secs_f64(),
+        output.display(),
+        bytes.len()
     );
     Ok(())
 }
@@ -495,6 +587,12 @@ fn main() -> ExitCode {
             flow(frame1, frame2, output, png.as_deref(), run, common)
         }
         Command::Bench(args) => bench(args),
+        Command::Quantize {
+            calib,
+            output,
+            threads,
+            common,
+        } => quantize(calib, output, *threads, common),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

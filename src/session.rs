@@ -3,7 +3,7 @@
 use crate::error::{invalid, Error, Result};
 use crate::model::csflow::{Ctx, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
-use crate::model::quant::Calibrator;
+use crate::model::quant::Observer;
 use crate::{Image, Isa, Model, NetRef, Precision};
 use rayon::prelude::*;
 use std::panic::{self, AssertUnwindSafe};
@@ -287,13 +287,13 @@ impl<'a> Session<'a> {
         self.run_observed(frame1, frame2, out, None)
     }
 
-    /// `run`, recording the range of every quantization point in `calibrator` (f32 sessions).
+    /// `run`, showing the tensor at every quantization point to `observer`.
     pub(crate) fn run_observed(
         &mut self,
         frame1: &Image,
         frame2: &Image,
         out: &mut FlowOutput,
-        calibrator: Option<&Calibrator>,
+        observer: Option<&dyn Observer>,
     ) -> Result<()> {
         self.check(frame1, frame2, out)?;
         let arena = match &mut self.memory {
@@ -313,7 +313,7 @@ impl<'a> Session<'a> {
         let net = self.model.net(self.options.precision)?;
         let ctx = Ctx {
             isa: self.isa,
-            calibrator,
+            observer,
         };
         let plan = &self.plan;
         let mut job = Some(job);

@@ -2,6 +2,9 @@
 """Small frame pairs with exact ground-truth flow for the precision-profile tolerance tests (tests/profiles.rs).
 
     python tools/make_profile_fixtures.py [--out tests/fixtures/pairs] [--height H --width W]
+    python tools/make_profile_fixtures.py --calibration 6 --out models/calibration --height 256 --width 320
+
+The second form writes the int8 calibration pairs of the bundled model (other seeds, no ground truth).
 
 Renders three procedural scenes with tools/train/scenes.py (the training generator: textured layers with
 random affine motions over a moving background) and writes, per scene NAME,
@@ -27,6 +30,7 @@ import scenes  # noqa: E402
 
 # Training uses seeds (train_seed < 2**31, step, index); validation (2**40 + 7, index).
 FIXTURE_SEED = 2**40 + 101
+CALIBRATION_SEED = 2**40 + 202
 
 # name, seed index, motion scale (x the generator's largest translation: 0.3 x the smaller side-ish)
 PAIRS = [
@@ -49,19 +53,25 @@ def main():
     ap.add_argument("--out", default=os.path.join(ROOT, "tests", "fixtures", "pairs"))
     ap.add_argument("--height", type=int, default=128)
     ap.add_argument("--width", type=int, default=160)
+    ap.add_argument("--calibration", type=int, default=0, help="write this many calibration pairs instead")
     a = ap.parse_args()
     cv2.setNumThreads(1)
     os.makedirs(a.out, exist_ok=True)
     cfg = scenes.SceneConfig(a.height, a.width)
     total = 0
-    for name, index, motion_scale in PAIRS:
-        img1, img2, flow, _ = scenes.make_scene((FIXTURE_SEED, index), cfg, motion_scale=motion_scale)
+    seed, pairs = FIXTURE_SEED, PAIRS
+    if a.calibration:
+        seed = CALIBRATION_SEED
+        pairs = [(f"calib{i:02d}", i, PAIRS[i % 3][2]) for i in range(a.calibration)]
+    for name, index, motion_scale in pairs:
+        img1, img2, flow, _ = scenes.make_scene((seed, index), cfg, motion_scale=motion_scale)
         paths = [os.path.join(a.out, f"{name}_{k}.png") for k in (1, 2)]
         for path, img in zip(paths, (img1, img2)):
             rgb = np.clip(np.round(img), 0, 255).astype(np.uint8)
             cv2.imwrite(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
-        paths.append(os.path.join(a.out, f"{name}_gt.flo"))
-        write_flo(paths[-1], flow)
+        if not a.calibration:
+            paths.append(os.path.join(a.out, f"{name}_gt.flo"))
+            write_flo(paths[-1], flow)
         size = sum(os.path.getsize(p) for p in paths)
         total += size
         mag = np.linalg.norm(flow, axis=2)

@@ -6,7 +6,7 @@ use super::corr::{self, PyramidQuant, LOOKUP_CHANNELS, LOOKUP_POINTS};
 use super::cri::initial_flow;
 use super::encoder::{Encoder, Norm};
 use super::padding::{normalise_padded, PadMode, Padding};
-use super::quant::Calibrator;
+use super::quant::{decoded, Observer};
 use super::strip_corr::{StripCorrelation, StripScratch};
 use super::update::{
     hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
@@ -22,18 +22,18 @@ const FEATURES: usize = 256;
 const FEATURES_POINT: &str = "fnet.conv2";
 const CONTEXT_POINT: &str = "cnet.conv2";
 
-/// What every kernel call of one frame shares: the instruction set, and a calibrator that records the
-/// range of each quantization point when the f32 network runs for `csflow quantize`.
+/// What every kernel call of one frame shares: the instruction set, and an observer of the quantization
+/// points (calibration for `csflow quantize`, error reports; none in normal runs).
 pub struct Ctx<'a> {
     pub isa: Isa,
-    pub calibrator: Option<&'a Calibrator>,
+    pub observer: Option<&'a dyn Observer>,
 }
 
 impl Ctx<'_> {
     #[inline]
     pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
-        if let Some(c) = self.calibrator {
-            c.observe(name, data, l);
+        if let Some(o) = self.observer {
+            o.record(name, &decoded(data, l));
         }
     }
 }

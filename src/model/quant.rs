@@ -65,33 +65,51 @@ pub fn quantize_conv(
     }
 }
 
-/// Records the value range of every observed point over calibration runs of the f32 network.
+/// Watches the tensors at the quantization points while a network runs (calibration, error reports).
+pub trait Observer: Sync {
+    /// `values`: the real values of the point's channel range, pixel by pixel.
+    fn record(&self, name: &str, values: &[f32]);
+}
+
+/// The real values of view `l` of `data`, pixel by pixel.
+pub fn decoded<T: Element>(data: &[T], l: Layout) -> Vec<f32> {
+    (0..l.pixels())
+        .flat_map(|p| data[p * l.stride + l.offset..][..l.c].iter().map(move |v| v.decode(l.q)))
+        .collect()
+}
+
+/// Records the value range of every point over calibration runs of the f32 network.
 #[derive(Default)]
 pub struct Calibrator {
     ranges: Mutex<Ranges>,
 }
 
-impl Calibrator {
-    pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
-        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-        for p in 0..l.pixels() {
-            let at = p * l.stride + l.offset;
-            for v in &data[at..at + l.c] {
-                let v = v.decode(l.q);
-                lo = lo.min(v);
-                hi = hi.max(v);
-            }
-        }
+impl Observer for Calibrator {
+    fn record(&self, name: &str, values: &[f32]) {
+        let lo = values.iter().fold(f32::INFINITY, |m, &v| m.min(v));
+        let hi = values.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         let mut ranges = self.ranges.lock().unwrap_or_else(|e| e.into_inner());
         let r = ranges.entry(name.to_string()).or_insert((lo, hi));
         *r = (r.0.min(lo), r.1.max(hi));
     }
+}
 
+impl Calibrator {
     pub fn ranges(&self) -> Ranges {
-        self.ranges
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
+        self.ranges.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+/// Keeps every observed tensor, in order (to compare a quantized run with the f32 run).
+#[derive(Default)]
+pub struct Recorder {
+    pub tensors: Mutex<Vec<(String, Vec<f32>)>>,
+}
+
+impl Observer for Recorder {
+    fn record(&self, name: &str, values: &[f32]) {
+        let mut t = self.tensors.lock().unwrap_or_else(|e| e.into_inner());
+        t.push((name.to_string(), values.to_vec()));
     }
 }
 
