@@ -574,13 +574,16 @@ fn dot_u8_matches_on_every_isa() {
     }
 }
 
-/// Single-thread throughput of one tile (m = rows per tile, n = 32, one tap), in GMAC/s.
-fn tile_gmacs(isa: Isa, k: usize) -> f64 {
+/// Single-thread throughput of one tile (m = rows per tile, n = 32, one tap of `k`), in GMAC/s, with
+/// the panel `misalign` bytes past a 64-byte boundary.
+fn tile_gmacs(isa: Isa, k: usize, misalign: usize) -> f64 {
     let mut rng = Rng(1);
     let m = q_rows_per_tile(isa);
     let a_step = k + 64;
     let input = rng.u8s(m * a_step);
-    let panel = rng.i8s(k * NR);
+    let panel_buf = rng.i8s(k * NR + 128);
+    let start = (64 - panel_buf.as_ptr() as usize % 64) % 64 + misalign;
+    let panel = &panel_buf[start..start + k * NR];
     let (mult, shift) = quantize_multiplier(1e-4);
     let rq = Requant {
         multiplier: [mult; NR],
@@ -590,13 +593,13 @@ fn tile_gmacs(isa: Isa, k: usize) -> f64 {
     };
     let taps = [Tap { a: 0, b: 0, k }];
     let mut out = vec![0u8; m * NR];
-    let reps = (4_000_000_000 / (m * NR * k)).max(1);
+    let reps = (400_000_000 / (m * NR * k)).max(1);
     let mut tile = QTile {
         input: &input,
         a_base: 0,
         a_step,
         taps: &taps,
-        panel: &panel,
+        panel,
         bias: &[0; NR],
         requant: &rq,
         out: &mut out,
@@ -605,15 +608,17 @@ fn tile_gmacs(isa: Isa, k: usize) -> f64 {
         m,
         n: NR,
     };
-    for _ in 0..reps / 20 {
-        tile.run(isa);
+    // Best of several short runs: the machine is shared, and the best run is the least disturbed.
+    let mut best = f64::INFINITY;
+    for _ in 0..15 {
+        let start = std::time::Instant::now();
+        for _ in 0..reps {
+            tile.run(isa);
+            std::hint::black_box(&mut tile.out);
+        }
+        best = best.min(start.elapsed().as_secs_f64());
     }
-    let start = std::time::Instant::now();
-    for _ in 0..reps {
-        tile.run(isa);
-        std::hint::black_box(&mut tile.out);
-    }
-    (reps * m * NR * k) as f64 / start.elapsed().as_secs_f64() / 1e9
+    (reps * m * NR * k) as f64 / best / 1e9
 }
 
 #[test]
@@ -621,10 +626,11 @@ fn tile_gmacs(isa: Isa, k: usize) -> f64 {
 fn tile_throughput() {
     for isa in Isa::available() {
         for k in [2304, 576] {
+            let m = q_rows_per_tile(isa);
+            let aligned = tile_gmacs(isa, k, 0);
+            let unaligned = tile_gmacs(isa, k, 16);
             println!(
-                "{isa:>6} m={} n=32 k={k}: {:.1} GMAC/s",
-                q_rows_per_tile(isa),
-                tile_gmacs(isa, k)
+                "{isa:>6} m={m} n=32 k={k}: {aligned:.1} GMAC/s (panel 64-byte aligned), {unaligned:.1} (16 past)"
             );
         }
     }

@@ -138,6 +138,8 @@ pub fn zero_sums_into(shape: &ConvShape, weight: &[i8], input_zeros: &[i32], out
 /// `acc_j(i) = bias[j] + Σ_taps Σ_{k<tap.k} input[a_base + tap.a + i·a_step + k] · panel_value(tap.b + k, j)`
 /// (wrapping i32), where `panel_value(b + k, j) = panel[b + (k/4)·4·NR + 4·j + k%4]` (`b` a multiple of
 /// `4·NR`, `tap.k % 4 == 0`); then `out[out_base + i·out_step + j] = requant(acc_j(i))` for `j < n`.
+/// Panels should start on a 64-byte boundary: the VNNI tile loads 64-byte vectors, and split loads
+/// cost it about 10%.
 pub struct QTile<'a> {
     pub input: &'a [u8],
     pub a_base: isize,
@@ -314,44 +316,63 @@ mod x86 {
 
     // ---- AVX-512 ----
 
-    /// `(x · m + 2^(s−1)) >> s` on the even 32-bit lanes of `x`, `m` (64-bit products and shift),
-    /// clamped to ±256: beyond that every zero point in 0..=255 saturates the same way, and the low 32
-    /// bits are the clamped value.
+    /// One 16-channel vector's output stage, prepared once per tile. The 64-bit products and shifts
+    /// work on the even 32-bit lanes, so the odd lanes' multipliers and shift counts are moved down.
+    struct Stage512 {
+        m: [__m512i; 2],
+        s: [__m512i; 2],
+        round: [__m512i; 2],
+        zero: __m512i,
+        lo: __m512i,
+    }
+
     #[target_feature(enable = "avx512f,avx512bw")]
     #[inline]
-    unsafe fn requant_even_512(x: __m512i, m: __m512i, s: __m512i) -> __m512i {
+    unsafe fn stage_512(rq: &Requant, c: usize) -> Stage512 {
+        let m = _mm512_loadu_si512(rq.multiplier.as_ptr().add(c).cast());
+        let s = _mm512_loadu_si512(rq.shift.as_ptr().add(c).cast());
+        let zero = _mm512_loadu_si512(rq.zero.as_ptr().add(c).cast());
+        let s = [
+            _mm512_and_si512(s, _mm512_set1_epi64(0xffff_ffff)),
+            _mm512_srli_epi64(s, 32),
+        ];
         let one = _mm512_set1_epi64(1);
-        let round = _mm512_sllv_epi64(one, _mm512_sub_epi64(s, one));
-        let y = _mm512_srav_epi64(_mm512_add_epi64(_mm512_mul_epi32(x, m), round), s);
+        Stage512 {
+            m: [m, _mm512_srli_epi64(m, 32)],
+            s,
+            round: s.map(|s| _mm512_sllv_epi64(one, _mm512_sub_epi64(s, one))),
+            zero,
+            lo: if rq.relu {
+                zero
+            } else {
+                _mm512_setzero_si512()
+            },
+        }
+    }
+
+    /// `(x · m + 2^(s−1)) >> s` on the even 32-bit lanes of `x` (lane half `h` of the stage), clamped
+    /// to ±256: beyond that every zero point in 0..=255 saturates the same way, and the low 32 bits of
+    /// each 64-bit lane are the clamped value.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    #[inline]
+    unsafe fn scale_even_512(x: __m512i, st: &Stage512, h: usize) -> __m512i {
+        let sum = _mm512_add_epi64(_mm512_mul_epi32(x, st.m[h]), st.round[h]);
+        let y = _mm512_srav_epi64(sum, st.s[h]);
         _mm512_min_epi64(
             _mm512_max_epi64(y, _mm512_set1_epi64(-256)),
             _mm512_set1_epi64(256),
         )
     }
 
-    /// Requantizes the 16 accumulators of channels `c..c + 16` and stores the lanes in `mask` as u8.
+    /// Requantizes 16 accumulators and stores the lanes in `mask` as u8.
     #[target_feature(enable = "avx512f,avx512bw")]
     #[inline]
-    unsafe fn store_512(acc: __m512i, rq: &Requant, c: usize, dst: *mut u8, mask: __mmask16) {
-        let m = _mm512_loadu_si512(rq.multiplier.as_ptr().add(c).cast());
-        let s = _mm512_loadu_si512(rq.shift.as_ptr().add(c).cast());
-        let zero = _mm512_loadu_si512(rq.zero.as_ptr().add(c).cast());
-        let lo = if rq.relu {
-            zero
-        } else {
-            _mm512_setzero_si512()
-        };
-        // Shift counts are 64-bit: isolate the even lanes' counts, move the odd lanes down.
-        let s_even = _mm512_and_si512(s, _mm512_set1_epi64(0xffff_ffff));
-        let even = requant_even_512(acc, m, s_even);
-        let odd = requant_even_512(
-            _mm512_srli_epi64(acc, 32),
-            _mm512_srli_epi64(m, 32),
-            _mm512_srli_epi64(s, 32),
-        );
+    unsafe fn store_512(acc: __m512i, st: &Stage512, dst: *mut u8, mask: __mmask16) {
+        let even = scale_even_512(acc, st, 0);
+        let odd = scale_even_512(_mm512_srli_epi64(acc, 32), st, 1);
         let y = _mm512_mask_blend_epi32(0xaaaa, even, _mm512_slli_epi64(odd, 32));
         let v = _mm512_min_epi32(
-            _mm512_max_epi32(_mm512_add_epi32(y, zero), lo),
+            _mm512_max_epi32(_mm512_add_epi32(y, st.zero), st.lo),
             _mm512_set1_epi32(255),
         );
         _mm512_mask_cvtepi32_storeu_epi8(dst.cast(), mask, v);
@@ -362,10 +383,14 @@ mod x86 {
     #[inline]
     unsafe fn store_rows_512(t: &mut QTile, acc: &[[__m512i; 2]]) {
         let out = t.out.as_mut_ptr();
-        for (i, row) in acc.iter().enumerate().take(t.m) {
-            let o = out.add(t.out_base + i * t.out_step);
-            for (v, &x) in row.iter().enumerate() {
-                store_512(x, t.requant, 16 * v, o.add(16 * v), lanes(t.n, v));
+        for v in 0..2 {
+            if 16 * v >= t.n {
+                break;
+            }
+            let stage = stage_512(t.requant, 16 * v);
+            for (i, row) in acc.iter().enumerate().take(t.m) {
+                let o = out.add(t.out_base + i * t.out_step + 16 * v);
+                store_512(row[v], &stage, o, lanes(t.n, v));
             }
         }
     }
