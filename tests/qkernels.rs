@@ -113,7 +113,12 @@ fn random_case(rng: &mut Rng, m: usize, n: usize) -> Case {
     let bias = (0..NR)
         .map(|_| {
             if wild {
-                rng.next() as i32
+                // Near the i32 limits the sums wrap, which every path must do alike (no saturation).
+                match rng.below(3) {
+                    0 => i32::MAX - rng.below(1 << 16) as i32,
+                    1 => i32::MIN + rng.below(1 << 16) as i32,
+                    _ => rng.next() as i32,
+                }
             } else {
                 rng.range(-1 << 20, 1 << 20) as i32
             }
@@ -633,5 +638,37 @@ fn tile_throughput() {
                 "{isa:>6} m={m} n=32 k={k}: {aligned:.1} GMAC/s (panel 64-byte aligned), {unaligned:.1} (16 past)"
             );
         }
+    }
+}
+
+#[test]
+fn rows_past_m_are_never_read() {
+    // With rows 2^40 bytes apart, reading any row past `m` would fault; a one-row tile must not.
+    let rq = Requant {
+        multiplier: [1 << 30; NR],
+        shift: [34; NR], // × 1/16
+        zero: [0; NR],
+        relu: false,
+    };
+    let input = [200u8; 8];
+    let panel = vec![1i8; 8 * NR];
+    for isa in Isa::available() {
+        let mut out = [0u8; NR];
+        QTile {
+            input: &input,
+            a_base: 0,
+            a_step: 1 << 40,
+            taps: &[Tap { a: 0, b: 0, k: 8 }],
+            panel: &panel,
+            bias: &[0; NR],
+            requant: &rq,
+            out: &mut out,
+            out_base: 0,
+            out_step: 1 << 40,
+            m: 1,
+            n: NR,
+        }
+        .run(isa);
+        assert_eq!(out, [100; NR], "{isa}"); // 8 · 200 / 16
     }
 }
