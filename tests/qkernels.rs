@@ -113,7 +113,12 @@ fn random_case(rng: &mut Rng, m: usize, n: usize) -> Case {
     let bias = (0..NR)
         .map(|_| {
             if wild {
-                rng.next() as i32
+                // Near the i32 limits the sums wrap, which every path must do alike (no saturation).
+                match rng.below(3) {
+                    0 => i32::MAX - rng.below(1 << 16) as i32,
+                    1 => i32::MIN + rng.below(1 << 16) as i32,
+                    _ => rng.next() as i32,
+                }
             } else {
                 rng.range(-1 << 20, 1 << 20) as i32
             }
@@ -574,13 +579,16 @@ fn dot_u8_matches_on_every_isa() {
     }
 }
 
-/// Single-thread throughput of one tile (m = rows per tile, n = 32, one tap), in GMAC/s.
-fn tile_gmacs(isa: Isa, k: usize) -> f64 {
+/// Single-thread throughput of one tile (m = rows per tile, n = 32, one tap of `k`), in GMAC/s, with
+/// the panel `misalign` bytes past a 64-byte boundary.
+fn tile_gmacs(isa: Isa, k: usize, misalign: usize) -> f64 {
     let mut rng = Rng(1);
     let m = q_rows_per_tile(isa);
     let a_step = k + 64;
     let input = rng.u8s(m * a_step);
-    let panel = rng.i8s(k * NR);
+    let panel_buf = rng.i8s(k * NR + 128);
+    let start = (64 - panel_buf.as_ptr() as usize % 64) % 64 + misalign;
+    let panel = &panel_buf[start..start + k * NR];
     let (mult, shift) = quantize_multiplier(1e-4);
     let rq = Requant {
         multiplier: [mult; NR],
@@ -590,13 +598,13 @@ fn tile_gmacs(isa: Isa, k: usize) -> f64 {
     };
     let taps = [Tap { a: 0, b: 0, k }];
     let mut out = vec![0u8; m * NR];
-    let reps = (4_000_000_000 / (m * NR * k)).max(1);
+    let reps = (400_000_000 / (m * NR * k)).max(1);
     let mut tile = QTile {
         input: &input,
         a_base: 0,
         a_step,
         taps: &taps,
-        panel: &panel,
+        panel,
         bias: &[0; NR],
         requant: &rq,
         out: &mut out,
@@ -605,15 +613,17 @@ fn tile_gmacs(isa: Isa, k: usize) -> f64 {
         m,
         n: NR,
     };
-    for _ in 0..reps / 20 {
-        tile.run(isa);
+    // Best of several short runs: the machine is shared, and the best run is the least disturbed.
+    let mut best = f64::INFINITY;
+    for _ in 0..15 {
+        let start = std::time::Instant::now();
+        for _ in 0..reps {
+            tile.run(isa);
+            std::hint::black_box(&mut tile.out);
+        }
+        best = best.min(start.elapsed().as_secs_f64());
     }
-    let start = std::time::Instant::now();
-    for _ in 0..reps {
-        tile.run(isa);
-        std::hint::black_box(&mut tile.out);
-    }
-    (reps * m * NR * k) as f64 / start.elapsed().as_secs_f64() / 1e9
+    (reps * m * NR * k) as f64 / best / 1e9
 }
 
 #[test]
@@ -621,11 +631,44 @@ fn tile_gmacs(isa: Isa, k: usize) -> f64 {
 fn tile_throughput() {
     for isa in Isa::available() {
         for k in [2304, 576] {
+            let m = q_rows_per_tile(isa);
+            let aligned = tile_gmacs(isa, k, 0);
+            let unaligned = tile_gmacs(isa, k, 16);
             println!(
-                "{isa:>6} m={} n=32 k={k}: {:.1} GMAC/s",
-                q_rows_per_tile(isa),
-                tile_gmacs(isa, k)
+                "{isa:>6} m={m} n=32 k={k}: {aligned:.1} GMAC/s (panel 64-byte aligned), {unaligned:.1} (16 past)"
             );
         }
+    }
+}
+
+#[test]
+fn rows_past_m_are_never_read() {
+    // With rows 2^40 bytes apart, reading any row past `m` would fault; a one-row tile must not.
+    let rq = Requant {
+        multiplier: [1 << 30; NR],
+        shift: [34; NR], // × 1/16
+        zero: [0; NR],
+        relu: false,
+    };
+    let input = [200u8; 8];
+    let panel = vec![1i8; 8 * NR];
+    for isa in Isa::available() {
+        let mut out = [0u8; NR];
+        QTile {
+            input: &input,
+            a_base: 0,
+            a_step: 1 << 40,
+            taps: &[Tap { a: 0, b: 0, k: 8 }],
+            panel: &panel,
+            bias: &[0; NR],
+            requant: &rq,
+            out: &mut out,
+            out_base: 0,
+            out_step: 1 << 40,
+            m: 1,
+            n: NR,
+        }
+        .run(isa);
+        assert_eq!(out, [100; NR], "{isa}"); // 8 · 200 / 16
     }
 }
