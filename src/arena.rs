@@ -18,6 +18,7 @@ impl Pod for f16 {}
 impl Pod for u8 {}
 impl Pod for i8 {}
 impl Pod for i32 {}
+impl Pod for crate::kernels::Quant {}
 
 /// Words (`f32` slots of the arena) that `len` elements of `E` occupy, rounded up to the alignment.
 pub const fn words<E: Pod>(len: usize) -> usize {

@@ -28,7 +28,7 @@ mod weights;
 pub use error::{Error, Result};
 pub use kernels::Isa;
 pub use model::padding::PadMode;
-pub use quantize::{quantize, QuantizeOptions};
+pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
 pub use session::{FlowOutput, Session, SessionOptions};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
 

@@ -54,6 +54,17 @@ enum Command {
     /// Per precision profile: median time per frame, arena, peak RSS, speed and flow error against f32
     /// (frames are resized copies of FRAME1/FRAME2; each profile runs in its own process).
     Bench(BenchArgs),
+    /// Per quantization point, the relative RMS error of a profile's tensors against f32 on one pair.
+    QuantReport {
+        frame1: PathBuf,
+        frame2: PathBuf,
+        #[arg(long, default_value = "int8", value_parser = parse_precision)]
+        precision: Precision,
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        #[command(flatten)]
+        common: Common,
+    },
     /// Calibrate the int8 profile on frame pairs and write a model file with its int8 quantization
     /// (the float weights are kept, so the file serves every precision).
     Quantize {
@@ -66,6 +77,9 @@ enum Command {
         /// Worker threads (0: all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// Fraction of each tensor's values left outside its int8 range at each end.
+        #[arg(long, default_value_t = 1e-4)]
+        clip: f64,
         #[command(flatten)]
         common: Common,
     },
@@ -241,7 +255,13 @@ fn calibration_pairs(values: &[String]) -> CliResult<Vec<(PathBuf, PathBuf)>> {
     Ok(pairs)
 }
 
-fn quantize(calib: &[String], output: &Path, threads: usize, common: &Common) -> CliResult<()> {
+fn quantize(
+    calib: &[String],
+    output: &Path,
+    threads: usize,
+    clip: f64,
+    common: &Common,
+) -> CliResult<()> {
     let pairs = calibration_pairs(calib)?;
     let images: Vec<(image::RgbImage, image::RgbImage)> = pairs
         .iter()
@@ -271,6 +291,7 @@ fn quantize(calib: &[String], output: &Path, threads: usize, common: &Common) ->
         pad_mode: common.pad,
         threads,
         max_isa: common.max_isa,
+        clip,
         description,
     };
     let start = Instant::now();
@@ -283,6 +304,26 @@ fn quantize(calib: &[String], output: &Path, threads: usize, common: &Common) ->
         output.display(),
         bytes.len()
     );
+    Ok(())
+}
+
+fn quant_report(
+    frame1: &Path,
+    frame2: &Path,
+    precision: Precision,
+    threads: usize,
+    common: &Common,
+) -> CliResult<()> {
+    let (a, b) = (load_rgb(frame1)?, load_rgb(frame2)?);
+    let (f1, f2) = frames(&a, &b)?;
+    let model = load_model(&common.model)?;
+    let run = Run { threads, precision };
+    let options = *session(common, run, &model, a.width(), a.height())?.options();
+    let report = csflow::quantization_report(&model, &f1, &f2, options).map_err(|e| e.to_string())?;
+    println!("{:<44} {:>5} {:>12} {:>12}", "point", "times", "rel RMS 1st", "rel RMS last");
+    for p in report {
+        println!("{:<44} {:>5} {:>12.5} {:>12.5}", p.name, p.occurrences, p.first, p.last);
+    }
     Ok(())
 }
 
@@ -587,12 +628,20 @@ fn main() -> ExitCode {
             flow(frame1, frame2, output, png.as_deref(), run, common)
         }
         Command::Bench(args) => bench(args),
+        Command::QuantReport {
+            frame1,
+            frame2,
+            precision,
+            threads,
+            common,
+        } => quant_report(frame1, frame2, *precision, *threads, common),
         Command::Quantize {
             calib,
             output,
             threads,
+            clip,
             common,
-        } => quantize(calib, output, *threads, common),
+        } => quantize(calib, output, *threads, *clip, common),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

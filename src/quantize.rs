@@ -5,7 +5,7 @@
 use crate::error::{invalid, Result};
 use crate::model::build::{Builder, QuantSource};
 use crate::model::csflow::Net;
-use crate::model::quant::{Calibrator, Int8Section, PREFIX};
+use crate::model::quant::{Calibrator, Int8Section, Recorder, PREFIX};
 use crate::weights::WeightFile;
 use crate::{FlowOutput, Image, Isa, Model, PadMode, Session, SessionOptions};
 use safetensors::{Dtype, SafeTensors};
@@ -19,6 +19,9 @@ pub struct QuantizeOptions {
     pub pad_mode: PadMode,
     pub threads: usize,
     pub max_isa: Option<Isa>,
+    /// Fraction of each point's values allowed outside its range at each end (outliers that would
+    /// otherwise stretch the scale); 0 takes the minimum and maximum.
+    pub clip: f64,
     /// Recorded in the file's metadata (`int8_calibration`), e.g. the calibration file names.
     pub description: String,
 }
@@ -54,7 +57,7 @@ pub fn quantize(
         session.run_observed(a, b, &mut out, Some(&calibrator))?;
     }
     let weights = WeightFile::parse(model_bytes)?;
-    let ranges = calibrator.ranges();
+    let ranges = calibrator.ranges(options.clip);
     let builder = Builder::new(&weights, QuantSource::Quantize(&ranges));
     let _: Net<u8> = Net::load(&builder);
     let section = builder.finish()?;
@@ -63,9 +66,10 @@ pub fn quantize(
     metadata.insert(
         "int8_method".into(),
         format!(
-            "per-tensor asymmetric uint8 activations from min/max over {} pairs at {} iterations; \
+            "per-tensor asymmetric uint8 activations over {} pairs at {} iterations, clipping {} of the values at each end; \
              symmetric per-output-channel int8 weights; int32 bias; requantization by 31-bit multiplier and shift",
             pairs.len(),
+            options.clip,
             session.iters()
         ),
     );
@@ -136,4 +140,62 @@ fn json_string(s: &str) -> String {
     }
     out.push('"');
     out
+}
+
+/// Quantization error at one point: relative RMS `‖q − f‖ / ‖f‖` of the profile's tensor `q` against
+/// the f32 tensor `f`, at its first and last occurrence in the frame (the update block's points occur
+/// once per iteration).
+#[derive(Clone, Debug)]
+pub struct PointError {
+    pub name: String,
+    pub occurrences: usize,
+    pub first: f64,
+    pub last: f64,
+}
+
+/// Runs `precision` and f32 on one pair with the same options and compares every quantization point.
+pub fn quantization_report(
+    model: &Model,
+    frame1: &Image,
+    frame2: &Image,
+    options: SessionOptions,
+) -> Result<Vec<PointError>> {
+    let record = |precision| -> Result<Vec<(String, Vec<f32>)>> {
+        let mut session = Session::new(model, SessionOptions { precision, ..options })?;
+        let recorder = Recorder::default();
+        let mut flow = vec![0f32; frame1.width * frame1.height * 2];
+        let mut out = FlowOutput::dense(&mut flow, frame1.width);
+        session.run_observed(frame1, frame2, &mut out, Some(&recorder))?;
+        let mut tensors = recorder.tensors.into_inner().unwrap_or_else(|e| e.into_inner());
+        tensors.push(("flow".into(), flow));
+        Ok(tensors)
+    };
+    let reference = record(crate::Precision::F32)?;
+    let quantized = record(options.precision)?;
+    let mut report: Vec<PointError> = Vec::new();
+    for ((name, f), (_, q)) in reference.iter().zip(&quantized) {
+        let err = relative_rms(f, q);
+        match report.iter_mut().find(|p| &p.name == name) {
+            Some(p) => {
+                p.occurrences += 1;
+                p.last = err;
+            }
+            None => report.push(PointError {
+                name: name.clone(),
+                occurrences: 1,
+                first: err,
+                last: err,
+            }),
+        }
+    }
+    Ok(report)
+}
+
+fn relative_rms(reference: &[f32], value: &[f32]) -> f64 {
+    let (mut diff, mut norm) = (0f64, 0f64);
+    for (&f, &q) in reference.iter().zip(value) {
+        diff += (q as f64 - f as f64).powi(2);
+        norm += (f as f64).powi(2);
+    }
+    (diff / norm.max(f64::MIN_POSITIVE)).sqrt()
 }

@@ -12,9 +12,6 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
 
-/// Largest frame side: the int8 strip keys are packed on the stack for up to 512 grid cells.
-pub const MAX_SIDE: usize = 4096;
-
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SessionOptions {
     /// Largest frame the session accepts; memory is planned for it.
@@ -49,12 +46,6 @@ impl SessionOptions {
         if self.max_width == 0 || self.max_height == 0 {
             return Err(invalid(format!(
                 "max size {}x{} must be positive",
-                self.max_width, self.max_height
-            )));
-        }
-        if self.max_width > MAX_SIDE || self.max_height > MAX_SIDE {
-            return Err(invalid(format!(
-                "max size {}x{} exceeds {MAX_SIDE} pixels on a side",
                 self.max_width, self.max_height
             )));
         }

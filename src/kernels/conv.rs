@@ -72,48 +72,13 @@ pub trait ConvElement: Element + Pod {
     fn rows_per_tile(isa: Isa) -> usize;
     /// Runs one register tile of panel `p`.
     fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, span: TileSpan<Self>);
-    /// Packs `rows` (`shape.cout` rows of `shape.cin` reals) as the weights of a bias-free 1×1
-    /// convolution reading input quantized by `input_q` and writing `out_q` (the strip keys).
-    fn pack_rows<'s>(
-        shape: &ConvShape,
-        rows: &[f32],
-        input_q: Quant,
-        out_q: Quant,
-        scratch: RowScratch<'s, Self>,
-    ) -> ConvWeights<'s, Self>;
     /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
     fn dot_real(isa: Isa, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
+    /// How this type stores values in `[lo, hi]` (identity for floats).
+    fn quant_for(lo: f32, hi: f32) -> Quant;
 }
 
-/// Most panels a run-time packed convolution may have (keys of frames up to 4096 pixels on a side).
-pub const MAX_ROW_PANELS: usize = 16;
-
-/// Longest row `pack_rows` takes (the strip features).
-pub const MAX_ROW_CIN: usize = 256;
-
-/// Arena scratch for `pack_rows`; `requant` lives on the caller's stack.
-pub struct RowScratch<'s, T: ConvElement> {
-    pub panels: &'s mut [T::Weight],
-    pub bias: &'s mut [T::Bias],
-    pub zero_sums: &'s mut [i32],
-    pub quantized: &'s mut [i8],
-    pub requant: &'s mut [Requant; MAX_ROW_PANELS],
-}
-
-impl<T: ConvElement> RowScratch<'_, T> {
-    /// Element counts of `panels`, `bias`, `zero_sums` and `quantized` for `count` rows of `cin`.
-    pub fn lens(count: usize, cin: usize) -> [usize; 4] {
-        let shape = ConvShape::new(count, cin, 1, 1, 1, 0, 0);
-        [
-            packed_len(&shape),
-            packed_bias_len(count),
-            packed_bias_len(count),
-            count * cin,
-        ]
-    }
-}
-
-/// A placeholder output stage (float convolutions have none; unused panels of a row scratch).
+/// The output stage before a panel's requantization is set.
 pub const NO_REQUANT: Requant = Requant {
     multiplier: [0; NR],
     shift: [31; NR],
@@ -389,27 +354,11 @@ macro_rules! float_conv_element {
                 }
                 .run(isa)
             }
-            fn pack_rows<'s>(
-                shape: &ConvShape,
-                rows: &[f32],
-                _: Quant,
-                _: Quant,
-                scratch: RowScratch<'s, Self>,
-            ) -> ConvWeights<'s, Self> {
-                pack_into(shape, rows, scratch.panels, |v| {
-                    <$t>::encode(v, Quant::IDENTITY)
-                });
-                scratch.bias.fill(0.0);
-                ConvWeights {
-                    shape: *shape,
-                    panels: &scratch.panels[..packed_len(shape)],
-                    bias: &scratch.bias[..packed_bias_len(shape.cout)],
-                    requant: &[],
-                    zero_sums: &[],
-                }
-            }
             fn dot_real(isa: Isa, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
                 dot(isa, a, b)
+            }
+            fn quant_for(_: f32, _: f32) -> Quant {
+                Quant::IDENTITY
             }
         }
     };
@@ -462,57 +411,14 @@ impl ConvElement for u8 {
         .run(isa)
     }
 
-    /// Keys are quantized per row, symmetric, with the input scale folded in, at run time.
-    fn pack_rows<'s>(
-        shape: &ConvShape,
-        rows: &[f32],
-        input_q: Quant,
-        out_q: Quant,
-        scratch: RowScratch<'s, Self>,
-    ) -> ConvWeights<'s, Self> {
-        let (count, cin) = (shape.cout, shape.cin);
-        let panels_n = count.div_ceil(NR);
-        assert!(panels_n <= MAX_ROW_PANELS, "too many rows to pack");
-        let mut w_scale = [0f32; MAX_ROW_PANELS * NR];
-        let quantized = &mut scratch.quantized[..count * cin];
-        for ((row, wq), ws) in rows
-            .chunks_exact(cin)
-            .zip(quantized.chunks_exact_mut(cin))
-            .zip(&mut w_scale)
-        {
-            *ws = quantize_row(row, input_q.scale, wq);
-        }
-        pack_int8_into(shape, quantized, scratch.panels);
-        assert!(cin <= MAX_ROW_CIN, "rows too long to pack");
-        let zeros = [input_q.zero; MAX_ROW_CIN];
-        zero_sums_into(shape, quantized, &zeros[..cin], scratch.zero_sums);
-        scratch.bias.fill(0);
-        for (p, r) in scratch.requant.iter_mut().enumerate().take(panels_n) {
-            *r = requant_for(p, count, &w_scale, out_q);
-        }
-        ConvWeights {
-            shape: *shape,
-            panels: &scratch.panels[..packed_len(shape)],
-            bias: &scratch.bias[..packed_bias_len(count)],
-            requant: &scratch.requant[..panels_n],
-            zero_sums: &scratch.zero_sums[..panels_n * NR],
-        }
-    }
-
     fn dot_real(isa: Isa, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
         dot_u8(isa, a, qa.zero, b, qb.zero) as f32 * (qa.scale * qb.scale)
     }
+    fn quant_for(lo: f32, hi: f32) -> Quant {
+        Quant::covering(lo, hi)
+    }
 }
 
-/// Symmetric int8 codes of `row · input_scale` (per unit of input code); returns their scale.
-pub fn quantize_row(row: &[f32], input_scale: f32, out: &mut [i8]) -> f32 {
-    let max = row.iter().fold(0f32, |m, v| m.max((v * input_scale).abs()));
-    let scale = if max > 0.0 { max / 127.0 } else { 1.0 };
-    for (q, v) in out.iter_mut().zip(row) {
-        *q = (v * input_scale / scale).round().clamp(-127.0, 127.0) as i8;
-    }
-    scale
-}
 
 /// `out = act(conv(input))` with output channels written into `out_layout`'s channel range.
 pub fn conv2d<T: ConvElement>(

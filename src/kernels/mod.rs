@@ -3,6 +3,7 @@
 
 pub mod conv;
 pub mod dot;
+pub mod dotconv;
 pub mod element;
 pub mod isa;
 pub mod layout;

@@ -5,7 +5,8 @@
 use super::quant::{quantize_conv, Int8Section, QuantizedConv, Ranges};
 use crate::error::{format_error, Result};
 use crate::kernels::conv::ConvElement;
-use crate::kernels::{ConvShape, PackedConv, Quant};
+use crate::kernels::dotconv::{channels_last, PackedDot};
+use crate::kernels::{ConvShape, Element, PackedConv, Quant};
 use crate::weights::WeightFile;
 use half::f16;
 use std::cell::RefCell;
@@ -168,6 +169,22 @@ pub trait NetElement: ConvElement {
         -> PackedConv<Self>;
     /// `conv` with its real output multiplied by `factor`.
     fn scaled(conv: PackedConv<Self>, factor: f32) -> PackedConv<Self>;
+    /// The convolution `spec`, reading an input quantized as `input`, computed as dot products into
+    /// reals (see `dotconv`).
+    fn dot_conv(b: &Builder, spec: &ConvSpec, input: Quant) -> PackedDot<Self>;
+}
+
+fn float_dot<T: Element>(b: &Builder, spec: &ConvSpec) -> PackedDot<T> {
+    let (weight, bias) = b.folded(spec);
+    PackedDot {
+        shape: spec.shape,
+        weights: channels_last(&spec.shape, &weight)
+            .into_iter()
+            .map(|v| T::encode(v, Quant::IDENTITY))
+            .collect(),
+        weight_q: vec![Quant::IDENTITY; spec.shape.cout],
+        bias,
+    }
 }
 
 fn float_conv<T>(b: &Builder, spec: &ConvSpec) -> PackedConv<T>
@@ -186,6 +203,9 @@ impl NetElement for f32 {
         conv.scale(factor);
         conv
     }
+    fn dot_conv(b: &Builder, spec: &ConvSpec, _: Quant) -> PackedDot<f32> {
+        float_dot(b, spec)
+    }
 }
 
 impl NetElement for f16 {
@@ -195,6 +215,9 @@ impl NetElement for f16 {
     fn scaled(mut conv: PackedConv<f16>, factor: f32) -> PackedConv<f16> {
         conv.scale(factor);
         conv
+    }
+    fn dot_conv(b: &Builder, spec: &ConvSpec, _: Quant) -> PackedDot<f16> {
+        float_dot(b, spec)
     }
 }
 
@@ -224,6 +247,27 @@ impl NetElement for u8 {
     fn scaled(mut conv: PackedConv<u8>, factor: f32) -> PackedConv<u8> {
         conv.scale(factor);
         conv
+    }
+    /// The int8 codes are stored offset by 128 (u8 with zero point 128); the input scale folded into
+    /// them is divided out of each channel's scale, since `dot_real` multiplies by it again.
+    fn dot_conv(b: &Builder, spec: &ConvSpec, input: Quant) -> PackedDot<u8> {
+        let q = b.quantized(spec, &vec![input; spec.shape.cin]);
+        PackedDot {
+            shape: spec.shape,
+            weights: channels_last(&spec.shape, &q.codes)
+                .into_iter()
+                .map(|c| (c as i32 + 128) as u8)
+                .collect(),
+            weight_q: q
+                .scale
+                .iter()
+                .map(|&s| Quant {
+                    scale: s / input.scale,
+                    zero: 128,
+                })
+                .collect(),
+            bias: q.bias.iter().zip(&q.scale).map(|(&b, &s)| b as f32 * s).collect(),
+        }
     }
 }
 

@@ -53,12 +53,11 @@ pub fn lookup_group(l: Layout, level: usize, channel: usize) -> Layout {
     l.channels((2 * level + channel) * WINDOW * WINDOW, WINDOW * WINDOW)
 }
 
-/// Quantizations of the pyramid's arrays (each shared by all levels) and of the lookup's groups.
+/// Quantizations of the pooled features (shared by all levels; the strips are reals) and of the
+/// lookup's groups.
 #[derive(Clone, Copy, Debug)]
 pub struct PyramidQuant {
     pub features: Quant,
-    pub columns: Quant,
-    pub rows: Quant,
     pub lookup: [[Quant; 2]; LEVELS],
 }
 
@@ -67,8 +66,8 @@ pub struct Pyramid<'a, T> {
     sizes: [(usize, usize); LEVELS],
     n: usize,
     features: &'a [T],
-    columns: &'a [T],
-    rows: &'a [T],
+    columns: &'a [f32],
+    rows: &'a [f32],
     q: PyramidQuant,
 }
 
@@ -78,8 +77,8 @@ pub fn build<'a, T: Element>(
     h: usize,
     w: usize,
     features: &'a mut [T],
-    columns: &'a mut [T],
-    rows: &'a mut [T],
+    columns: &'a mut [f32],
+    rows: &'a mut [f32],
     q: PyramidQuant,
 ) -> Pyramid<'a, T> {
     let sizes = level_sizes(h, w);
@@ -96,9 +95,9 @@ pub fn build<'a, T: Element>(
             Layout::dense(hl, wl, FEATURES).with_q(q.features),
         );
         let (done, rest) = columns.split_at_mut(offsets[1] + prev[1]);
-        pool_pairs(&done[offsets[1]..], n, pw, rest, q.columns);
+        pool_pairs(&done[offsets[1]..], n, pw, rest, Quant::IDENTITY);
         let (done, rest) = rows.split_at_mut(offsets[2] + prev[2]);
-        pool_pairs(&done[offsets[2]..], n, ph, rest, q.rows);
+        pool_pairs(&done[offsets[2]..], n, ph, rest, Quant::IDENTITY);
         for (o, p) in offsets.iter_mut().zip(prev) {
             *o += p;
         }
@@ -128,7 +127,7 @@ impl<T: ConvElement> Pyramid<'_, T> {
     }
 
     fn lookup_pixel(&self, isa: Isa, p: usize, query: &[T], cx: f32, cy: f32, out: &mut [T]) {
-        let (cq, rq, fq) = (self.q.columns, self.q.rows, self.q.features);
+        let fq = self.q.features;
         let (mut features, mut columns, mut rows) = (self.features, self.columns, self.rows);
         for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
             let level_scale = (1u32 << l) as f32;
@@ -151,7 +150,7 @@ impl<T: ConvElement> Pyramid<'_, T> {
                         table.get(gx, gy).unwrap_or_else(|| all_pairs(gx, gy))
                     });
                     let strip = taps.sample(wl, hl, |gx, gy| {
-                        column_strip[gx].decode(cq) + row_strip[gy].decode(rq)
+                        column_strip[gx] + row_strip[gy]
                     });
                     level_out[WINDOW * a + b] = T::encode(pairs, pairs_q);
                     level_out[WINDOW * WINDOW + WINDOW * a + b] = T::encode(strip, strip_q);

@@ -60,18 +60,19 @@ impl Plan {
         (self.height / 8, self.width / 8)
     }
 
-    /// Stored tensors that live for the whole frame: f1, pooled features, column strips, row strips, hx.
-    fn persistent(&self) -> [usize; 5] {
+    /// Stored tensors that live for the whole frame: f1, pooled features, hx.
+    fn persistent(&self) -> [usize; 3] {
         let (h, w) = self.grid();
         let n = h * w;
-        let [features, columns, rows] = corr::pyramid_lens(h, w);
-        [n * FEATURES, features, columns, rows, n * HX_CHANNELS]
+        let [features, _, _] = corr::pyramid_lens(h, w);
+        [n * FEATURES, features, n * HX_CHANNELS]
     }
 
-    /// coords1, V0 and the f32 flow, `h·w × 2` each.
-    fn coordinates(&self) -> [usize; 3] {
+    /// Reals in every profile: column strips, row strips, coords1, V0, the flow and its increment.
+    fn reals(&self) -> [usize; 6] {
         let (h, w) = self.grid();
-        [2 * h * w; 3]
+        let [_, columns, rows] = corr::pyramid_lens(h, w);
+        [columns, rows, 2 * h * w, 2 * h * w, 2 * h * w, 2 * h * w]
     }
 
     /// Image, then the encoders' three working buffers.
@@ -85,21 +86,17 @@ impl Plan {
         ]
     }
 
-    fn update_scratch<T: NetElement>(&self) -> [usize; 7] {
+    fn update_scratch<T: NetElement>(&self) -> [usize; 6] {
         let (h, w) = self.grid();
         UpdateScratch::<T>::CHANNELS.map(|c| c * h * w)
     }
 
     fn strip_words<T: NetElement>(&self) -> usize {
         let (h, w) = self.grid();
-        let ([queries, keys, pooled], [panels, bias, sums, quantized]) =
-            StripScratch::<T>::lens(h, w);
-        footprint::<T>(&[queries, keys])
+        let [queries, keys, pooled, pooled_t, pooled_q] = StripScratch::<T>::lens(h, w);
+        footprint::<T>(&[queries, keys, pooled_t])
             + footprint::<f32>(&[pooled])
-            + footprint::<T::Weight>(&[panels])
-            + footprint::<T::Bias>(&[bias])
-            + footprint::<i32>(&[sums])
-            + footprint::<i8>(&[quantized])
+            + footprint::<Quant>(&[pooled_q])
     }
 
     /// Words (4 bytes) of the arena for precision `T`.
@@ -107,7 +104,7 @@ impl Plan {
         let scratch = footprint::<T>(&self.encoder_scratch::<T>())
             .max(self.strip_words::<T>())
             .max(footprint::<T>(&self.update_scratch::<T>()));
-        footprint::<T>(&self.persistent()) + footprint::<f32>(&self.coordinates()) + scratch
+        footprint::<T>(&self.persistent()) + footprint::<f32>(&self.reals()) + scratch
     }
 }
 
@@ -135,8 +132,6 @@ impl<T: NetElement> Net<T> {
         let strip = StripCorrelation::load(b, features_q);
         let pyramid_q = PyramidQuant {
             features: features_q,
-            columns: strip.columns_q,
-            rows: strip.rows_q,
             lookup: LOOKUP_POINTS.map(|group| group.map(|name| b.point(name))),
         };
         let update = UpdateBlock::load(b, &pyramid_q, hidden_q(b), b.point(INP));
@@ -159,8 +154,8 @@ impl<T: NetElement> Net<T> {
         let n = h * w;
         let grid = Layout::dense(h, w, FEATURES).with_q(self.pyramid_q.features);
         let mut carver = Carver::new(arena);
-        let [f1, features, columns, rows, hx] = carver.take_array::<T, 5>(plan.persistent());
-        let [coords, v0, flow] = carver.take_array::<f32, 3>(plan.coordinates());
+        let [f1, features, hx] = carver.take_array::<T, 3>(plan.persistent());
+        let [columns, rows, coords, v0, flow, delta] = carver.take_array::<f32, 6>(plan.reals());
         let scratch = carver.rest();
 
         let [image, a, b, c] =
@@ -192,16 +187,14 @@ impl<T: NetElement> Net<T> {
         normalise_padded(job.frame2, pad, image, il);
         self.fnet.run(ctx, image, il, [a, b, c], features, grid);
 
-        let ([ql, kl, pl], [panels, bias, sums, quantized]) = StripScratch::<T>::lens(h, w);
+        let [ql, kl, pl, ptl, pql] = StripScratch::<T>::lens(h, w);
         let mut carver = Carver::new(&mut *scratch);
         let strip_scratch = StripScratch {
             queries: carver.take(ql),
             keys: carver.take(kl),
             pooled: carver.take(pl),
-            packed: carver.take(panels),
-            bias: carver.take(bias),
-            zero_sums: carver.take(sums),
-            quantized: carver.take(quantized),
+            pooled_t: carver.take(ptl),
+            pooled_q: carver.take(pql),
         };
         self.strip.run(
             ctx,
@@ -213,13 +206,13 @@ impl<T: NetElement> Net<T> {
             &mut rows[..n * h],
         );
         let pq = self.pyramid_q;
-        initial_flow(columns, rows, pq.columns, pq.rows, h, w, v0);
+        initial_flow(columns, rows, h, w, v0);
         let pyramid = corr::build(h, w, features, columns, rows, pq);
 
         let coords = &mut coords[..2 * n];
         offset_grid(coords, w, v0);
-        let [corr_buf, wide, motion_in, flow_features, flow_in, rhx, delta] =
-            Carver::new(scratch).take_array::<T, 7>(plan.update_scratch::<T>());
+        let [corr_buf, wide, motion_in, flow_features, flow_in, rhx] =
+            Carver::new(scratch).take_array::<T, 6>(plan.update_scratch::<T>());
         let mut s = UpdateScratch {
             corr: corr_buf,
             wide,
@@ -227,11 +220,9 @@ impl<T: NetElement> Net<T> {
             flow_features,
             flow: flow_in,
             rhx,
-            delta,
         };
         let corr_l = Layout::dense(h, w, LOOKUP_CHANNELS);
         let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[4]).with_q(uq.flow);
-        let delta_q = self.update.delta_q();
         for iter in 0..job.iters {
             pyramid.lookup(ctx.isa, f1, coords, s.corr);
             for (l, names) in LOOKUP_POINTS.iter().enumerate() {
@@ -246,12 +237,13 @@ impl<T: NetElement> Net<T> {
             flow_from_coords(coords, w, flow);
             encode_flow(flow, s.flow, flow_l);
             ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
+            let last = iter + 1 == job.iters;
             self.update
-                .step(ctx, (h, w), hx, &mut s, corr_l, iter + 1 == job.iters);
+                .step(ctx, (h, w), hx, &mut s, corr_l, delta, last);
             coords
                 .par_iter_mut()
-                .zip(&s.delta[..2 * n])
-                .for_each(|(c, d)| *c += d.decode(delta_q));
+                .zip(&delta[..2 * n])
+                .for_each(|(c, d)| *c += d);
         }
         flow_from_coords(coords, w, flow);
         let crop = Crop {

@@ -78,25 +78,87 @@ pub fn decoded<T: Element>(data: &[T], l: Layout) -> Vec<f32> {
         .collect()
 }
 
-/// Records the value range of every point over calibration runs of the f32 network.
+/// Counts of observed values by magnitude: the bin of `v` is its float bits' exponent and first 4
+/// mantissa bits (16 bins per octave), so binning is exact and cheap and quantiles are within 4.4%.
+#[derive(Clone)]
+struct Histogram {
+    negative: Vec<u64>,
+    positive: Vec<u64>,
+    count: u64,
+    min: f32,
+    max: f32,
+}
+
+const BIN_SHIFT: u32 = 19;
+const BINS: usize = 1 << (31 - BIN_SHIFT);
+
+impl Histogram {
+    fn new() -> Histogram {
+        Histogram {
+            negative: vec![0; BINS],
+            positive: vec![0; BINS],
+            count: 0,
+            min: f32::INFINITY,
+            max: f32::NEG_INFINITY,
+        }
+    }
+
+    fn add(&mut self, values: &[f32]) {
+        for &v in values {
+            let bin = ((v.to_bits() & 0x7fff_ffff) >> BIN_SHIFT) as usize;
+            if v < 0.0 {
+                self.negative[bin] += 1;
+            } else {
+                self.positive[bin] += 1;
+            }
+            self.min = self.min.min(v);
+            self.max = self.max.max(v);
+        }
+        self.count += values.len() as u64;
+    }
+
+    /// The magnitude above which at most `tail` values of `bins` lie (the upper edge of the bin where
+    /// the count from the top passes `tail`), or 0 when the side is empty within `tail`.
+    fn edge(bins: &[u64], tail: u64) -> f32 {
+        let mut above = 0;
+        for b in (0..BINS).rev() {
+            above += bins[b];
+            if above > tail {
+                return f32::from_bits(((b as u32 + 1) << BIN_SHIFT).min(0x7f7f_ffff));
+            }
+        }
+        0.0
+    }
+
+    /// The range holding all but a fraction `clip` of the values at each end.
+    fn range(&self, clip: f64) -> (f32, f32) {
+        let tail = (clip * self.count as f64) as u64;
+        let lo = -Histogram::edge(&self.negative, tail);
+        let hi = Histogram::edge(&self.positive, tail);
+        (lo.max(self.min), hi.min(self.max))
+    }
+}
+
+/// Records the distribution of every point over calibration runs of the f32 network.
 #[derive(Default)]
 pub struct Calibrator {
-    ranges: Mutex<Ranges>,
+    histograms: Mutex<BTreeMap<String, Histogram>>,
 }
 
 impl Observer for Calibrator {
     fn record(&self, name: &str, values: &[f32]) {
-        let lo = values.iter().fold(f32::INFINITY, |m, &v| m.min(v));
-        let hi = values.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        let mut ranges = self.ranges.lock().unwrap_or_else(|e| e.into_inner());
-        let r = ranges.entry(name.to_string()).or_insert((lo, hi));
-        *r = (r.0.min(lo), r.1.max(hi));
+        let mut all = self.histograms.lock().unwrap_or_else(|e| e.into_inner());
+        all.entry(name.to_string())
+            .or_insert_with(Histogram::new)
+            .add(values);
     }
 }
 
 impl Calibrator {
-    pub fn ranges(&self) -> Ranges {
-        self.ranges.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    /// Each point's range, clipping a fraction `clip` of its values at each end (0: min and max).
+    pub fn ranges(&self, clip: f64) -> Ranges {
+        let all = self.histograms.lock().unwrap_or_else(|e| e.into_inner());
+        all.iter().map(|(name, h)| (name.clone(), h.range(clip))).collect()
     }
 }
 

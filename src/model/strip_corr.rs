@@ -9,7 +9,7 @@
 
 use super::build::{Builder, ConvSpec, NetElement};
 use super::csflow::Ctx;
-use crate::kernels::conv::{ConvElement, RowScratch, MAX_ROW_PANELS, NO_REQUANT};
+use crate::kernels::dotconv::{dot_conv, encode_rows, DotConv};
 use crate::kernels::ops::{strip_mean, Strip};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
 
@@ -20,37 +20,34 @@ pub struct StripCorrelation<T: NetElement> {
     queries: PackedConv<T>,
     /// `conv2_1` (vertical key) and `conv2_2` (horizontal key).
     keys: PackedConv<T>,
-    /// Quantization of the column strips `Sw` and the row strips `Sh` (all pyramid levels).
-    pub columns_q: Quant,
-    pub rows_q: Quant,
 }
 
 /// Arena scratch for one evaluation.
-pub struct StripScratch<'a, T: ConvElement> {
+pub struct StripScratch<'a, T> {
     pub queries: &'a mut [T],
     pub keys: &'a mut [T],
+    /// The pooled keys of one branch: as reals, then stored as `T` with a quantization per key.
     pub pooled: &'a mut [f32],
-    pub packed: &'a mut [T::Weight],
-    pub bias: &'a mut [T::Bias],
-    pub zero_sums: &'a mut [i32],
-    pub quantized: &'a mut [i8],
+    pub pooled_t: &'a mut [T],
+    pub pooled_q: &'a mut [Quant],
 }
 
 /// Quantization point names.
 pub const QUERIES: &str = "strip_corr_block_v2.queries";
 pub const KEYS: &str = "strip_corr_block_v2.keys";
-pub const COLUMNS: &str = "strip_corr_block_v2.columns";
-pub const ROWS: &str = "strip_corr_block_v2.rows";
 
 impl<T: NetElement> StripScratch<'_, T> {
-    /// Element counts of the queries, keys and pooled keys, and of the row-packing scratch
-    /// (`RowScratch::lens`), for an `h × w` feature grid.
-    pub fn lens(h: usize, w: usize) -> ([usize; 3], [usize; 4]) {
+    /// Element counts of the fields, in order, for an `h × w` feature grid.
+    pub fn lens(h: usize, w: usize) -> [usize; 5] {
         let n = h * w;
-        (
-            [n * 2 * CHANNELS, n * 2 * CHANNELS, h.max(w) * CHANNELS],
-            RowScratch::<T>::lens(h.max(w), CHANNELS),
-        )
+        let longest = h.max(w);
+        [
+            n * 2 * CHANNELS,
+            n * 2 * CHANNELS,
+            longest * CHANNELS,
+            longest * CHANNELS,
+            longest,
+        ]
     }
 }
 
@@ -78,13 +75,11 @@ impl<T: NetElement> StripCorrelation<T> {
         StripCorrelation {
             queries: fused(b, "conv1_1", "conv1_2", features, QUERIES),
             keys: fused(b, "conv2_1", "conv2_2", features, KEYS),
-            columns_q: b.point(COLUMNS),
-            rows_q: b.point(ROWS),
         }
     }
 
     /// Fills `sw` (`h·w × w`, the column strips) and `sh` (`h·w × h`, the row strips) from the two
-    /// feature maps (dense `h × w × 256`, view `grid`).
+    /// feature maps (dense `h × w × 256`, view `grid`). The strips are reals in every profile.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
@@ -93,54 +88,29 @@ impl<T: NetElement> StripCorrelation<T> {
         f2: &[T],
         grid: Layout,
         s: StripScratch<T>,
-        sw: &mut [T],
-        sh: &mut [T],
+        sw: &mut [f32],
+        sh: &mut [f32],
     ) {
         let (h, w) = (grid.h, grid.w);
         let both = Layout::dense(h, w, 2 * CHANNELS).with_q(self.queries.out_q);
-        conv2d(
-            ctx.isa,
-            self.queries.weights(),
-            f1,
-            grid,
-            s.queries,
-            both,
-            true,
-        );
+        conv2d(ctx.isa, self.queries.weights(), f1, grid, s.queries, both, true);
         ctx.observe(QUERIES, s.queries, both);
-        conv2d(ctx.isa, self.keys.weights(), f2, grid, s.keys, both, true);
-        ctx.observe(KEYS, s.keys, both);
-        let vertical = both.channels(0, CHANNELS);
-        let horizontal = both.channels(CHANNELS, CHANNELS);
-        let mut requant = [NO_REQUANT; MAX_ROW_PANELS];
-        // The queries and keys of a branch share a channel range, so one view serves both.
-        let mut correlate = |branch: Layout,
-                             strip: Strip,
-                             count: usize,
-                             out: &mut [T],
-                             out_q: Quant,
-                             name: &str| {
-            strip_mean(s.keys, branch, s.pooled, strip);
-            let shape = ConvShape::new(count, CHANNELS, 1, 1, 1, 0, 0);
-            let scratch = RowScratch {
-                panels: &mut *s.packed,
-                bias: &mut *s.bias,
-                zero_sums: &mut *s.zero_sums,
-                quantized: &mut *s.quantized,
-                requant: &mut requant,
+        let keys = Layout::dense(h, w, 2 * CHANNELS).with_q(self.keys.out_q);
+        conv2d(ctx.isa, self.keys.weights(), f2, grid, s.keys, keys, true);
+        ctx.observe(KEYS, s.keys, keys);
+        let mut correlate = |branch: usize, strip: Strip, count: usize, out: &mut [f32]| {
+            strip_mean(s.keys, keys.channels(branch * CHANNELS, CHANNELS), s.pooled, strip);
+            encode_rows(&s.pooled[..count * CHANNELS], CHANNELS, s.pooled_t, s.pooled_q);
+            let conv = DotConv {
+                shape: ConvShape::new(count, CHANNELS, 1, 1, 1, 0, 0),
+                weights: &s.pooled_t[..count * CHANNELS],
+                weight_q: &s.pooled_q[..count],
+                bias: None,
             };
-            let keys = T::pack_rows(
-                &shape,
-                &s.pooled[..count * CHANNELS],
-                branch.q,
-                out_q,
-                scratch,
-            );
-            let ol = Layout::dense(h, w, count).with_q(out_q);
-            conv2d(ctx.isa, keys, s.queries, branch, out, ol, false);
-            ctx.observe(name, out, ol);
+            let ql = both.channels(branch * CHANNELS, CHANNELS);
+            dot_conv(ctx.isa, conv, s.queries, ql, out, Layout::dense(h, w, count));
         };
-        correlate(vertical, Strip::OverRows, w, sw, self.columns_q, COLUMNS);
-        correlate(horizontal, Strip::OverColumns, h, sh, self.rows_q, ROWS);
+        correlate(0, Strip::OverRows, w, sw);
+        correlate(1, Strip::OverColumns, h, sh);
     }
 }

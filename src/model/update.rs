@@ -9,6 +9,7 @@ use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, Unary};
+use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
 
 pub const HIDDEN: usize = 128;
@@ -67,7 +68,8 @@ pub struct UpdateBlock<T: NetElement> {
     conv: PackedConv<T>,
     gru: [GruPass<T>; 2],
     flow_head1: PackedConv<T>,
-    flow_head2: PackedConv<T>,
+    /// The flow increment stays real in every profile (int8 steps would limit how finely it converges).
+    flow_head2: PackedDot<T>,
     mask1: PackedConv<T>,
     /// `mask.2` with the reference's 0.25 folded in (exact: a power of two).
     mask2: PackedConv<T>,
@@ -82,20 +84,18 @@ pub struct UpdateScratch<'a, T> {
     pub flow_features: &'a mut [T],
     pub flow: &'a mut [T],
     pub rhx: &'a mut [T],
-    pub delta: &'a mut [T],
 }
 
 impl<T: NetElement> UpdateScratch<'_, T> {
     /// Per-pixel channels of the fields, in order. `corr` also holds the mask (576 ≤ 648) and `wide`
     /// every 256-channel intermediate (convc1, z|r, flow-head and mask-head hidden layers).
-    pub const CHANNELS: [usize; 7] = [
+    pub const CHANNELS: [usize; 6] = [
         LOOKUP_CHANNELS,
         256,
         256,
         128,
         stored_channels::<T>(2),
         HX_CHANNELS,
-        2,
     ];
 }
 
@@ -165,14 +165,15 @@ impl<T: NetElement> UpdateBlock<T> {
             ),
             gru: [gru(0, 1, 5), gru(1, 5, 1)],
             flow_head1: conv("flow_head.conv1", 256, 128, 3, 3, &h, fh1),
-            flow_head2: conv(
-                "flow_head.conv2",
-                2,
-                256,
-                3,
-                3,
-                &[(fh1, 256)],
-                point("flow_head.conv2"),
+            flow_head2: T::dot_conv(
+                b,
+                &ConvSpec {
+                    name: "update_block.flow_head.conv2",
+                    shape: ConvShape::new(2, 256, 3, 3, 1, 1, 1),
+                    has_bias: true,
+                    bn: None,
+                },
+                fh1,
             ),
             mask1: conv("mask.0", 256, 128, 3, 3, &h, m0),
             mask2: T::scaled(
@@ -183,18 +184,13 @@ impl<T: NetElement> UpdateBlock<T> {
         }
     }
 
-    /// Quantization of the flow increment and of the upsampling mask.
-    pub fn delta_q(&self) -> Quant {
-        self.flow_head2.out_q
-    }
-
     pub fn mask_q(&self) -> Quant {
         self.mask2.out_q
     }
 
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
-    /// `s.delta`, and, when `mask` is set, the upsampling mask to `s.corr`.
+    /// `delta`, and, when `mask` is set, the upsampling mask to `s.corr`.
     pub fn step(
         &self,
         ctx: &Ctx,
@@ -202,6 +198,7 @@ impl<T: NetElement> UpdateBlock<T> {
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
         corr: Layout,
+        delta: &mut [f32],
         mask: bool,
     ) {
         let (h, w) = grid;
@@ -290,15 +287,8 @@ impl<T: NetElement> UpdateBlock<T> {
             true,
             "update_block.flow_head.conv1",
         );
-        conv(
-            &self.flow_head2,
-            s.wide,
-            wide,
-            s.delta,
-            dense(2),
-            false,
-            "update_block.flow_head.conv2",
-        );
+        dot_conv(ctx.isa, self.flow_head2.view(), s.wide, wide, delta, dense(2));
+        ctx.observe("update_block.flow_head.conv2", delta, dense(2));
         if mask {
             let wide = dense(256).with_q(self.mask1.out_q);
             conv(
