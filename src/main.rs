@@ -248,7 +248,11 @@ fn calibration_pairs(values: &[String]) -> CliResult<Vec<(PathBuf, PathBuf)>> {
         } else {
             match value.split_once(',') {
                 Some((a, b)) => pairs.push((a.into(), b.into())),
-                None => return Err(format!("--calib {value}: not a directory nor FRAME1,FRAME2")),
+                None => {
+                    return Err(format!(
+                        "--calib {value}: not a directory nor FRAME1,FRAME2"
+                    ))
+                }
             }
         }
     }
@@ -272,12 +276,17 @@ fn quantize(
         .map(|(a, b)| frames(a, b))
         .collect::<CliResult<_>>()?;
     let model_bytes = match &common.model {
-        Some(p) => std::fs::read(p).map_err(|e| format!("cannot read model {}: {e}", p.display()))?,
+        Some(p) => {
+            std::fs::read(p).map_err(|e| format!("cannot read model {}: {e}", p.display()))?
+        }
         None => csflow::bundled_model_bytes()
             .ok_or("this build has no bundled model: pass --model")?
             .to_vec(),
     };
-    let name = |p: &Path| p.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let name = |p: &Path| {
+        p.file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+    };
     let description = pairs
         .iter()
         .map(|(a, b)| format!("{}+{}", name(a), name(b)))
@@ -296,7 +305,8 @@ fn quantize(
     };
     let start = Instant::now();
     let bytes = csflow::quantize(&model_bytes, &frames, &options).map_err(|e| e.to_string())?;
-    std::fs::write(output, &bytes).map_err(|e| format!("cannot write {}: {e}", output.display()))?;
+    std::fs::write(output, &bytes)
+        .map_err(|e| format!("cannot write {}: {e}", output.display()))?;
     eprintln!(
         "calibrated on {} pairs in {:.1} s; wrote {} ({} bytes)",
         pairs.len(),
@@ -319,10 +329,17 @@ fn quant_report(
     let model = load_model(&common.model)?;
     let run = Run { threads, precision };
     let options = *session(common, run, &model, a.width(), a.height())?.options();
-    let report = csflow::quantization_report(&model, &f1, &f2, options).map_err(|e| e.to_string())?;
-    println!("{:<44} {:>5} {:>12} {:>12}", "point", "times", "rel RMS 1st", "rel RMS last");
+    let report =
+        csflow::quantization_report(&model, &f1, &f2, options).map_err(|e| e.to_string())?;
+    println!(
+        "{:<44} {:>5} {:>12} {:>12}",
+        "point", "times", "rel RMS 1st", "rel RMS last"
+    );
     for p in report {
-        println!("{:<44} {:>5} {:>12.5} {:>12.5}", p.name, p.occurrences, p.first, p.last);
+        println!(
+            "{:<44} {:>5} {:>12.5} {:>12.5}",
+            p.name, p.occurrences, p.first, p.last
+        );
     }
     Ok(())
 }

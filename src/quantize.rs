@@ -96,7 +96,10 @@ fn write_model(
 }
 
 /// A safetensors file with keys in sorted order (the crate's writer orders metadata by hash).
-fn serialize(tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)], metadata: &BTreeMap<String, String>) -> Vec<u8> {
+fn serialize(
+    tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)],
+    metadata: &BTreeMap<String, String>,
+) -> Vec<u8> {
     let mut header = String::from("{\"__metadata__\":{");
     let entries: Vec<String> = metadata
         .iter()
@@ -161,12 +164,21 @@ pub fn quantization_report(
     options: SessionOptions,
 ) -> Result<Vec<PointError>> {
     let record = |precision| -> Result<Vec<(String, Vec<f32>)>> {
-        let mut session = Session::new(model, SessionOptions { precision, ..options })?;
+        let mut session = Session::new(
+            model,
+            SessionOptions {
+                precision,
+                ..options
+            },
+        )?;
         let recorder = Recorder::default();
         let mut flow = vec![0f32; frame1.width * frame1.height * 2];
         let mut out = FlowOutput::dense(&mut flow, frame1.width);
         session.run_observed(frame1, frame2, &mut out, Some(&recorder))?;
-        let mut tensors = recorder.tensors.into_inner().unwrap_or_else(|e| e.into_inner());
+        let mut tensors = recorder
+            .tensors
+            .into_inner()
+            .unwrap_or_else(|e| e.into_inner());
         tensors.push(("flow".into(), flow));
         Ok(tensors)
     };

@@ -419,7 +419,6 @@ impl ConvElement for u8 {
     }
 }
 
-
 /// `out = act(conv(input))` with output channels written into `out_layout`'s channel range.
 pub fn conv2d<T: ConvElement>(
     isa: Isa,

@@ -5,8 +5,8 @@
 
 use super::conv::{ConvElement, ConvShape};
 use super::element::Quant;
-use super::layout::Layout;
 use super::isa::Isa;
+use super::layout::Layout;
 use rayon::prelude::*;
 
 /// Weights `[cout][kh][kw][cin]` (channels innermost, matching a run of input pixels), each output
@@ -67,9 +67,19 @@ pub fn encode_rows<T: ConvElement>(rows: &[f32], len: usize, out: &mut [T], q: &
 
 /// `out = conv(input) + bias` in f32 (no activation), zero padding. Kernels wider than one column read
 /// runs of neighbouring pixels, so their input view must be dense.
-pub fn dot_conv<T: ConvElement>(isa: Isa, conv: DotConv<T>, input: &[T], il: Layout, out: &mut [f32], ol: Layout) {
+pub fn dot_conv<T: ConvElement>(
+    isa: Isa,
+    conv: DotConv<T>,
+    input: &[T],
+    il: Layout,
+    out: &mut [f32],
+    ol: Layout,
+) {
     let s = conv.shape;
-    assert!((s.kw == 1 || il.stride == il.c) && il.c == s.cin && ol.c == s.cout, "dot_conv views");
+    assert!(
+        (s.kw == 1 || il.stride == il.c) && il.c == s.cin && ol.c == s.cout,
+        "dot_conv views"
+    );
     assert_eq!((ol.h, ol.w), s.output_size(il.h, il.w), "output size");
     assert!(input.len() >= il.span() && out.len() >= ol.span());
     assert!(conv.weights.len() >= s.cout * s.taps() * s.cin && conv.weight_q.len() >= s.cout);
@@ -93,7 +103,13 @@ pub fn dot_conv<T: ConvElement>(isa: Isa, conv: DotConv<T>, input: &[T], il: Lay
                         let a = il.at(iy as usize, (x0 + kx0 as isize) as usize);
                         let b = ((o * s.kh + ky) * s.kw + kx0) * s.cin;
                         let len = (kx1 - kx0) * s.cin;
-                        acc += T::dot_real(isa, &input[a..a + len], il.q, &conv.weights[b..b + len], conv.weight_q[o]);
+                        acc += T::dot_real(
+                            isa,
+                            &input[a..a + len],
+                            il.q,
+                            &conv.weights[b..b + len],
+                            conv.weight_q[o],
+                        );
                     }
                     *v = acc;
                 }

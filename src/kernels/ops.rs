@@ -68,6 +68,34 @@ impl<T: Element> Unary<T> {
     }
 }
 
+/// `f(real value)` of stored values with quantization `from`, as a real; tabulated for int8 codes.
+pub struct RealMap<T> {
+    from: Quant,
+    f: fn(f32) -> f32,
+    table: Option<[f32; 256]>,
+    _element: std::marker::PhantomData<T>,
+}
+
+impl<T: Element> RealMap<T> {
+    pub fn new(from: Quant, f: fn(f32) -> f32) -> RealMap<T> {
+        let table = T::CODES.map(|codes| codes.map(|c| f(c.decode(from))));
+        RealMap {
+            from,
+            f,
+            table,
+            _element: std::marker::PhantomData,
+        }
+    }
+
+    #[inline(always)]
+    pub fn apply(&self, v: T) -> f32 {
+        match &self.table {
+            Some(table) => table[v.code()],
+            None => (self.f)(v.decode(self.from)),
+        }
+    }
+}
+
 /// `data ← act(data)` on the channel range `l`, re-encoded with `to` (the activation's output range).
 pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quant) {
     let f: fn(f32) -> f32 = match act {

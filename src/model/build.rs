@@ -266,7 +266,12 @@ impl NetElement for u8 {
                     zero: 128,
                 })
                 .collect(),
-            bias: q.bias.iter().zip(&q.scale).map(|(&b, &s)| b as f32 * s).collect(),
+            bias: q
+                .bias
+                .iter()
+                .zip(&q.scale)
+                .map(|(&b, &s)| b as f32 * s)
+                .collect(),
         }
     }
 }

@@ -149,9 +149,7 @@ impl<T: ConvElement> Pyramid<'_, T> {
                     let pairs = taps.sample(wl, hl, |gx, gy| {
                         table.get(gx, gy).unwrap_or_else(|| all_pairs(gx, gy))
                     });
-                    let strip = taps.sample(wl, hl, |gx, gy| {
-                        column_strip[gx] + row_strip[gy]
-                    });
+                    let strip = taps.sample(wl, hl, |gx, gy| column_strip[gx] + row_strip[gy]);
                     level_out[WINDOW * a + b] = T::encode(pairs, pairs_q);
                     level_out[WINDOW * WINDOW + WINDOW * a + b] = T::encode(strip, strip_q);
                 }

@@ -68,11 +68,13 @@ impl Plan {
         [n * FEATURES, features, n * HX_CHANNELS]
     }
 
-    /// Reals in every profile: column strips, row strips, coords1, V0, the flow and its increment.
-    fn reals(&self) -> [usize; 6] {
+    /// Reals in every profile: column strips, row strips, coords1, V0, the flow, its increment and the
+    /// GRU's hidden state (the int8 profile stores a rounded copy in `hx` for the convolutions).
+    fn reals(&self) -> [usize; 7] {
         let (h, w) = self.grid();
+        let n = h * w;
         let [_, columns, rows] = corr::pyramid_lens(h, w);
-        [columns, rows, 2 * h * w, 2 * h * w, 2 * h * w, 2 * h * w]
+        [columns, rows, 2 * n, 2 * n, 2 * n, 2 * n, n * HIDDEN]
     }
 
     /// Image, then the encoders' three working buffers.
@@ -155,7 +157,8 @@ impl<T: NetElement> Net<T> {
         let grid = Layout::dense(h, w, FEATURES).with_q(self.pyramid_q.features);
         let mut carver = Carver::new(arena);
         let [f1, features, hx] = carver.take_array::<T, 3>(plan.persistent());
-        let [columns, rows, coords, v0, flow, delta] = carver.take_array::<f32, 6>(plan.reals());
+        let [columns, rows, coords, v0, flow, delta, hidden] =
+            carver.take_array::<f32, 7>(plan.reals());
         let scratch = carver.rest();
 
         let [image, a, b, c] =
@@ -175,10 +178,10 @@ impl<T: NetElement> Net<T> {
             hxl.channels(0, 2 * HIDDEN),
         );
         let uq = self.update.q;
-        activate(
+        init_hidden(
             hx,
             hxl.channels(0, HIDDEN).with_q(self.context_q),
-            Activation::Tanh,
+            hidden,
             uq.hidden,
         );
         let inp = hxl.channels(HIDDEN, HIDDEN);
@@ -239,7 +242,7 @@ impl<T: NetElement> Net<T> {
             ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
             let last = iter + 1 == job.iters;
             self.update
-                .step(ctx, (h, w), hx, &mut s, corr_l, delta, last);
+                .step(ctx, (h, w), hidden, hx, &mut s, corr_l, delta, last);
             coords
                 .par_iter_mut()
                 .zip(&delta[..2 * n])
@@ -291,6 +294,19 @@ fn flow_from_coords(coords: &[f32], w: usize, flow: &mut [f32]) {
         .for_each(|(p, (f, c))| {
             f[0] = c[0] - (p % w) as f32;
             f[1] = c[1] - (p / w) as f32;
+        });
+}
+
+/// `hidden = tanh(context)` in f32, and its stored copy (quantized by `to`) in place of the context.
+fn init_hidden<T: Element>(hx: &mut [T], l: Layout, hidden: &mut [f32], to: Quant) {
+    hidden[..l.pixels() * HIDDEN]
+        .par_chunks_mut(HIDDEN)
+        .zip(hx[..l.span()].par_chunks_mut(l.stride))
+        .for_each(|(state, px)| {
+            for (h, v) in state.iter_mut().zip(&mut px[l.offset..l.offset + HIDDEN]) {
+                *h = v.decode(l.q).tanh();
+                *v = T::encode(*h, to);
+            }
         });
 }
 

@@ -74,7 +74,11 @@ pub trait Observer: Sync {
 /// The real values of view `l` of `data`, pixel by pixel.
 pub fn decoded<T: Element>(data: &[T], l: Layout) -> Vec<f32> {
     (0..l.pixels())
-        .flat_map(|p| data[p * l.stride + l.offset..][..l.c].iter().map(move |v| v.decode(l.q)))
+        .flat_map(|p| {
+            data[p * l.stride + l.offset..][..l.c]
+                .iter()
+                .map(move |v| v.decode(l.q))
+        })
         .collect()
 }
 
@@ -158,7 +162,9 @@ impl Calibrator {
     /// Each point's range, clipping a fraction `clip` of its values at each end (0: min and max).
     pub fn ranges(&self, clip: f64) -> Ranges {
         let all = self.histograms.lock().unwrap_or_else(|e| e.into_inner());
-        all.iter().map(|(name, h)| (name.clone(), h.range(clip))).collect()
+        all.iter()
+            .map(|(name, h)| (name.clone(), h.range(clip)))
+            .collect()
     }
 }
 

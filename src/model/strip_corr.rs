@@ -15,11 +15,17 @@ use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
 
 pub const CHANNELS: usize = 256;
 
+/// One branch (vertical or horizontal): its query and key convolutions (conv + BatchNorm + ReLU), each
+/// with its own quantization point named after the convolution.
+struct Branch<T: NetElement> {
+    query: PackedConv<T>,
+    key: PackedConv<T>,
+    names: [String; 2],
+}
+
 pub struct StripCorrelation<T: NetElement> {
-    /// `conv1_1` (vertical query) and `conv1_2` (horizontal query) as one 256 → 512 convolution.
-    queries: PackedConv<T>,
-    /// `conv2_1` (vertical key) and `conv2_2` (horizontal key).
-    keys: PackedConv<T>,
+    /// `conv1_1`/`conv2_1` (vertical: strips over rows) and `conv1_2`/`conv2_2` (horizontal).
+    branches: [Branch<T>; 2],
 }
 
 /// Arena scratch for one evaluation.
@@ -31,10 +37,6 @@ pub struct StripScratch<'a, T> {
     pub pooled_t: &'a mut [T],
     pub pooled_q: &'a mut [Quant],
 }
-
-/// Quantization point names.
-pub const QUERIES: &str = "strip_corr_block_v2.queries";
-pub const KEYS: &str = "strip_corr_block_v2.keys";
 
 impl<T: NetElement> StripScratch<'_, T> {
     /// Element counts of the fields, in order, for an `h × w` feature grid.
@@ -51,30 +53,35 @@ impl<T: NetElement> StripScratch<'_, T> {
     }
 }
 
-fn fused<T: NetElement>(b: &Builder, a: &str, c: &str, input: Quant, point: &str) -> PackedConv<T> {
-    let shape = ConvShape::new(CHANNELS, CHANNELS, 1, 1, 1, 0, 0);
-    let out = b.point(point);
-    let load = |branch: &str| {
-        let name = format!("strip_corr_block_v2.{branch}");
-        let bn = format!("{name}.bn");
-        let conv = format!("{name}.conv");
+fn branch<T: NetElement>(b: &Builder, query: &str, key: &str, input: Quant) -> Branch<T> {
+    let load = |module: &str| {
+        let name = format!("strip_corr_block_v2.{module}.conv");
+        let bn = format!("strip_corr_block_v2.{module}.bn");
         let spec = ConvSpec {
-            name: &conv,
-            shape,
+            name: &name,
+            shape: ConvShape::new(CHANNELS, CHANNELS, 1, 1, 1, 0, 0),
             has_bias: false,
             bn: Some(&bn),
         };
-        T::conv(b, &spec, &[(input, CHANNELS)], out)
+        let conv = T::conv(b, &spec, &[(input, CHANNELS)], b.point(&name));
+        (conv, name)
     };
-    PackedConv::concat_outputs(&load(a), &load(c))
+    let ((query, q_name), (key, k_name)) = (load(query), load(key));
+    Branch {
+        query,
+        key,
+        names: [q_name, k_name],
+    }
 }
 
 impl<T: NetElement> StripCorrelation<T> {
     /// `features` is the quantization of both frames' feature maps.
     pub fn load(b: &Builder, features: Quant) -> StripCorrelation<T> {
         StripCorrelation {
-            queries: fused(b, "conv1_1", "conv1_2", features, QUERIES),
-            keys: fused(b, "conv2_1", "conv2_2", features, KEYS),
+            branches: [
+                branch(b, "conv1_1", "conv2_1", features),
+                branch(b, "conv1_2", "conv2_2", features),
+            ],
         }
     }
 
@@ -92,23 +99,48 @@ impl<T: NetElement> StripCorrelation<T> {
         sh: &mut [f32],
     ) {
         let (h, w) = (grid.h, grid.w);
-        let both = Layout::dense(h, w, 2 * CHANNELS).with_q(self.queries.out_q);
-        conv2d(ctx.isa, self.queries.weights(), f1, grid, s.queries, both, true);
-        ctx.observe(QUERIES, s.queries, both);
-        let keys = Layout::dense(h, w, 2 * CHANNELS).with_q(self.keys.out_q);
-        conv2d(ctx.isa, self.keys.weights(), f2, grid, s.keys, keys, true);
-        ctx.observe(KEYS, s.keys, keys);
-        let mut correlate = |branch: usize, strip: Strip, count: usize, out: &mut [f32]| {
-            strip_mean(s.keys, keys.channels(branch * CHANNELS, CHANNELS), s.pooled, strip);
-            encode_rows(&s.pooled[..count * CHANNELS], CHANNELS, s.pooled_t, s.pooled_q);
+        let both = Layout::dense(h, w, 2 * CHANNELS);
+        let mut correlate = |i: usize, strip: Strip, count: usize, out: &mut [f32]| {
+            let branch = &self.branches[i];
+            let ql = both
+                .channels(i * CHANNELS, CHANNELS)
+                .with_q(branch.query.out_q);
+            let kl = both
+                .channels(i * CHANNELS, CHANNELS)
+                .with_q(branch.key.out_q);
+            conv2d(
+                ctx.isa,
+                branch.query.weights(),
+                f1,
+                grid,
+                s.queries,
+                ql,
+                true,
+            );
+            ctx.observe(&branch.names[0], s.queries, ql);
+            conv2d(ctx.isa, branch.key.weights(), f2, grid, s.keys, kl, true);
+            ctx.observe(&branch.names[1], s.keys, kl);
+            strip_mean(s.keys, kl, s.pooled, strip);
+            encode_rows(
+                &s.pooled[..count * CHANNELS],
+                CHANNELS,
+                s.pooled_t,
+                s.pooled_q,
+            );
             let conv = DotConv {
                 shape: ConvShape::new(count, CHANNELS, 1, 1, 1, 0, 0),
                 weights: &s.pooled_t[..count * CHANNELS],
                 weight_q: &s.pooled_q[..count],
                 bias: None,
             };
-            let ql = both.channels(branch * CHANNELS, CHANNELS);
-            dot_conv(ctx.isa, conv, s.queries, ql, out, Layout::dense(h, w, count));
+            dot_conv(
+                ctx.isa,
+                conv,
+                s.queries,
+                ql,
+                out,
+                Layout::dense(h, w, count),
+            );
         };
         correlate(0, Strip::OverRows, w, sw);
         correlate(1, Strip::OverColumns, h, sh);

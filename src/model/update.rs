@@ -8,9 +8,10 @@
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
-use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, Unary};
 use crate::kernels::dotconv::{dot_conv, PackedDot};
+use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
+use rayon::prelude::*;
 
 pub const HIDDEN: usize = 128;
 pub const HX_CHANNELS: usize = 384;
@@ -195,6 +196,7 @@ impl<T: NetElement> UpdateBlock<T> {
         &self,
         ctx: &Ctx,
         grid: (usize, usize),
+        hidden: &mut [f32],
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
         corr: Layout,
@@ -274,7 +276,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let x = hxl.channels(HIDDEN, 256);
         copy(hx, x, s.rhx, x);
         for pass in &self.gru {
-            self.gru_pass(ctx, pass, grid, hx, s);
+            self.gru_pass(ctx, pass, grid, hidden, hx, s);
         }
         let hl = hxl.channels(0, HIDDEN).with_q(self.q.hidden);
         let wide = dense(256).with_q(self.flow_head1.out_q);
@@ -287,7 +289,14 @@ impl<T: NetElement> UpdateBlock<T> {
             true,
             "update_block.flow_head.conv1",
         );
-        dot_conv(ctx.isa, self.flow_head2.view(), s.wide, wide, delta, dense(2));
+        dot_conv(
+            ctx.isa,
+            self.flow_head2.view(),
+            s.wide,
+            wide,
+            delta,
+            dense(2),
+        );
         ctx.observe("update_block.flow_head.conv2", delta, dense(2));
         if mask {
             let wide = dense(256).with_q(self.mask1.out_q);
@@ -318,6 +327,7 @@ impl<T: NetElement> UpdateBlock<T> {
         ctx: &Ctx,
         pass: &GruPass<T>,
         grid: (usize, usize),
+        hidden: &mut [f32],
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
     ) {
@@ -328,29 +338,33 @@ impl<T: NetElement> UpdateBlock<T> {
         conv2d(ctx.isa, pass.zr.weights(), hx, hxl, s.wide, zrl, false);
         ctx.observe(pass.names[0], s.wide, zrl);
         activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
-        let (state, gates): (&[T], &[T]) = (hx, s.wide);
+        let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
         for_each_pixel(s.rhx, hxl.channels(0, HIDDEN), |p, out| {
-            let hp = &state[p * HX_CHANNELS..p * HX_CHANNELS + HIDDEN];
+            let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
             let r = &gates[p * 2 * HIDDEN + HIDDEN..(p + 1) * 2 * HIDDEN];
             for k in 0..HIDDEN {
-                out[k] = T::encode(r[k].decode(sq.gate) * hp[k].decode(sq.hidden), sq.hidden);
+                out[k] = T::encode(r[k].decode(sq.gate) * hp[k], sq.hidden);
             }
         });
         let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         conv2d(ctx.isa, pass.q.weights(), s.rhx, hxl, candidate, ql, false);
         ctx.observe(pass.names[1], candidate, ql);
-        let tanh = Unary::<T>::new(ql.q, sq.hidden, f32::tanh);
+        let tanh = RealMap::<T>::new(ql.q, f32::tanh);
         let wide: &[T] = s.wide;
         let candidate: &[T] = candidate;
-        for_each_pixel(hx, hxl.channels(0, HIDDEN), |p, state| {
-            let z = &wide[p * 2 * HIDDEN..p * 2 * HIDDEN + HIDDEN];
-            let q = &candidate[p * HIDDEN..(p + 1) * HIDDEN];
-            for k in 0..HIDDEN {
-                let (z, h) = (z[k].decode(sq.gate), state[k].decode(sq.hidden));
-                let q = tanh.apply(q[k]).decode(sq.hidden);
-                state[k] = T::encode((1.0 - z) * h + z * q, sq.hidden);
-            }
-        });
+        hidden[..h * w * HIDDEN]
+            .par_chunks_mut(HIDDEN)
+            .zip(hx[..hxl.span()].par_chunks_mut(HX_CHANNELS))
+            .enumerate()
+            .for_each(|(p, (state, stored))| {
+                let z = &wide[p * 2 * HIDDEN..p * 2 * HIDDEN + HIDDEN];
+                let q = &candidate[p * HIDDEN..(p + 1) * HIDDEN];
+                for k in 0..HIDDEN {
+                    let z = z[k].decode(sq.gate);
+                    state[k] = (1.0 - z) * state[k] + z * tanh.apply(q[k]);
+                    stored[k] = T::encode(state[k], sq.hidden);
+                }
+            });
     }
 }
