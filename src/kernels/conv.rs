@@ -71,7 +71,16 @@ pub trait ConvElement: Element + Pod {
     const BLOCKED: bool;
     fn rows_per_tile(isa: Isa) -> usize;
     /// Runs one register tile of panel `p`.
-    fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, span: TileSpan<Self>);
+    /// What every tile of panel `p` over the same taps shares (int8: the zero-point corrected bias).
+    type Prepared;
+    fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared;
+    fn tile(
+        isa: Isa,
+        conv: &ConvWeights<Self>,
+        p: usize,
+        prepared: &Self::Prepared,
+        span: TileSpan<Self>,
+    );
     /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
     fn dot_real(isa: Isa, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
     /// How this type stores values in `[lo, hi]` (identity for floats).
@@ -335,7 +344,9 @@ macro_rules! float_conv_element {
             fn rows_per_tile(isa: Isa) -> usize {
                 rows_per_tile(isa)
             }
-            fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, t: TileSpan<Self>) {
+            type Prepared = ();
+            fn prepare(_: &ConvWeights<Self>, _: usize, _: &[Tap], _: bool) {}
+            fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, _: &(), t: TileSpan<Self>) {
                 let (panel, bias) = conv.panel(p);
                 Tile {
                     input: t.input,
@@ -374,15 +385,17 @@ impl ConvElement for u8 {
     fn rows_per_tile(isa: Isa) -> usize {
         q_rows_per_tile(isa)
     }
-    /// The bias is corrected by the zero-point sums of exactly the taps this tile reads, so padding
+    type Prepared = ([i32; NR], Requant);
+
+    /// The bias is corrected by the zero-point sums of exactly the taps the tiles read, so padding
     /// (skipped taps) contributes real zero.
-    fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, t: TileSpan<Self>) {
+    fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared {
         let s = &conv.shape;
-        let (panel, bias) = conv.panel(p);
+        let (_, bias) = conv.panel(p);
         let mut corrected = [0i32; NR];
         corrected.copy_from_slice(bias);
         let sums = &conv.zero_sums[p * s.taps() * NR..(p + 1) * s.taps() * NR];
-        for tap in t.taps {
+        for tap in taps {
             let first = tap.b / (s.cin * NR);
             for k in first..first + tap.k / s.cin {
                 for (c, z) in corrected.iter_mut().zip(&sums[k * NR..(k + 1) * NR]) {
@@ -391,17 +404,29 @@ impl ConvElement for u8 {
             }
         }
         let requant = Requant {
-            relu: t.relu,
+            relu,
             ..conv.requant[p]
         };
+        (corrected, requant)
+    }
+
+    fn tile(
+        isa: Isa,
+        conv: &ConvWeights<Self>,
+        p: usize,
+        prepared: &Self::Prepared,
+        t: TileSpan<Self>,
+    ) {
+        let (panel, _) = conv.panel(p);
+        let (corrected, requant) = prepared;
         QTile {
             input: t.input,
             a_base: t.a_base,
             a_step: t.a_step,
             taps: t.taps,
             panel,
-            bias: &corrected,
-            requant: &requant,
+            bias: corrected,
+            requant,
             out: t.out,
             out_base: t.out_base,
             out_step: t.out_step,
@@ -539,7 +564,12 @@ fn conv_row<T: ConvElement>(
     let a_step = s.stride * il.stride;
     for p in 0..s.cout.div_ceil(NR) {
         let n = (s.cout - p * NR).min(NR);
-        let mut tile = |ox: usize, m: usize, taps: &[Tap], accumulate: bool, relu: bool| {
+        let mut tile = |ox: usize,
+                        m: usize,
+                        taps: &[Tap],
+                        prep: &T::Prepared,
+                        accumulate: bool,
+                        relu: bool| {
             let span = TileSpan {
                 input,
                 a_base: (ox * a_step) as isize,
@@ -553,21 +583,25 @@ fn conv_row<T: ConvElement>(
                 accumulate,
                 relu,
             };
-            T::tile(isa, &conv, p, span)
+            T::tile(isa, &conv, p, prep, span)
         };
         let mut start = 0;
         for (b, &end) in ends.iter().enumerate() {
             let block = &pieces[start..end];
+            let block_relu = relu && end == pieces.len();
+            let prep = T::prepare(&conv, p, block, block_relu);
             let mut ox = lo;
             while ox < hi {
                 let m = (hi - ox).min(mr);
-                tile(ox, m, block, b > 0, relu && end == pieces.len());
+                tile(ox, m, block, &prep, b > 0, block_relu);
                 ox += m;
             }
             start = end;
         }
         for ox in (0..lo).chain(hi..ol.w) {
-            tile(ox, 1, &taps_for(s, il, oy, ox), false, relu);
+            let taps = taps_for(s, il, oy, ox);
+            let prep = T::prepare(&conv, p, &taps, relu);
+            tile(ox, 1, &taps, &prep, false, relu);
         }
     }
 }

@@ -95,9 +95,13 @@ impl Element for u8 {
     fn decode(self, q: Quant) -> f32 {
         (self as i32 - q.zero) as f32 * q.scale
     }
-    /// Round half away from zero, saturate to 0..=255 (NaN encodes as the zero point).
+    /// Round half to even, saturate to 0..=255 (NaN encodes as the zero point). Rounding by adding and
+    /// subtracting 1.5·2^23 (exact for the clamped range) keeps this a few vector instructions; `round`
+    /// is a library call on baseline x86-64.
     #[inline(always)]
     fn encode(v: f32, q: Quant) -> u8 {
-        ((v / q.scale).round() as i32 + q.zero).clamp(0, 255) as u8
+        const MAGIC: f32 = 12_582_912.0;
+        let x = (v / q.scale).clamp(-256.0, 256.0);
+        (((x + MAGIC) - MAGIC) as i32 + q.zero).clamp(0, 255) as u8
     }
 }
