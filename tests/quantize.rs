@@ -1,0 +1,164 @@
+//! `csflow quantize` and the int8 section of a model file: calibration is deterministic, the quantized
+//! model loads and runs, a wrong scale in the file is caught by the tolerance used in `profiles.rs`,
+//! and a damaged section is rejected with a message naming the tensor.
+
+mod common;
+
+use common::repo;
+use csflow::{
+    quantize, FlowOutput, Image, Model, PixelFormat, Precision, QuantizeOptions, Session,
+    SessionOptions,
+};
+use safetensors::tensor::TensorView;
+use safetensors::SafeTensors;
+use std::collections::HashMap;
+
+/// The profiles test's limit on mean EPE(int8, f32) for the small procedural pair.
+const INT8_MEAN_EPE: f64 = 0.3;
+
+fn pair(name: &str) -> (image::RgbImage, image::RgbImage) {
+    let load = |k: u32| {
+        image::open(repo(&format!("tests/fixtures/pairs/{name}_{k}.png")))
+            .unwrap()
+            .to_rgb8()
+    };
+    (load(1), load(2))
+}
+
+fn image(i: &image::RgbImage) -> Image<'_> {
+    Image::packed(
+        i.as_raw(),
+        i.width() as usize,
+        i.height() as usize,
+        PixelFormat::Rgb8,
+    )
+    .unwrap()
+}
+
+fn flow(model: &Model, precision: Precision, frames: &(image::RgbImage, image::RgbImage)) -> Vec<f32> {
+    let (w, h) = (frames.0.width() as usize, frames.0.height() as usize);
+    let options = SessionOptions {
+        max_width: w,
+        max_height: h,
+        threads: 2,
+        precision,
+        ..Default::default()
+    };
+    let mut session = Session::new(model, options).unwrap();
+    let mut out = vec![0f32; w * h * 2];
+    session
+        .run(
+            &image(&frames.0),
+            &image(&frames.1),
+            &mut FlowOutput::dense(&mut out, w),
+        )
+        .unwrap();
+    out
+}
+
+fn mean_epe(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len() / 2;
+    (0..n)
+        .map(|p| {
+            let (du, dv) = (a[2 * p] - b[2 * p], a[2 * p + 1] - b[2 * p + 1]);
+            ((du * du + dv * dv) as f64).sqrt()
+        })
+        .sum::<f64>()
+        / n as f64
+}
+
+/// The bundled model with `f` applied to the values of f32 tensor `name`.
+fn edited(name: &str, f: impl Fn(&mut [f32])) -> Vec<u8> {
+    let bytes = csflow::bundled_model_bytes().expect("bundled model");
+    let file = SafeTensors::deserialize(bytes).unwrap();
+    let (_, header) = SafeTensors::read_metadata(bytes).unwrap();
+    let mut data: HashMap<String, (safetensors::Dtype, Vec<usize>, Vec<u8>)> = file
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec())))
+        .collect();
+    let entry = data.get_mut(name).unwrap_or_else(|| panic!("no tensor {name}"));
+    let mut values: Vec<f32> = entry
+        .2
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    f(&mut values);
+    entry.2 = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let views: Vec<(String, TensorView)> = data
+        .iter()
+        .map(|(n, (d, s, b))| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+        .collect();
+    safetensors::serialize(views, header.metadata()).unwrap()
+}
+
+#[test]
+fn quantize_is_deterministic_and_its_output_runs_int8() {
+    let frames = pair("small");
+    let options = QuantizeOptions {
+        iters: 2,
+        pad_mode: Default::default(),
+        threads: 2,
+        max_isa: None,
+        clip: 1e-4,
+        description: "small".into(),
+    };
+    let model_bytes = csflow::bundled_model_bytes().unwrap();
+    let pairs = [(image(&frames.0), image(&frames.1))];
+    let first = quantize(model_bytes, &pairs, &options).unwrap();
+    let second = quantize(model_bytes, &pairs, &options).unwrap();
+    assert!(first == second, "two calibrations gave different files");
+    let model = Model::from_bytes(&first).unwrap();
+    assert!(model.info().precisions.contains(&Precision::Int8));
+    assert_eq!(model.info().metadata["int8_calibration"], "small");
+    let (q, f) = (
+        flow(&model, Precision::Int8, &frames),
+        flow(&model, Precision::F32, &frames),
+    );
+    let e = mean_epe(&q, &f);
+    assert!(e < 1.0, "int8 from a 1-pair calibration: mean EPE {e}");
+}
+
+#[test]
+fn a_doubled_scale_is_caught_by_the_int8_tolerance() {
+    let frames = pair("small");
+    let bundled = Model::bundled().unwrap();
+    let reference = flow(&bundled, Precision::F32, &frames);
+    let baseline = mean_epe(&flow(&bundled, Precision::Int8, &frames), &reference);
+    assert!(baseline <= INT8_MEAN_EPE, "bundled int8: mean EPE {baseline}");
+    // Weight scales of both encoders and the update block, and activation scales that a convolution
+    // has folded into its weights. (An activation scale read only by element-wise ops cancels, since the
+    // producer and the reader use the same value; the feature encoder normalises each convolution's
+    // output per image, so a doubled weight scale inside it mostly cancels as it would in f32.)
+    for name in [
+        "int8.fnet.conv1.scale",
+        "int8.fnet.conv2.scale",
+        "int8.cnet.conv2.scale",
+        "int8.update_block.encoder.convc1.scale",
+        "int8.update_block.gru.convq1.scale",
+        "int8.update_block.flow_head.conv2.scale",
+        "int8.point.update_block.encoder.convc1",
+        "int8.point.corr.0.all_pairs",
+    ] {
+        // A point is [scale, zero]: only its scale doubles.
+        let scales = if name.starts_with("int8.point.") { 1 } else { usize::MAX };
+        let bytes = edited(name, |v| v.iter_mut().take(scales).for_each(|s| *s *= 2.0));
+        let model = Model::from_bytes(&bytes).unwrap();
+        let e = mean_epe(&flow(&model, Precision::Int8, &frames), &reference);
+        eprintln!("{name} x2: mean EPE(int8, f32) {e:.3} px (bundled {baseline:.3})");
+        assert!(e > INT8_MEAN_EPE, "{name} doubled went unnoticed: mean EPE {e}");
+    }
+}
+
+#[test]
+fn a_damaged_int8_section_is_rejected_by_name() {
+    let negative = edited("int8.update_block.mask.2.scale", |v| v[3] = -v[3]);
+    let err = Model::from_bytes(&negative).err().expect("negative scale accepted");
+    assert!(err.to_string().contains("int8.update_block.mask.2.scale"), "{err}");
+    let bad_zero = edited("int8.point.cnet.inp", |v| v[1] = 300.0);
+    let err = Model::from_bytes(&bad_zero).err().expect("zero point 300 accepted");
+    assert!(err.to_string().contains("int8.point.cnet.inp"), "{err}");
+    let nan = edited("int8.fnet.conv1.scale", |v| v[0] = f32::NAN);
+    let err = Model::from_bytes(&nan).err().expect("NaN scale accepted");
+    assert!(err.to_string().contains("int8.fnet.conv1.scale"), "{err}");
+}
