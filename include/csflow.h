@@ -96,7 +96,7 @@ typedef enum CsflowStatus {
      */
     CSFLOW_STATUS_INVALID_ARGUMENT = 2,
     /**
-     * Well formed, but this build or CPU cannot do it (e.g. precision F16/INT8 in this version, a
+     * Well formed, but this build or CPU cannot do it (e.g. INT8 on a model without an int8 calibration, a
      * `struct_size` from a newer header that sets fields this library does not know).
      */
     CSFLOW_STATUS_UNSUPPORTED = 3,
@@ -159,8 +159,8 @@ typedef enum CsflowPixelFormat {
 
 /**
  * Arithmetic of a session. Values for `CsflowSessionOptions.precision` and bits (`1u << value`) of
- * `CsflowModelInfo.precisions`. Only F32 is implemented in this version; F16 and INT8 are reserved
- * and currently give `CSFLOW_STATUS_UNSUPPORTED`.
+ * `CsflowModelInfo.precisions`. INT8 needs a model with an int8 calibration (the bundled one has it;
+ * make one with `csflow quantize`); without it, creating the session gives `CSFLOW_STATUS_UNSUPPORTED`.
  */
 typedef enum CsflowPrecision {
     /**
@@ -168,11 +168,11 @@ typedef enum CsflowPrecision {
      */
     CSFLOW_PRECISION_F32 = 0,
     /**
-     * Reserved: 16-bit floating point weights/activations.
+     * Every stored tensor as IEEE half, arithmetic in f32.
      */
     CSFLOW_PRECISION_F16 = 1,
     /**
-     * Reserved: 8-bit quantised.
+     * 8-bit fixed point: uint8 activations, int8 weights, int32 accumulation.
      */
     CSFLOW_PRECISION_INT8 = 2,
 } CsflowPrecision;
@@ -578,7 +578,7 @@ enum CsflowStatus csflow_session_arena_size(const struct CsflowModel *model,
  * @param session Receives the new session (release with `csflow_session_free`); NULL on failure.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
  *         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned),
- *         `CSFLOW_STATUS_UNSUPPORTED` (precision not implemented, unknown non-zero option fields),
+ *         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown non-zero option fields),
  *         `CSFLOW_STATUS_OUT_OF_MEMORY`, `CSFLOW_STATUS_INTERNAL` (threads could not start).
  *         Thread-safe.
  */

@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use csflow::Session;
+use csflow::{Precision, Session, SessionOptions};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -29,11 +29,21 @@ static GLOBAL: Counting = Counting;
 
 /// Counted from the very first frame: worker start-up and the first blocking waits happen when the
 /// session is created. Thirty frames, because a job queue that allocates a block every few dozen
-/// entries would show up only then.
+/// entries would show up only then. Every precision profile.
 #[test]
 fn running_frames_allocates_nothing() {
+    for precision in [Precision::F32, Precision::F16, Precision::Int8] {
+        frames_allocate_nothing(precision);
+    }
+}
+
+fn frames_allocate_nothing(precision: Precision) {
     let fx = Fixture::load("bundled-kitti-1");
-    let mut session = Session::new(&fx.model(), fx.options()).unwrap();
+    let options = SessionOptions {
+        precision,
+        ..fx.options()
+    };
+    let mut session = Session::new(&fx.model(), options).unwrap();
     let f1 =
         csflow::Image::packed(&fx.image1, fx.width, fx.height, csflow::PixelFormat::Rgb8).unwrap();
     let f2 =
@@ -53,7 +63,7 @@ fn running_frames_allocates_nothing() {
         run(&mut session);
     }
     let during = ALLOCATIONS.load(Ordering::SeqCst) - before;
-    assert_eq!(during, 0, "{during} allocations during thirty frames");
+    assert_eq!(during, 0, "{precision:?}: {during} allocations during thirty frames");
     // The counter works: the same test would see the allocations of a session being created.
     let probe = ALLOCATIONS.load(Ordering::SeqCst);
     drop(Session::new(&fx.model(), fx.options()).unwrap());

@@ -468,15 +468,13 @@ fn unknown_enum_values() {
             );
             assert!(s.is_null());
         }
-        // Reserved precisions are known values, not implemented yet.
+        // The bundled model has every precision; a float-only model has no int8 profile.
         for p in [CsflowPrecision::F16, CsflowPrecision::Int8] {
             let mut o = options();
             o.precision = p as i32;
-            expect(
-                csflow_session_create(model.0, &o, &mut s),
-                Unsupported,
-                &["precision", "not implemented"],
-            );
+            expect(csflow_session_create(model.0, &o, &mut s), Ok, &[]);
+            unsafe { csflow_session_free(s) };
+            s = std::ptr::null_mut();
         }
         let mut o = options();
         o.reserved = 1;
@@ -684,7 +682,8 @@ fn model_and_session_info() {
     assert_eq!(info.struct_size, 56);
     assert_eq!(info.format_version, csflow::FORMAT_VERSION);
     assert_eq!(info.default_iterations, 12);
-    assert_eq!(info.precisions, 1 << CsflowPrecision::F32 as u32);
+    let all = [CsflowPrecision::F32, CsflowPrecision::F16, CsflowPrecision::Int8];
+    assert_eq!(info.precisions, all.iter().fold(0, |m, p| m | 1 << *p as u32));
     let arch = unsafe { CStr::from_ptr(info.architecture.as_ptr()) };
     assert_eq!(arch.to_str().unwrap(), "csflow");
 

@@ -70,13 +70,18 @@ fn options_are_checked() {
         }),
         Error::InvalidArgument(_)
     ));
-    assert!(matches!(
-        options(SessionOptions {
+    // A model file without an int8 section has no int8 profile.
+    let float_only = Model::from_file(common::repo("tests/fixtures/random-weights.safetensors")).unwrap();
+    let err = Session::new(
+        &float_only,
+        SessionOptions {
             precision: Precision::Int8,
             ..Default::default()
-        }),
-        Error::Unsupported(_)
-    ));
+        },
+    )
+    .err()
+    .expect("int8 without quantization");
+    assert!(matches!(err, Error::Unsupported(_)) && err.to_string().contains("csflow quantize"));
     let arena_bytes = SessionOptions::default().arena_bytes().unwrap();
     let mut short = vec![0f32; arena_bytes / 4 - 1];
     assert!(Session::with_arena(&model, SessionOptions::default(), &mut short).is_err());

@@ -56,7 +56,7 @@ pub enum CsflowStatus {
     /// An argument is out of range or inconsistent: unknown enumeration value, bad `struct_size`,
     /// bad stride, frames of different sizes, frame too small, misaligned buffer.
     InvalidArgument = 2,
-    /// Well formed, but this build or CPU cannot do it (e.g. precision F16/INT8 in this version, a
+    /// Well formed, but this build or CPU cannot do it (e.g. INT8 on a model without an int8 calibration, a
     /// `struct_size` from a newer header that sets fields this library does not know).
     Unsupported = 3,
     /// The model file or buffer is not a valid csflow model.
@@ -93,16 +93,16 @@ pub enum CsflowPixelFormat {
 }
 
 /// Arithmetic of a session. Values for `CsflowSessionOptions.precision` and bits (`1u << value`) of
-/// `CsflowModelInfo.precisions`. Only F32 is implemented in this version; F16 and INT8 are reserved
-/// and currently give `CSFLOW_STATUS_UNSUPPORTED`.
+/// `CsflowModelInfo.precisions`. INT8 needs a model with an int8 calibration (the bundled one has it;
+/// make one with `csflow quantize`); without it, creating the session gives `CSFLOW_STATUS_UNSUPPORTED`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CsflowPrecision {
     /// 32-bit floating point, numerically faithful to the reference network.
     F32 = 0,
-    /// Reserved: 16-bit floating point weights/activations.
+    /// Every stored tensor as IEEE half, arithmetic in f32.
     F16 = 1,
-    /// Reserved: 8-bit quantised.
+    /// 8-bit fixed point: uint8 activations, int8 weights, int32 accumulation.
     Int8 = 2,
 }
 
@@ -700,7 +700,7 @@ pub unsafe extern "C" fn csflow_session_arena_size(
 /// @param session Receives the new session (release with `csflow_session_free`); NULL on failure.
 /// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
 ///         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned),
-///         `CSFLOW_STATUS_UNSUPPORTED` (precision not implemented, unknown non-zero option fields),
+///         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown non-zero option fields),
 ///         `CSFLOW_STATUS_OUT_OF_MEMORY`, `CSFLOW_STATUS_INTERNAL` (threads could not start).
 ///         Thread-safe.
 #[no_mangle]

@@ -116,7 +116,9 @@ int main(void) {
     info.struct_size = sizeof info;
     check("model info", csflow_model_get_info(model, &info), CSFLOW_STATUS_OK, NULL);
     expect_true("model info values", info.format_version == 1 && info.default_iterations == 12 &&
-                                         info.precisions == (1u << CSFLOW_PRECISION_F32) &&
+                                         info.precisions == ((1u << CSFLOW_PRECISION_F32) |
+                                                             (1u << CSFLOW_PRECISION_F16) |
+                                                             (1u << CSFLOW_PRECISION_INT8)) &&
                                          strcmp(info.architecture, "csflow") == 0);
     check("NULL session out", csflow_session_create(model, &options, NULL), CSFLOW_STATUS_NULL_ARGUMENT, "`session`");
 
@@ -147,8 +149,6 @@ int main(void) {
     bad.precision = 42;
     check("unknown precision", csflow_session_create(model, &bad, &session), CSFLOW_STATUS_INVALID_ARGUMENT,
           "unknown precision value 42");
-    bad.precision = CSFLOW_PRECISION_INT8;
-    check("reserved precision", csflow_session_create(model, &bad, &session), CSFLOW_STATUS_UNSUPPORTED, "precision");
     bad = options;
     bad.pad_mode = -1;
     check("unknown pad mode", csflow_session_create(model, &bad, &session), CSFLOW_STATUS_INVALID_ARGUMENT, "pad_mode");
