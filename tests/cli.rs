@@ -104,3 +104,50 @@ fn bad_inputs_fail_with_a_message() {
         assert!(stderr.contains(expected), "{args:?}: {stderr}");
     }
 }
+
+#[test]
+fn every_precision_runs_on_the_bundled_model() {
+    for precision in ["f16", "int8"] {
+        let flo = temp(&format!("small-{precision}.flo"));
+        let (ok, stderr) = csflow(&[
+            "flow",
+            "tests/fixtures/pairs/small_1.png",
+            "tests/fixtures/pairs/small_2.png",
+            "-o",
+            flo.to_str().unwrap(),
+            "--precision",
+            precision,
+        ]);
+        assert!(ok, "{precision}: {stderr}");
+        let (_, _, flow) = csflow::flo::read(&flo).unwrap();
+        assert!(flow.iter().all(|v| v.is_finite()), "{precision}");
+    }
+}
+
+#[test]
+fn quantize_writes_a_model_and_rejects_bad_calibration() {
+    let out = temp("quantized.safetensors");
+    let (ok, stderr) = csflow(&[
+        "quantize",
+        "--calib",
+        "tests/fixtures/pairs/small_1.png,tests/fixtures/pairs/small_2.png",
+        "--iters",
+        "1",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    let model = csflow::Model::from_file(&out).unwrap();
+    assert!(model.info().precisions.contains(&csflow::Precision::Int8));
+    let odd = temp("odd-calibration");
+    std::fs::create_dir_all(&odd).unwrap();
+    save_rgb(&odd.join("only.png"), 160, 128);
+    for (calib, needle) in [
+        (odd.to_str().unwrap(), "even, non-zero count"),
+        ("tests/fixtures/pairs/small_1.png", "not a directory nor FRAME1,FRAME2"),
+        ("missing1.png,missing2.png", "cannot read image"),
+    ] {
+        let (ok, stderr) = csflow(&["quantize", "--calib", calib, "-o", out.to_str().unwrap()]);
+        assert!(!ok && stderr.contains(needle), "--calib {calib}: {stderr}");
+    }
+}
