@@ -127,22 +127,34 @@ pub fn copy<T: Element>(src: &[T], sl: Layout, dst: &mut [T], dl: Layout) {
 }
 
 /// `acc = relu(acc + add)`, the residual join of the encoders' blocks (dense views of one size); the
-/// result is encoded with `to`.
+/// result is encoded with `to`. For int8 the result of every pair of codes is tabulated first (64 KiB,
+/// on the stack: a frame allocates nothing).
 pub fn add_relu<T: Element>(acc: &mut [T], al: Layout, add: &[T], bl: Layout, to: Quant) {
     assert!(al.is_dense() && bl.is_dense() && al.span() == bl.span());
-    acc[..al.span()]
+    let join = |x: T, y: T| T::encode((x.decode(al.q) + y.decode(bl.q)).max(0.0), to);
+    let pairs = acc[..al.span()]
         .par_chunks_mut(4096)
-        .zip(add[..bl.span()].par_chunks(4096))
-        .for_each(|(a, b)| {
-            for (x, y) in a.iter_mut().zip(b) {
-                *x = T::encode((x.decode(al.q) + y.decode(bl.q)).max(0.0), to);
+        .zip(add[..bl.span()].par_chunks(4096));
+    match T::CODES {
+        Some(codes) => {
+            let mut table = [0u8; 256 * 256];
+            for (i, t) in table.iter_mut().enumerate() {
+                *t = join(codes[i / 256], codes[i % 256]).code() as u8;
             }
-        });
+            pairs.for_each(|(a, b)| {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x = codes[table[x.code() * 256 + y.code()] as usize];
+                }
+            });
+        }
+        None => pairs.for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(x, y)| *x = join(*x, *y))),
+    }
 }
 
 /// Instance normalisation (per channel over all pixels, biased variance, no affine), optionally followed
-/// by ReLU, in place on a dense view, encoded with `to`. Statistics are accumulated in f64 per group of
-/// channels, in pixel order, so the result does not depend on the thread count.
+/// by ReLU, in place on a dense view, encoded with `to`. Statistics are accumulated in pixel order per
+/// group of channels — in f64, or exactly as integers for int8 codes — so the result does not depend on
+/// the thread count; for int8 each channel's mapping of its 256 codes is tabulated.
 pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool, to: Quant) {
     assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS);
     const GROUP: usize = 16;
@@ -155,15 +167,7 @@ pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool
             .for_each(|(g, out)| {
                 let c0 = g * GROUP;
                 let n = out.len() / 2;
-                let mut sum = [0f64; GROUP];
-                let mut sq = [0f64; GROUP];
-                for px in view[..l.span()].chunks_exact(l.c) {
-                    for j in 0..n {
-                        let v = px[c0 + j].decode(l.q) as f64;
-                        sum[j] += v;
-                        sq[j] += v * v;
-                    }
-                }
+                let (sum, sq) = channel_sums(&view[..l.span()], l, c0, n);
                 let count = l.pixels() as f64;
                 for j in 0..n {
                     let mean = sum[j] / count;
@@ -174,12 +178,60 @@ pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool
             });
     }
     let stats = &stats[..2 * l.c];
-    for_each_pixel(data, l, |_, px| {
-        for (v, s) in px.iter_mut().zip(stats.chunks_exact(2)) {
-            let n = (v.decode(l.q) - s[0]) * s[1];
-            *v = T::encode(if relu { n.max(0.0) } else { n }, to);
+    let normalise = |v: T, s: &[f32]| {
+        let n = (v.decode(l.q) - s[0]) * s[1];
+        T::encode(if relu { n.max(0.0) } else { n }, to)
+    };
+    match T::CODES {
+        Some(codes) => {
+            let mut table = [0u8; MAX_NORM_CHANNELS * 256];
+            for (i, t) in table[..l.c * 256].iter_mut().enumerate() {
+                let c = i / 256;
+                *t = normalise(codes[i % 256], &stats[2 * c..2 * c + 2]).code() as u8;
+            }
+            for_each_pixel(data, l, |_, px| {
+                for (c, v) in px.iter_mut().enumerate() {
+                    *v = codes[table[c * 256 + v.code()] as usize];
+                }
+            });
         }
-    });
+        None => for_each_pixel(data, l, |_, px| {
+            for (v, s) in px.iter_mut().zip(stats.chunks_exact(2)) {
+                *v = normalise(*v, s);
+            }
+        }),
+    }
+}
+
+/// Per-channel sums and sums of squares of the real values of channels `c0 .. c0 + n`.
+fn channel_sums<T: Element>(data: &[T], l: Layout, c0: usize, n: usize) -> ([f64; 16], [f64; 16]) {
+    let (mut sum, mut sq) = ([0f64; 16], [0f64; 16]);
+    if T::CODES.is_some() {
+        // Exact integer moments of the codes, then shifted and scaled: (c − z)·s.
+        let (mut s1, mut s2) = ([0u64; 16], [0u64; 16]);
+        for px in data.chunks_exact(l.c) {
+            for j in 0..n {
+                let c = px[c0 + j].code() as u64;
+                s1[j] += c;
+                s2[j] += c * c;
+            }
+        }
+        let (z, s, count) = (l.q.zero as f64, l.q.scale as f64, l.pixels() as f64);
+        for j in 0..n {
+            let (a, b) = (s1[j] as f64, s2[j] as f64);
+            sum[j] = (a - z * count) * s;
+            sq[j] = (b - 2.0 * z * a + z * z * count) * s * s;
+        }
+    } else {
+        for px in data.chunks_exact(l.c) {
+            for j in 0..n {
+                let v = px[c0 + j].decode(l.q) as f64;
+                sum[j] += v;
+                sq[j] += v * v;
+            }
+        }
+    }
+    (sum, sq)
 }
 
 pub const MAX_NORM_CHANNELS: usize = 256;
