@@ -102,6 +102,11 @@ cargo run --release --locked --quiet -- flow "$F1" "$F2" -o "$WORK/cli-opts.flo"
 "$WORK/ex-cpp/csflow_flow_cpp" "$F1" "$F2" "$WORK/cpp-opts.flo" "${opts[@]}"
 cmp "$WORK/cli-opts.flo" "$WORK/c-opts.flo"
 cmp "$WORK/cli-opts.flo" "$WORK/cpp-opts.flo"
+for p in f16 int8; do
+    cargo run --release --locked --quiet -- flow "$F1" "$F2" -o "$WORK/cli-$p.flo" --precision "$p" --iters 3
+    "$WORK/ex-c/csflow_flow_c" "$F1" "$F2" "$WORK/c-$p.flo" --precision "$p" --iters 3
+    cmp "$WORK/cli-$p.flo" "$WORK/c-$p.flo"
+done
 echo "examples' .flo files are bit-identical to the CLI's"
 
 step "C bad-input tests and C++ wrapper tests (tests/c)"

@@ -56,7 +56,7 @@ static int write_flo(const char *path, const float *flow, uint32_t width, uint32
 
 static int usage(void) {
     fprintf(stderr, "usage: csflow_flow_c FRAME1 FRAME2 OUT.flo [--iters N] [--pad sintel|kitti] "
-                    "[--threads N] [--max-isa scalar|avx2|avx512] [--model FILE]\n");
+                    "[--threads N] [--max-isa scalar|avx2|avx512|vnni] [--precision f32|f16|int8] [--model FILE]\n");
     return 2;
 }
 
@@ -102,6 +102,18 @@ int main(int argc, char **argv) {
                 options.max_isa = CSFLOW_ISA_AVX2;
             } else if (strcmp(value, "avx512") == 0) {
                 options.max_isa = CSFLOW_ISA_AVX512;
+            } else if (strcmp(value, "vnni") == 0) {
+                options.max_isa = CSFLOW_ISA_VNNI;
+            } else {
+                return usage();
+            }
+        } else if (strcmp(name, "--precision") == 0) {
+            if (strcmp(value, "f32") == 0) {
+                options.precision = CSFLOW_PRECISION_F32;
+            } else if (strcmp(value, "f16") == 0) {
+                options.precision = CSFLOW_PRECISION_F16;
+            } else if (strcmp(value, "int8") == 0) {
+                options.precision = CSFLOW_PRECISION_INT8;
             } else {
                 return usage();
             }
