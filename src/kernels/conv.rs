@@ -117,7 +117,7 @@ pub struct TileSpan<'a, T> {
 #[derive(Clone, Debug)]
 pub struct PackedConv<T: ConvElement> {
     pub shape: ConvShape,
-    panels: Vec<T::Weight>,
+    panels: Panels<T::Weight>,
     bias: Vec<T::Bias>,
     requant: Vec<Requant>,
     zero_sums: Vec<i32>,
@@ -134,6 +134,48 @@ pub struct ConvWeights<'a, T: ConvElement> {
     pub bias: &'a [T::Bias],
     pub requant: &'a [Requant],
     pub zero_sums: &'a [i32],
+}
+
+/// Panel storage starting on a 64-byte boundary: the tiles load whole 64-byte panel rows, and a split
+/// cache line costs the int8 tile about 10%. (A `Vec` keeps its buffer when moved; cloning re-aligns.)
+#[derive(Debug)]
+struct Panels<W> {
+    buf: Vec<W>,
+    start: usize,
+    len: usize,
+}
+
+impl<W: Copy + Default> Panels<W> {
+    fn new(values: &[W]) -> Panels<W> {
+        let slack = 64 / std::mem::size_of::<W>();
+        let mut buf = vec![W::default(); values.len() + slack];
+        let start = buf.as_ptr().align_offset(64).min(slack);
+        buf[start..start + values.len()].copy_from_slice(values);
+        Panels {
+            buf,
+            start,
+            len: values.len(),
+        }
+    }
+}
+
+impl<W: Copy + Default> Clone for Panels<W> {
+    fn clone(&self) -> Self {
+        Panels::new(self)
+    }
+}
+
+impl<W> std::ops::Deref for Panels<W> {
+    type Target = [W];
+    fn deref(&self) -> &[W] {
+        &self.buf[self.start..self.start + self.len]
+    }
+}
+
+impl<W> std::ops::DerefMut for Panels<W> {
+    fn deref_mut(&mut self) -> &mut [W] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
 }
 
 /// Elements of the panels for `shape` (bias excluded).
@@ -188,7 +230,7 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
         }
         PackedConv {
             shape,
-            panels,
+            panels: Panels::new(&panels),
             bias: padded_bias,
             requant: Vec::new(),
             zero_sums: Vec::new(),
@@ -198,7 +240,7 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
 
     /// Multiplies weights and bias by `factor` (the reference's constant output scalings).
     pub fn scale(&mut self, factor: f32) {
-        for v in &mut self.panels {
+        for v in self.panels.iter_mut() {
             *v = T::encode(v.decode(Quant::IDENTITY) * factor, Quant::IDENTITY);
         }
         self.bias.iter_mut().for_each(|v| *v *= factor);
@@ -230,7 +272,7 @@ impl PackedConv<u8> {
             .collect();
         PackedConv {
             shape,
-            panels,
+            panels: Panels::new(&panels),
             bias,
             requant,
             zero_sums,
@@ -291,7 +333,7 @@ impl<T: ConvElement> PackedConv<T> {
                 cout: s.cout + b.shape.cout,
                 ..s
             },
-            panels: [a.panels.as_slice(), &b.panels].concat(),
+            panels: Panels::new(&[&*a.panels, &*b.panels].concat()),
             bias: [a.bias.as_slice(), &b.bias].concat(),
             requant: [a.requant.as_slice(), &b.requant].concat(),
             zero_sums: [a.zero_sums.as_slice(), &b.zero_sums].concat(),
