@@ -201,7 +201,10 @@ pub fn bundled_model_bytes() -> Option<&'static [u8]> {
 impl Model {
     /// Parses and validates a model file held in memory (the bytes are not kept).
     pub fn from_bytes(bytes: &[u8]) -> Result<Model> {
-        let file = weights::WeightFile::parse(bytes)?;
+        Model::from_weights(weights::WeightFile::parse(bytes)?)
+    }
+
+    pub(crate) fn from_weights(file: weights::WeightFile) -> Result<Model> {
         let default_iters = match file.metadata.get("default_iters") {
             Some(v) => v.trim().parse().ok().filter(|&n| n > 0).ok_or_else(|| {
                 error::format_error(format!("default_iters {v:?} is not a positive integer"))

@@ -35,7 +35,10 @@ pub fn quantize(
     if pairs.is_empty() {
         return Err(invalid("quantize needs at least one calibration pair"));
     }
-    let model = Model::from_bytes(model_bytes)?;
+    // A stale int8 section (from an older calibration) is replaced, so only the float part is loaded.
+    let mut float_weights = WeightFile::parse(model_bytes)?;
+    float_weights.int8 = None;
+    let model = Model::from_weights(float_weights)?;
     let max_width = pairs.iter().map(|p| p.0.width).max().unwrap_or(0);
     let max_height = pairs.iter().map(|p| p.0.height).max().unwrap_or(0);
     let mut session = Session::new(

@@ -63,7 +63,10 @@ fn frames_allocate_nothing(precision: Precision) {
         run(&mut session);
     }
     let during = ALLOCATIONS.load(Ordering::SeqCst) - before;
-    assert_eq!(during, 0, "{precision:?}: {during} allocations during thirty frames");
+    assert_eq!(
+        during, 0,
+        "{precision:?}: {during} allocations during thirty frames"
+    );
     // The counter works: the same test would see the allocations of a session being created.
     let probe = ALLOCATIONS.load(Ordering::SeqCst);
     drop(Session::new(&fx.model(), fx.options()).unwrap());

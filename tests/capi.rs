@@ -682,8 +682,15 @@ fn model_and_session_info() {
     assert_eq!(info.struct_size, 56);
     assert_eq!(info.format_version, csflow::FORMAT_VERSION);
     assert_eq!(info.default_iterations, 12);
-    let all = [CsflowPrecision::F32, CsflowPrecision::F16, CsflowPrecision::Int8];
-    assert_eq!(info.precisions, all.iter().fold(0, |m, p| m | 1 << *p as u32));
+    let all = [
+        CsflowPrecision::F32,
+        CsflowPrecision::F16,
+        CsflowPrecision::Int8,
+    ];
+    assert_eq!(
+        info.precisions,
+        all.iter().fold(0, |m, p| m | 1 << *p as u32)
+    );
     let arch = unsafe { CStr::from_ptr(info.architecture.as_ptr()) };
     assert_eq!(arch.to_str().unwrap(), "csflow");
 

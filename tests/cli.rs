@@ -144,7 +144,10 @@ fn quantize_writes_a_model_and_rejects_bad_calibration() {
     save_rgb(&odd.join("only.png"), 160, 128);
     for (calib, needle) in [
         (odd.to_str().unwrap(), "even, non-zero count"),
-        ("tests/fixtures/pairs/small_1.png", "not a directory nor FRAME1,FRAME2"),
+        (
+            "tests/fixtures/pairs/small_1.png",
+            "not a directory nor FRAME1,FRAME2",
+        ),
         ("missing1.png,missing2.png", "cannot read image"),
     ] {
         let (ok, stderr) = csflow(&["quantize", "--calib", calib, "-o", out.to_str().unwrap()]);

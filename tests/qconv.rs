@@ -44,7 +44,9 @@ fn int8_convolutions_match_a_direct_integer_loop_on_every_isa() {
         let bias: Vec<i32> = (0..cout).map(|_| rng.below(20001) as i32 - 10000).collect();
         let w_scale: Vec<f32> = (0..cout).map(|_| 1e-4 + 1e-3 * rng.unit()).collect();
         // Two input channel groups with different zero points, as in the GRU's concatenated input.
-        let zeros: Vec<i32> = (0..cin).map(|i| if i < cin / 2 { 0 } else { 131 }).collect();
+        let zeros: Vec<i32> = (0..cin)
+            .map(|i| if i < cin / 2 { 0 } else { 131 })
+            .collect();
         let out_q = Quant {
             scale: 0.05,
             zero: rng.below(256) as i32,
@@ -69,7 +71,8 @@ fn int8_convolutions_match_a_direct_integer_loop_on_every_isa() {
                             continue;
                         }
                         for i in 0..cin {
-                            let a = input[il.at(iy as usize, ix as usize) + i] as i64 - zeros[i] as i64;
+                            let a =
+                                input[il.at(iy as usize, ix as usize) + i] as i64 - zeros[i] as i64;
                             acc += a * codes[((o * cin + i) * kh + ky) * kw + kx] as i64;
                         }
                     }
@@ -127,7 +130,10 @@ fn dot_convolutions_match_a_direct_loop_on_every_isa() {
                         for ky in 0..k {
                             for kx in 0..k {
                                 let (iy, ix) = (y + ky, x + kx);
-                                let (iy, ix) = (iy as isize - (k / 2) as isize, ix as isize - (k / 2) as isize);
+                                let (iy, ix) = (
+                                    iy as isize - (k / 2) as isize,
+                                    ix as isize - (k / 2) as isize,
+                                );
                                 if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
                                     continue;
                                 }
@@ -138,7 +144,10 @@ fn dot_convolutions_match_a_direct_loop_on_every_isa() {
                             }
                         }
                         let got = out[ol.at(y, x) + o] as f64;
-                        assert!((got - acc).abs() < 1e-4, "{isa} {shape:?} ({y},{x},{o}): {got} vs {acc}");
+                        assert!(
+                            (got - acc).abs() < 1e-4,
+                            "{isa} {shape:?} ({y},{x},{o}): {got} vs {acc}"
+                        );
                     }
                 }
             }

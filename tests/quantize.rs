@@ -35,7 +35,11 @@ fn image(i: &image::RgbImage) -> Image<'_> {
     .unwrap()
 }
 
-fn flow(model: &Model, precision: Precision, frames: &(image::RgbImage, image::RgbImage)) -> Vec<f32> {
+fn flow(
+    model: &Model,
+    precision: Precision,
+    frames: &(image::RgbImage, image::RgbImage),
+) -> Vec<f32> {
     let (w, h) = (frames.0.width() as usize, frames.0.height() as usize);
     let options = SessionOptions {
         max_width: w,
@@ -77,7 +81,9 @@ fn edited(name: &str, f: impl Fn(&mut [f32])) -> Vec<u8> {
         .into_iter()
         .map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec())))
         .collect();
-    let entry = data.get_mut(name).unwrap_or_else(|| panic!("no tensor {name}"));
+    let entry = data
+        .get_mut(name)
+        .unwrap_or_else(|| panic!("no tensor {name}"));
     let mut values: Vec<f32> = entry
         .2
         .chunks_exact(4)
@@ -125,7 +131,10 @@ fn a_doubled_scale_is_caught_by_the_int8_tolerance() {
     let bundled = Model::bundled().unwrap();
     let reference = flow(&bundled, Precision::F32, &frames);
     let baseline = mean_epe(&flow(&bundled, Precision::Int8, &frames), &reference);
-    assert!(baseline <= INT8_MEAN_EPE, "bundled int8: mean EPE {baseline}");
+    assert!(
+        baseline <= INT8_MEAN_EPE,
+        "bundled int8: mean EPE {baseline}"
+    );
     // Weight scales of both encoders and the update block, and activation scales that a convolution
     // has folded into its weights. (An activation scale read only by element-wise ops cancels, since the
     // producer and the reader use the same value; the feature encoder normalises each convolution's
@@ -141,22 +150,36 @@ fn a_doubled_scale_is_caught_by_the_int8_tolerance() {
         "int8.point.corr.0.all_pairs",
     ] {
         // A point is [scale, zero]: only its scale doubles.
-        let scales = if name.starts_with("int8.point.") { 1 } else { usize::MAX };
+        let scales = if name.starts_with("int8.point.") {
+            1
+        } else {
+            usize::MAX
+        };
         let bytes = edited(name, |v| v.iter_mut().take(scales).for_each(|s| *s *= 2.0));
         let model = Model::from_bytes(&bytes).unwrap();
         let e = mean_epe(&flow(&model, Precision::Int8, &frames), &reference);
         eprintln!("{name} x2: mean EPE(int8, f32) {e:.3} px (bundled {baseline:.3})");
-        assert!(e > INT8_MEAN_EPE, "{name} doubled went unnoticed: mean EPE {e}");
+        assert!(
+            e > INT8_MEAN_EPE,
+            "{name} doubled went unnoticed: mean EPE {e}"
+        );
     }
 }
 
 #[test]
 fn a_damaged_int8_section_is_rejected_by_name() {
     let negative = edited("int8.update_block.mask.2.scale", |v| v[3] = -v[3]);
-    let err = Model::from_bytes(&negative).err().expect("negative scale accepted");
-    assert!(err.to_string().contains("int8.update_block.mask.2.scale"), "{err}");
+    let err = Model::from_bytes(&negative)
+        .err()
+        .expect("negative scale accepted");
+    assert!(
+        err.to_string().contains("int8.update_block.mask.2.scale"),
+        "{err}"
+    );
     let bad_zero = edited("int8.point.cnet.inp", |v| v[1] = 300.0);
-    let err = Model::from_bytes(&bad_zero).err().expect("zero point 300 accepted");
+    let err = Model::from_bytes(&bad_zero)
+        .err()
+        .expect("zero point 300 accepted");
     assert!(err.to_string().contains("int8.point.cnet.inp"), "{err}");
     let nan = edited("int8.fnet.conv1.scale", |v| v[0] = f32::NAN);
     let err = Model::from_bytes(&nan).err().expect("NaN scale accepted");

@@ -71,7 +71,8 @@ fn options_are_checked() {
         Error::InvalidArgument(_)
     ));
     // A model file without an int8 section has no int8 profile.
-    let float_only = Model::from_file(common::repo("tests/fixtures/random-weights.safetensors")).unwrap();
+    let float_only =
+        Model::from_file(common::repo("tests/fixtures/random-weights.safetensors")).unwrap();
     let err = Session::new(
         &float_only,
         SessionOptions {

@@ -250,14 +250,15 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
 impl PackedConv<u8> {
     /// An int8 convolution: weights `wq` (`[cout, cin, kh, kw]`, `cin` a multiple of 4) with real value
     /// `wq · w_scale[o]` per unit of input code (the input scales are folded in), bias in the same units,
-    /// `input_zeros` per input channel, requantized to `out_q`.
+    /// `input_zeros` per input channel, requantized to `out_q` (one quantization, or one per channel;
+    /// `out_q` of the result is then the first channel's).
     pub fn pack_quantized(
         shape: ConvShape,
         wq: &[i8],
         w_scale: &[f32],
         bias_q: &[i32],
         input_zeros: &[i32],
-        out_q: Quant,
+        out_q: &[Quant],
     ) -> PackedConv<u8> {
         assert_eq!(shape.cin % 4, 0, "int8 convolutions need channels in fours");
         let panels_n = shape.cout.div_ceil(NR);
@@ -276,7 +277,7 @@ impl PackedConv<u8> {
             bias,
             requant,
             zero_sums,
-            out_q,
+            out_q: out_q[0],
         }
     }
 
@@ -301,15 +302,16 @@ impl PackedConv<u8> {
     }
 }
 
-/// The output stage of panel `p`: channel `o` is requantized by `w_scale[o] / out_q.scale`.
-pub fn requant_for(p: usize, cout: usize, w_scale: &[f32], out_q: Quant) -> Requant {
-    let mut r = Requant {
-        zero: [out_q.zero; NR],
-        ..NO_REQUANT
-    };
+/// The output stage of panel `p`: channel `o` is requantized by `w_scale[o] / out_q[o].scale` (`out_q`:
+/// one quantization for all channels, or one per channel).
+pub fn requant_for(p: usize, cout: usize, w_scale: &[f32], out_q: &[Quant]) -> Requant {
+    let mut r = NO_REQUANT;
     for j in 0..NR.min(cout.saturating_sub(p * NR)) {
-        let real = w_scale[p * NR + j] as f64 / out_q.scale as f64;
+        let o = p * NR + j;
+        let q = out_q[if out_q.len() == 1 { 0 } else { o }];
+        let real = w_scale[o] as f64 / q.scale as f64;
         (r.multiplier[j], r.shift[j]) = quantize_multiplier(real);
+        r.zero[j] = q.zero;
     }
     r
 }

@@ -152,11 +152,19 @@ pub fn add_relu<T: Element>(acc: &mut [T], al: Layout, add: &[T], bl: Layout, to
 }
 
 /// Instance normalisation (per channel over all pixels, biased variance, no affine), optionally followed
-/// by ReLU, in place on a dense view, encoded with `to`. Statistics are accumulated in pixel order per
+/// by ReLU, in place on a dense view whose channel `c` is stored with quantization `from[c]`, encoded
+/// with `to`. Statistics are accumulated in pixel order per
 /// group of channels — in f64, or exactly as integers for int8 codes — so the result does not depend on
 /// the thread count; for int8 each channel's mapping of its 256 codes is tabulated.
-pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool, to: Quant) {
-    assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS);
+pub fn instance_norm<T: Element>(
+    data: &mut [T],
+    l: Layout,
+    from: &[Quant],
+    eps: f32,
+    relu: bool,
+    to: Quant,
+) {
+    assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS && from.len() == l.c);
     const GROUP: usize = 16;
     let mut stats = [0f32; 2 * MAX_NORM_CHANNELS];
     {
@@ -167,7 +175,7 @@ pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool
             .for_each(|(g, out)| {
                 let c0 = g * GROUP;
                 let n = out.len() / 2;
-                let (sum, sq) = channel_sums(&view[..l.span()], l, c0, n);
+                let (sum, sq) = channel_sums(&view[..l.span()], l, &from[c0..c0 + n], c0);
                 let count = l.pixels() as f64;
                 for j in 0..n {
                     let mean = sum[j] / count;
@@ -178,8 +186,8 @@ pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool
             });
     }
     let stats = &stats[..2 * l.c];
-    let normalise = |v: T, s: &[f32]| {
-        let n = (v.decode(l.q) - s[0]) * s[1];
+    let normalise = |v: T, q: Quant, s: &[f32]| {
+        let n = (v.decode(q) - s[0]) * s[1];
         T::encode(if relu { n.max(0.0) } else { n }, to)
     };
     match T::CODES {
@@ -187,7 +195,7 @@ pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool
             let mut table = [0u8; MAX_NORM_CHANNELS * 256];
             for (i, t) in table[..l.c * 256].iter_mut().enumerate() {
                 let c = i / 256;
-                *t = normalise(codes[i % 256], &stats[2 * c..2 * c + 2]).code() as u8;
+                *t = normalise(codes[i % 256], from[c], &stats[2 * c..2 * c + 2]).code() as u8;
             }
             for_each_pixel(data, l, |_, px| {
                 for (c, v) in px.iter_mut().enumerate() {
@@ -196,15 +204,22 @@ pub fn instance_norm<T: Element>(data: &mut [T], l: Layout, eps: f32, relu: bool
             });
         }
         None => for_each_pixel(data, l, |_, px| {
-            for (v, s) in px.iter_mut().zip(stats.chunks_exact(2)) {
-                *v = normalise(*v, s);
+            for ((v, s), q) in px.iter_mut().zip(stats.chunks_exact(2)).zip(from) {
+                *v = normalise(*v, *q, s);
             }
         }),
     }
 }
 
-/// Per-channel sums and sums of squares of the real values of channels `c0 .. c0 + n`.
-fn channel_sums<T: Element>(data: &[T], l: Layout, c0: usize, n: usize) -> ([f64; 16], [f64; 16]) {
+/// Per-channel sums and sums of squares of the real values of channels `c0 .. c0 + q.len()` (stored
+/// with quantizations `q`).
+fn channel_sums<T: Element>(
+    data: &[T],
+    l: Layout,
+    q: &[Quant],
+    c0: usize,
+) -> ([f64; 16], [f64; 16]) {
+    let n = q.len();
     let (mut sum, mut sq) = ([0f64; 16], [0f64; 16]);
     if T::CODES.is_some() {
         // Exact integer moments of the codes, then shifted and scaled: (c − z)·s.
@@ -216,8 +231,9 @@ fn channel_sums<T: Element>(data: &[T], l: Layout, c0: usize, n: usize) -> ([f64
                 s2[j] += c * c;
             }
         }
-        let (z, s, count) = (l.q.zero as f64, l.q.scale as f64, l.pixels() as f64);
+        let count = l.pixels() as f64;
         for j in 0..n {
+            let (z, s) = (q[j].zero as f64, q[j].scale as f64);
             let (a, b) = (s1[j] as f64, s2[j] as f64);
             sum[j] = (a - z * count) * s;
             sq[j] = (b - 2.0 * z * a + z * z * count) * s * s;
@@ -225,7 +241,7 @@ fn channel_sums<T: Element>(data: &[T], l: Layout, c0: usize, n: usize) -> ([f64
     } else {
         for px in data.chunks_exact(l.c) {
             for j in 0..n {
-                let v = px[c0 + j].decode(l.q) as f64;
+                let v = px[c0 + j].decode(q[j]) as f64;
                 sum[j] += v;
                 sq[j] += v * v;
             }

@@ -56,18 +56,39 @@ impl<'a> Builder<'a> {
 
     /// The quantization of a calibrated point.
     pub fn point(&self, name: &str) -> Quant {
+        self.points(name, 1)[0]
+    }
+
+    /// The per-channel quantization of a calibrated point with `channels` channels.
+    pub fn channel_points(&self, name: &str, channels: usize) -> Vec<Quant> {
+        self.points(name, channels)
+    }
+
+    fn points(&self, name: &str, channels: usize) -> Vec<Quant> {
         let q = match self.source {
-            QuantSource::Float => return Quant::IDENTITY,
-            QuantSource::Load(section) => section.points.get(name).copied(),
-            QuantSource::Quantize(ranges) => {
-                ranges.get(name).map(|&(lo, hi)| Quant::covering(lo, hi))
+            QuantSource::Float => return vec![Quant::IDENTITY; channels],
+            QuantSource::Load(section) => section.points.get(name).cloned(),
+            QuantSource::Quantize(ranges) => ranges
+                .get(name)
+                .map(|r| r.iter().map(|&(lo, hi)| Quant::covering(lo, hi)).collect()),
+        };
+        let q = match q {
+            Some(q) if q.len() == channels => q,
+            found => {
+                self.fail(match found {
+                    Some(q) => format!(
+                        "int8 quantization point `{name}` has {} quantizations, expected {channels}",
+                        q.len()
+                    ),
+                    None => format!("int8 quantization point `{name}` is missing"),
+                });
+                vec![Quant::IDENTITY; channels]
             }
         };
-        let q = q.unwrap_or_else(|| {
-            self.fail(format!("int8 quantization point `{name}` is missing"));
-            Quant::IDENTITY
-        });
-        self.made.borrow_mut().points.insert(name.to_string(), q);
+        self.made
+            .borrow_mut()
+            .points
+            .insert(name.to_string(), q.clone());
         q
     }
 
@@ -165,8 +186,12 @@ fn per_channel(groups: &[(Quant, usize)]) -> Vec<Quant> {
 /// Element types a whole network can be built for.
 pub trait NetElement: ConvElement {
     /// The convolution `spec` reading an input quantized per channel group as `input`, writing `out`.
-    fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant)
-        -> PackedConv<Self>;
+    fn conv(
+        b: &Builder,
+        spec: &ConvSpec,
+        input: &[(Quant, usize)],
+        out: &[Quant],
+    ) -> PackedConv<Self>;
     /// `conv` with its real output multiplied by `factor`.
     fn scaled(conv: PackedConv<Self>, factor: f32) -> PackedConv<Self>;
     /// The convolution `spec`, reading an input quantized as `input`, computed as dot products into
@@ -196,7 +221,7 @@ where
 }
 
 impl NetElement for f32 {
-    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: Quant) -> PackedConv<f32> {
+    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: &[Quant]) -> PackedConv<f32> {
         float_conv(b, spec)
     }
     fn scaled(mut conv: PackedConv<f32>, factor: f32) -> PackedConv<f32> {
@@ -209,7 +234,7 @@ impl NetElement for f32 {
 }
 
 impl NetElement for f16 {
-    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: Quant) -> PackedConv<f16> {
+    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: &[Quant]) -> PackedConv<f16> {
         float_conv(b, spec)
     }
     fn scaled(mut conv: PackedConv<f16>, factor: f32) -> PackedConv<f16> {
@@ -223,7 +248,12 @@ impl NetElement for f16 {
 
 impl NetElement for u8 {
     /// Input channels are padded to a multiple of four with zero weights.
-    fn conv(b: &Builder, spec: &ConvSpec, input: &[(Quant, usize)], out: Quant) -> PackedConv<u8> {
+    fn conv(
+        b: &Builder,
+        spec: &ConvSpec,
+        input: &[(Quant, usize)],
+        out: &[Quant],
+    ) -> PackedConv<u8> {
         let input = per_channel(input);
         assert_eq!(
             input.len(),

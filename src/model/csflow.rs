@@ -33,7 +33,21 @@ impl Ctx<'_> {
     #[inline]
     pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
         if let Some(o) = self.observer {
-            o.record(name, &decoded(data, l));
+            o.record(name, &decoded(data, l), 1);
+        }
+    }
+
+    /// `observe` for a point quantized per channel; `q` holds each channel's quantization.
+    #[inline]
+    pub fn observe_channels<T: Element>(&self, name: &str, data: &[T], l: Layout, q: &[Quant]) {
+        if let Some(o) = self.observer {
+            let values: Vec<f32> = (0..l.pixels())
+                .flat_map(|p| {
+                    let px = &data[p * l.stride + l.offset..][..l.c];
+                    px.iter().zip(q).map(|(v, q)| v.decode(*q))
+                })
+                .collect();
+            o.record(name, &values, l.c);
         }
     }
 }

@@ -24,6 +24,9 @@ pub enum Norm {
 struct Stage<T: NetElement> {
     conv: PackedConv<T>,
     name: String,
+    /// With instance norm, the convolution's output is quantized per channel: its channels' scales
+    /// differ widely and normalisation would magnify the small ones' rounding.
+    conv_q: Vec<Quant>,
     norm: String,
     norm_q: Quant,
 }
@@ -56,7 +59,11 @@ impl<T: NetElement> Encoder<T> {
                 has_bias: true,
                 bn,
             };
-            let conv = T::conv(b, &spec, &[(x, shape.cin)], b.point(&name));
+            let conv_q = match norm {
+                Norm::Batch => vec![b.point(&name)],
+                Norm::Instance => b.channel_points(&name, shape.cout),
+            };
+            let conv = T::conv(b, &spec, &[(x, shape.cin)], &conv_q);
             let norm_q = match norm {
                 Norm::Batch => conv.out_q,
                 Norm::Instance => b.point(&norm_name),
@@ -64,6 +71,7 @@ impl<T: NetElement> Encoder<T> {
             Stage {
                 conv,
                 name,
+                conv_q,
                 norm: norm_name,
                 norm_q,
             }
@@ -120,7 +128,7 @@ impl<T: NetElement> Encoder<T> {
                 bn: None,
             },
             &[(x, 128)],
-            head_q,
+            &[head_q],
         );
         Encoder {
             norm,
@@ -159,8 +167,8 @@ impl<T: NetElement> Encoder<T> {
             }
             Norm::Instance => {
                 conv2d(ctx.isa, s.conv.weights(), input, il, out, ol, false);
-                ctx.observe(&s.name, out, ol);
-                instance_norm(&mut out[..ol.span()], ol, EPS, relu, s.norm_q);
+                ctx.observe_channels(&s.name, out, ol, &s.conv_q);
+                instance_norm(&mut out[..ol.span()], ol, &s.conv_q, EPS, relu, s.norm_q);
                 let nl = ol.with_q(s.norm_q);
                 ctx.observe(&s.norm, out, nl);
                 nl

@@ -24,12 +24,13 @@ pub struct QuantizedConv {
 /// What an int8 model adds to the float weights.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Int8Section {
-    pub points: BTreeMap<String, Quant>,
+    /// One quantization per point, or one per channel (pre-normalisation convolution outputs).
+    pub points: BTreeMap<String, Vec<Quant>>,
     pub convs: BTreeMap<String, QuantizedConv>,
 }
 
-/// Real value ranges seen at each quantization point.
-pub type Ranges = BTreeMap<String, (f32, f32)>;
+/// Real value ranges seen at each quantization point (one, or one per channel).
+pub type Ranges = BTreeMap<String, Vec<(f32, f32)>>;
 
 /// Symmetric per-output-channel int8 codes of `weight` (`[cout, cin, taps]`) with the input channels'
 /// scales folded in, and the bias in the resulting units.
@@ -67,8 +68,9 @@ pub fn quantize_conv(
 
 /// Watches the tensors at the quantization points while a network runs (calibration, error reports).
 pub trait Observer: Sync {
-    /// `values`: the real values of the point's channel range, pixel by pixel.
-    fn record(&self, name: &str, values: &[f32]);
+    /// `values`: the real values of the point's channel range, pixel by pixel, `channels` per pixel
+    /// when the point is quantized per channel, else 1.
+    fn record(&self, name: &str, values: &[f32], channels: usize);
 }
 
 /// The real values of view `l` of `data`, pixel by pixel.
@@ -143,18 +145,29 @@ impl Histogram {
     }
 }
 
-/// Records the distribution of every point over calibration runs of the f32 network.
+/// Records the distribution of every point (or of each of its channels) over calibration runs of the
+/// f32 network.
 #[derive(Default)]
 pub struct Calibrator {
-    histograms: Mutex<BTreeMap<String, Histogram>>,
+    histograms: Mutex<BTreeMap<String, Vec<Histogram>>>,
 }
 
 impl Observer for Calibrator {
-    fn record(&self, name: &str, values: &[f32]) {
+    fn record(&self, name: &str, values: &[f32], channels: usize) {
         let mut all = self.histograms.lock().unwrap_or_else(|e| e.into_inner());
-        all.entry(name.to_string())
-            .or_insert_with(Histogram::new)
-            .add(values);
+        let h = all
+            .entry(name.to_string())
+            .or_insert_with(|| vec![Histogram::new(); channels]);
+        if channels == 1 {
+            h[0].add(values);
+            return;
+        }
+        let mut column = Vec::with_capacity(values.len() / channels);
+        for (c, hc) in h.iter_mut().enumerate() {
+            column.clear();
+            column.extend(values.iter().skip(c).step_by(channels));
+            hc.add(&column);
+        }
     }
 }
 
@@ -163,7 +176,7 @@ impl Calibrator {
     pub fn ranges(&self, clip: f64) -> Ranges {
         let all = self.histograms.lock().unwrap_or_else(|e| e.into_inner());
         all.iter()
-            .map(|(name, h)| (name.clone(), h.range(clip)))
+            .map(|(name, h)| (name.clone(), h.iter().map(|h| h.range(clip)).collect()))
             .collect()
     }
 }
@@ -175,7 +188,7 @@ pub struct Recorder {
 }
 
 impl Observer for Recorder {
-    fn record(&self, name: &str, values: &[f32]) {
+    fn record(&self, name: &str, values: &[f32], _: usize) {
         let mut t = self.tensors.lock().unwrap_or_else(|e| e.into_inner());
         t.push((name.to_string(), values.to_vec()));
     }
@@ -194,22 +207,24 @@ impl Int8Section {
                 .map_err(|e| format_error(format!("tensor `{name}`: {e}")))?;
             let bad = |what: &str| format_error(format!("int8 tensor `{name}` {what}"));
             if let Some(point) = key.strip_prefix("point.") {
-                if view.dtype() != Dtype::F32 || view.shape() != [2] {
-                    return Err(bad("must be F32 [scale, zero]"));
+                let shape = view.shape();
+                if view.dtype() != Dtype::F32 || shape.last() != Some(&2) || shape.len() > 2 {
+                    return Err(bad("must be F32 [scale, zero] or [channels, 2]"));
                 }
-                let v = f32s(view.data());
-                let zero = v[1] as i32;
-                if !(v[0].is_finite() && v[0] > 0.0)
-                    || v[1] != zero as f32
-                    || !(0..=255).contains(&zero)
-                {
-                    return Err(bad(
-                        "has a scale that is not positive or a zero point outside 0..=255",
-                    ));
+                let mut quants = Vec::new();
+                for v in f32s(view.data()).chunks_exact(2) {
+                    let zero = v[1] as i32;
+                    if !(v[0].is_finite() && v[0] > 0.0)
+                        || v[1] != zero as f32
+                        || !(0..=255).contains(&zero)
+                    {
+                        return Err(bad(
+                            "has a scale that is not positive or a zero point outside 0..=255",
+                        ));
+                    }
+                    quants.push(Quant { scale: v[0], zero });
                 }
-                section
-                    .points
-                    .insert(point.to_string(), Quant { scale: v[0], zero });
+                section.points.insert(point.to_string(), quants);
             } else if let Some(conv) = key.strip_suffix(".codes") {
                 if view.dtype() != Dtype::I8 || view.shape().len() != 4 {
                     return Err(bad("must be I8 with 4 dimensions"));
@@ -262,12 +277,17 @@ impl Int8Section {
     /// The section as safetensors entries (name, dtype, shape, little-endian bytes), in name order.
     pub fn tensors(&self) -> Vec<(String, Dtype, Vec<usize>, Vec<u8>)> {
         let mut out = Vec::new();
-        for (name, q) in &self.points {
-            let bytes = [q.scale, q.zero as f32]
+        for (name, quants) in &self.points {
+            let bytes = quants
                 .iter()
+                .flat_map(|q| [q.scale, q.zero as f32])
                 .flat_map(|v| v.to_le_bytes())
                 .collect();
-            out.push((format!("{PREFIX}point.{name}"), Dtype::F32, vec![2], bytes));
+            let shape = match quants.len() {
+                1 => vec![2],
+                c => vec![c, 2],
+            };
+            out.push((format!("{PREFIX}point.{name}"), Dtype::F32, shape, bytes));
         }
         for (name, c) in &self.convs {
             let codes = c.codes.iter().map(|&v| v as u8).collect();

@@ -63,7 +63,7 @@ fn branch<T: NetElement>(b: &Builder, query: &str, key: &str, input: Quant) -> B
             has_bias: false,
             bn: Some(&bn),
         };
-        let conv = T::conv(b, &spec, &[(input, CHANNELS)], b.point(&name));
+        let conv = T::conv(b, &spec, &[(input, CHANNELS)], &[b.point(&name)]);
         (conv, name)
     };
     let ((query, q_name), (key, k_name)) = (load(query), load(key));

@@ -115,7 +115,7 @@ impl<T: NetElement> UpdateBlock<T> {
                 has_bias: true,
                 bn: None,
             };
-            T::conv(b, &spec, input, out)
+            T::conv(b, &spec, input, &[out])
         };
         let point = |name: &str| b.point(&format!("update_block.{name}"));
         let corr_groups: Vec<(Quant, usize)> = (0..LEVELS)
