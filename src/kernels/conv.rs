@@ -5,7 +5,7 @@ use super::dot::dot;
 use super::element::{Element, Quant};
 use super::isa::Isa;
 use super::layout::Layout;
-use super::microkernel::{rows_per_tile, FloatElement, Tap, Tile, NR};
+use super::microkernel::{tile_pixels, FloatElement, Tap, Tile, NR};
 use super::qtile::{
     dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, zero_sums_into, QTile, Requant,
 };
@@ -342,7 +342,7 @@ macro_rules! float_conv_element {
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
             fn rows_per_tile(isa: Isa) -> usize {
-                rows_per_tile(isa)
+                tile_pixels::<$t>(isa)
             }
             type Prepared = ();
             fn prepare(_: &ConvWeights<Self>, _: usize, _: &[Tap], _: bool) {}

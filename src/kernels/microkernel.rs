@@ -56,6 +56,16 @@ pub const fn rows_per_tile(isa: Isa) -> usize {
     }
 }
 
+/// Output pixels `conv_row` hands one `Tile::run` for type `T`: a register tile's rows, or for f16 on
+/// AVX-512 a whole run of interior columns, which the tile splits into register tiles itself (reading
+/// f32 weight blocks widened once for all of them; see `x86::wide_avx512`).
+pub fn tile_pixels<T: FloatElement>(isa: Isa) -> usize {
+    match isa {
+        Isa::Avx512 | Isa::Vnni if T::WIDE => usize::MAX,
+        _ => rows_per_tile(isa),
+    }
+}
+
 /// Whether the AVX2 kernels (tile and dot product) may run: they enable F16C for the f16 conversions, and
 /// `Isa::Avx2` does not imply it (every AVX2 CPU has it in practice, so this only guards odd VMs).
 #[cfg(target_arch = "x86_64")]
@@ -89,8 +99,21 @@ impl<T: FloatElement> Tile<'_, T> {
         );
     }
 
+    /// Runs the tile: `m` at most `rows_per_tile(isa)`, or any `m` where `tile_pixels` allows it (other
+    /// ISAs then run it as register tiles one after another).
     pub fn run(&mut self, isa: Isa) {
-        self.check(rows_per_tile(isa));
+        let mr = rows_per_tile(isa);
+        if self.m > mr && tile_pixels::<T>(isa) > mr {
+            self.check(usize::MAX);
+            match isa {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as below; `check` bounded all `m` rows.
+                Isa::Avx512 | Isa::Vnni => unsafe { x86::wide_avx512(self) },
+                _ => unreachable!("only AVX-512 tiles run more than a register tile of pixels"),
+            }
+            return;
+        }
+        self.check(mr);
         match isa {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the session only selects AVX2 or AVX-512 after detecting them (F16C is checked
@@ -147,26 +170,28 @@ pub(crate) mod simd {
         /// How many reduction values of an input row are widened at once into a tile's f32 row buffer
         /// (at most `BUF`, a multiple of 16); `usize::MAX` for f32, whose rows are read in place.
         const CHUNK: usize;
+        /// Whether `conv_row` hands this type's AVX-512 tile whole runs of pixels (`tile_pixels`), so
+        /// that each weight block is widened to f32 once per run instead of once per register tile.
+        const WIDE: bool;
         #[cfg(target_arch = "x86_64")]
         unsafe fn load16(p: *const Self) -> __m512;
         #[cfg(target_arch = "x86_64")]
         unsafe fn load16_masked(p: *const Self, mask: __mmask16) -> __m512;
         #[cfg(target_arch = "x86_64")]
         unsafe fn store16_masked(p: *mut Self, mask: __mmask16, v: __m512);
-        /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst`.
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn widen16(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
         #[cfg(target_arch = "x86_64")]
         unsafe fn load8(p: *const Self) -> __m256;
         #[cfg(target_arch = "x86_64")]
         unsafe fn store8(p: *mut Self, v: __m256);
-        /// As `widen16`, with 8-lane F16C conversions.
+        /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst` with
+        /// 8-lane F16C conversions (AVX-512 widens in `x86::rows16`).
         #[cfg(target_arch = "x86_64")]
         unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
     }
 
     impl Simd for f32 {
         const CHUNK: usize = usize::MAX;
+        const WIDE: bool = false;
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load16(p: *const f32) -> __m512 {
@@ -181,11 +206,6 @@ pub(crate) mod simd {
         #[inline(always)]
         unsafe fn store16_masked(p: *mut f32, mask: __mmask16, v: __m512) {
             _mm512_mask_storeu_ps(p, mask, v)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn widen16(src: *const f32, _: usize, _: *mut f32) -> *const f32 {
-            src
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
@@ -210,6 +230,7 @@ pub(crate) mod simd {
 
     impl Simd for f16 {
         const CHUNK: usize = BUF;
+        const WIDE: bool = true;
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load16(p: *const f16) -> __m512 {
@@ -227,21 +248,6 @@ pub(crate) mod simd {
         unsafe fn store16_masked(p: *mut f16, mask: __mmask16, v: __m512) {
             let h = _mm512_castsi256_si512(_mm512_cvtps_ph::<ROUND>(v));
             _mm512_mask_storeu_epi16(p.cast(), mask as __mmask32, h)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn widen16(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
-            debug_assert!(len <= BUF);
-            // Whole vectors even for the tail: `dst` has room for BUF, a multiple of 16.
-            for j in (0..len).step_by(16) {
-                let v = if j + 16 <= len {
-                    Self::load16(src.add(j))
-                } else {
-                    Self::load16_masked(src.add(j), ((1u32 << (len - j)) - 1) as __mmask16)
-                };
-                _mm512_storeu_ps(dst.add(j), v);
-            }
-            dst
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
@@ -275,10 +281,21 @@ pub(crate) mod simd {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::simd::BUF;
-    use super::{FloatElement, Tile, NR};
+    use super::simd::{Simd, BUF};
+    use super::{FloatElement, Tap, Tile, NR};
     use core::mem::MaybeUninit;
     use std::arch::x86_64::*;
+
+    const MR512: usize = super::rows_per_tile(super::Isa::Avx512);
+    const V: usize = NR / 16;
+    /// Reduction length of one weight block of the wide tile: its panel rows widened to f32
+    /// (`KC × NR`, 16 KiB) stay in L1 beside the chunk's partial sums.
+    const KC: usize = 128;
+    /// Pixels per chunk of the wide tile when the reduction takes several blocks: their f32 partial sums
+    /// (`CP × NR`, 16 KiB) wait on the stack between blocks. A multiple of the tile height.
+    const CP: usize = 128;
+    /// Pieces one block may gather (a block closes early past this many).
+    const MAXP: usize = 64;
 
     /// Lane mask of the `n` valid channels among the 16 of vector `v`.
     fn lanes(n: usize, v: usize) -> __mmask16 {
@@ -286,63 +303,84 @@ mod x86 {
         ((1u32 << valid) - 1) as __mmask16
     }
 
-    /// f32 pointers to reduction values `k0..k0 + len` of the tile's rows: in place for f32, widened into
-    /// `buf` (a row per tile row) for f16, so the FMA loops broadcast f32 scalars either way instead of
-    /// converting one activation per multiply. Rows past `m` repeat the last valid row: wasted work, but
-    /// no out-of-bounds read.
+    /// f32 pointers to reduction values `k0..k0 + len` of the tile's `m` rows (`a_step` apart): in
+    /// place for f32, widened into `buf` (a row per tile row) for f16, so the FMA loops broadcast f32
+    /// scalars either way instead of converting one activation per multiply. Rows past `m` repeat the
+    /// last valid row: wasted work, but no out-of-bounds read. 8-lane (AVX2 + F16C) widening.
     #[inline(always)]
-    /// `LANES` picks the widening: 16 (AVX-512) or 8 (AVX2 + F16C).
-    unsafe fn rows<T: FloatElement, const MR: usize, const LANES: usize>(
+    unsafe fn rows<T: FloatElement, const MR: usize>(
         origin: *const T,
-        t: &Tile<T>,
+        m: usize,
+        a_step: usize,
         k0: usize,
         len: usize,
         buf: *mut f32,
     ) -> [*const f32; MR] {
         let mut rows = [core::ptr::null(); MR];
         for i in 0..MR {
-            rows[i] = if i < t.m {
-                let (src, dst) = (origin.add(i * t.a_step + k0), buf.add(i * BUF));
-                if LANES == 16 {
-                    T::widen16(src, len, dst)
-                } else {
-                    T::widen8(src, len, dst)
-                }
+            rows[i] = if i < m {
+                T::widen8(origin.add(i * a_step + k0), len, buf.add(i * BUF))
             } else {
-                rows[t.m - 1]
+                rows[m - 1]
             };
         }
         rows
     }
 
-    #[target_feature(enable = "avx512f,avx512bw")]
-    pub unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
-        const MR: usize = super::rows_per_tile(super::Isa::Avx512);
-        const V: usize = NR / 16;
-        let input = t.input.as_ptr();
-        let out = t.out.as_mut_ptr();
-        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
-        let bias: [__m512; V] =
-            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
-        let mut acc = [bias; MR];
-        if t.accumulate {
-            for (i, row) in acc.iter_mut().enumerate().take(t.m) {
-                let o = out.add(t.out_base + i * t.out_step);
-                for v in 0..V {
-                    row[v] = T::load16_masked(o.add(16 * v), masks[v]);
-                }
+    /// `rows` for AVX-512, widening the `MR` rows together (rows past `m` widen the last valid row
+    /// again), a vector of each row per step: more independent conversions and one loop for all rows.
+    #[inline(always)]
+    unsafe fn rows16<T: FloatElement, const MR: usize>(
+        origin: *const T,
+        m: usize,
+        a_step: usize,
+        k0: usize,
+        len: usize,
+        buf: *mut f32,
+    ) -> [*const f32; MR] {
+        let src: [*const T; MR] = core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step + k0));
+        if T::CHUNK == usize::MAX {
+            return src.map(|p| p.cast());
+        }
+        let full = len & !15;
+        for j in (0..full).step_by(16) {
+            for (i, p) in src.iter().enumerate() {
+                _mm512_storeu_ps(buf.add(i * BUF + j), T::load16(p.add(j)));
             }
         }
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
-        for tap in t.taps {
-            let origin = input.offset(t.a_base + tap.a);
-            let mut b = t.panel.as_ptr().add(tap.b);
+        if full < len {
+            let mask = ((1u32 << (len - full)) - 1) as __mmask16;
+            for (i, p) in src.iter().enumerate() {
+                let v = T::load16_masked(p.add(full), mask);
+                _mm512_storeu_ps(buf.add(i * BUF + full), v);
+            }
+        }
+        core::array::from_fn(|i| buf.add(i * BUF).cast_const())
+    }
+
+    /// `acc[i] += Σ_taps Σ_k input[a_base + tap.a + i·a_step + k] · panel[tap.b + k·NR ..]` for the
+    /// `m` rows, with panel rows stored as `W`: the tile's own panel, or a block widened to f32.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn reduce512<T: FloatElement, W: Simd, const MR: usize>(
+        acc: &mut [[__m512; V]; MR],
+        input: *const T,
+        a_base: isize,
+        a_step: usize,
+        m: usize,
+        taps: &[Tap],
+        panel: *const W,
+        buf: *mut f32,
+    ) {
+        for tap in taps {
+            let origin = input.offset(a_base + tap.a);
+            let mut b = panel.add(tap.b);
             for k0 in (0..tap.k).step_by(T::CHUNK) {
                 let len = (tap.k - k0).min(T::CHUNK);
-                let rows = rows::<T, MR, 16>(origin, t, k0, len, buf.as_mut_ptr().cast());
+                let rows = rows16::<T, MR>(origin, m, a_step, k0, len, buf);
                 for k in 0..len {
                     // One conversion per 16 f16 weights, shared by the MR rows.
-                    let bv: [__m512; V] = core::array::from_fn(|v| T::load16(b.add(16 * v)));
+                    let bv: [__m512; V] = core::array::from_fn(|v| W::load16(b.add(16 * v)));
                     b = b.add(NR);
                     for i in 0..MR {
                         let a = _mm512_set1_ps(*rows[i].add(k));
@@ -353,16 +391,153 @@ mod x86 {
                 }
             }
         }
-        let zero = _mm512_setzero_ps();
-        for (i, row) in acc.iter().enumerate().take(t.m) {
-            let o = out.add(t.out_base + i * t.out_step);
+    }
+
+    /// Loads `m` rows (`step` apart from `o`) of `acc` from stored values.
+    #[inline(always)]
+    unsafe fn load_rows<T: Simd, const MR: usize>(
+        acc: &mut [[__m512; V]; MR],
+        o: *const T,
+        step: usize,
+        m: usize,
+        masks: &[__mmask16; V],
+    ) {
+        for (i, row) in acc.iter_mut().enumerate().take(m) {
             for v in 0..V {
-                let value = if t.relu {
+                row[v] = T::load16_masked(o.add(i * step + 16 * v), masks[v]);
+            }
+        }
+    }
+
+    /// Stores `m` rows of `acc` (`step` apart from `o`), after ReLU if `relu`.
+    #[inline(always)]
+    unsafe fn store_rows<T: Simd, const MR: usize>(
+        acc: &[[__m512; V]; MR],
+        o: *mut T,
+        step: usize,
+        m: usize,
+        masks: &[__mmask16; V],
+        relu: bool,
+    ) {
+        let zero = _mm512_setzero_ps();
+        for (i, row) in acc.iter().enumerate().take(m) {
+            for v in 0..V {
+                let value = if relu {
                     _mm512_max_ps(row[v], zero)
                 } else {
                     row[v]
                 };
-                T::store16_masked(o.add(16 * v), masks[v], value);
+                T::store16_masked(o.add(i * step + 16 * v), masks[v], value);
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
+        let out = t.out.as_mut_ptr().add(t.out_base);
+        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+        let bias: [__m512; V] =
+            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+        let mut acc = [bias; MR512];
+        if t.accumulate {
+            load_rows(&mut acc, out, t.out_step, t.m, &masks);
+        }
+        let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
+        let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
+        let buf = buf.as_mut_ptr().cast();
+        reduce512(&mut acc, input, t.a_base, t.a_step, t.m, t.taps, panel, buf);
+        store_rows(&acc, out, t.out_step, t.m, &masks, t.relu);
+    }
+
+    /// A tile of any height `m` (a run of output pixels `a_step` apart), done as register tiles of
+    /// `MR512` rows. The reduction is split into blocks of at most `KC`; each block's panel rows are
+    /// widened to f32 once for a chunk of up to `CP` pixels and then read by all its register tiles, so
+    /// the weights neither leave L1 nor are converted per tile. Between blocks, partial sums wait in an
+    /// f32 buffer (never rounded to the stored type); the output is written once, after the last block.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn wide_avx512<T: FloatElement>(t: &mut Tile<T>) {
+        let out = t.out.as_mut_ptr().add(t.out_base);
+        let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
+        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+        let all = [!0 as __mmask16; V];
+        let bias: [__m512; V] =
+            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+        let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
+        let buf: *mut f32 = buf.as_mut_ptr().cast();
+        let mut wbuf = MaybeUninit::<[f32; KC * NR]>::uninit();
+        let wbuf: *mut f32 = wbuf.as_mut_ptr().cast();
+        let mut part = MaybeUninit::<[f32; CP * NR]>::uninit();
+        let part: *mut f32 = part.as_mut_ptr().cast();
+        let total: usize = t.taps.iter().map(|tap| tap.k).sum();
+        // One block: its weights are widened once for the whole run and no partial sums are kept.
+        let chunk = if total <= KC && t.taps.len() <= MAXP {
+            t.m
+        } else {
+            CP
+        };
+        for c0 in (0..t.m).step_by(chunk) {
+            let cm = (t.m - c0).min(chunk);
+            let a_base = t.a_base + (c0 * t.a_step) as isize;
+            let o = out.add(c0 * t.out_step);
+            let (mut tap_i, mut done, mut first) = (0, 0, true);
+            loop {
+                // The next block: pieces of taps totalling at most KC, their panel rows widened into
+                // `wbuf` back to back (each piece's `b` now indexes `wbuf`).
+                let mut pieces = [Tap::default(); MAXP];
+                let (mut np, mut kb) = (0, 0);
+                while tap_i < t.taps.len() && kb < KC && np < MAXP {
+                    let tap = t.taps[tap_i];
+                    let k = (tap.k - done).min(KC - kb);
+                    if k > 0 {
+                        let src = panel.add(tap.b + done * NR);
+                        for j in (0..k * NR).step_by(16) {
+                            _mm512_storeu_ps(wbuf.add(kb * NR + j), T::load16(src.add(j)));
+                        }
+                        pieces[np] = Tap {
+                            a: tap.a + done as isize,
+                            b: kb * NR,
+                            k,
+                        };
+                        np += 1;
+                    }
+                    kb += k;
+                    done += k;
+                    if done == tap.k {
+                        (tap_i, done) = (tap_i + 1, 0);
+                    }
+                }
+                let last = tap_i == t.taps.len();
+                let pieces = &pieces[..np];
+                for g in (0..cm).step_by(MR512) {
+                    let m = (cm - g).min(MR512);
+                    let mut acc = [bias; MR512];
+                    if !first {
+                        load_rows(&mut acc, part.add(g * NR), NR, m, &all);
+                    } else if t.accumulate {
+                        load_rows(&mut acc, o.add(g * t.out_step), t.out_step, m, &masks);
+                    }
+                    let a = a_base + (g * t.a_step) as isize;
+                    reduce512(
+                        &mut acc,
+                        input,
+                        a,
+                        t.a_step,
+                        m,
+                        pieces,
+                        wbuf.cast_const(),
+                        buf,
+                    );
+                    if last {
+                        let dst = o.add(g * t.out_step);
+                        store_rows(&acc, dst, t.out_step, m, &masks, t.relu);
+                    } else {
+                        store_rows(&acc, part.add(g * NR), NR, m, &all, false);
+                    }
+                }
+                if last {
+                    break;
+                }
+                first = false;
             }
         }
     }
@@ -400,7 +575,8 @@ mod x86 {
                 let mut b = panel.add(tap.b + col);
                 for k0 in (0..tap.k).step_by(T::CHUNK) {
                     let len = (tap.k - k0).min(T::CHUNK);
-                    let rows = rows::<T, MR, 8>(origin, t, k0, len, buf.as_mut_ptr().cast());
+                    let rows =
+                        rows::<T, MR>(origin, t.m, t.a_step, k0, len, buf.as_mut_ptr().cast());
                     for k in 0..len {
                         let b_a = T::load8(b);
                         let b_b = T::load8(b.add(8));
