@@ -270,6 +270,32 @@ pub fn dot_u8(isa: Isa, a: &[u8], za: i32, b: &[u8], zb: i32) -> i32 {
         .wrapping_add(n.wrapping_mul(za).wrapping_mul(zb))
 }
 
+/// `out[r] = Σ a[i]·rows[r·n + i]` (`n = a.len()`, u8 × u8, no zero points) in wrapping i32 for the
+/// `out.len()` rows stored one after the other: one query against consecutive feature vectors. Exact,
+/// so every ISA gives the same values; the caller applies the zero points with per-vector sums.
+pub fn dot_rows_u8(isa: Isa, a: &[u8], rows: &[u8], out: &mut [i32]) {
+    assert_eq!(
+        rows.len(),
+        a.len() * out.len(),
+        "rows do not match the query"
+    );
+    debug_assert!(isa <= Isa::detected(), "{isa} is not supported by this CPU");
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the session selects these paths only after detecting the features; lengths checked.
+        Isa::Avx2 => unsafe { x86::dot_rows_avx2(a, rows, out) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { x86::dot_rows_avx512(a, rows, out) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Vnni => unsafe { x86::dot_rows_vnni(a, rows, out) },
+        _ => {
+            for (o, row) in out.iter_mut().zip(rows.chunks_exact(a.len().max(1))) {
+                *o = raw_sums_scalar(a, row).ab;
+            }
+        }
+    }
+}
+
 /// `Σ a·b`, `Σ a`, `Σ b` in wrapping i32.
 struct RawSums {
     ab: i32,
@@ -567,6 +593,125 @@ mod x86 {
                     core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
                 }
             }
+        }
+    }
+
+    // ---- dot_rows_u8 ----
+
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn dot_rows_avx512(a: &[u8], rows: &[u8], out: &mut [i32]) {
+        dot_rows_512::<false>(a, rows, out)
+    }
+
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn dot_rows_vnni(a: &[u8], rows: &[u8], out: &mut [i32]) {
+        dot_rows_512::<true>(a, rows, out)
+    }
+
+    /// Rows in groups of up to four sharing the query's loads. Inlined into the two entry points so
+    /// the non-VNNI one is compiled without VNNI.
+    #[inline(always)]
+    unsafe fn dot_rows_512<const VNNI: bool>(a: &[u8], rows: &[u8], out: &mut [i32]) {
+        let n = a.len();
+        // `vpdpbusd` multiplies u8 by s8: Σ a·b = Σ a·(b − 128) + 128·Σ a.
+        let correction = if VNNI {
+            128i32.wrapping_mul(sum_u8(a))
+        } else {
+            0
+        };
+        let mut r = 0;
+        while r + 4 <= out.len() {
+            rows_avx512::<4, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 4]);
+            r += 4;
+        }
+        while r + 2 <= out.len() {
+            rows_avx512::<2, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 2]);
+            r += 2;
+        }
+        if r < out.len() {
+            rows_avx512::<1, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 1]);
+        }
+        for o in out.iter_mut() {
+            *o = o.wrapping_add(correction);
+        }
+    }
+
+    fn sum_u8(a: &[u8]) -> i32 {
+        a.iter().fold(0i32, |s, &x| s.wrapping_add(x as i32))
+    }
+
+    /// SAFETY (caller): `rows` points to `R` rows of `a.len()` bytes; VNNI only where detected.
+    #[inline(always)]
+    unsafe fn rows_avx512<const R: usize, const VNNI: bool>(
+        a: &[u8],
+        rows: *const u8,
+        out: &mut [i32],
+    ) {
+        let n = a.len();
+        let low_bytes = _mm512_set1_epi16(0x00ff);
+        let flip = _mm512_set1_epi8(-128);
+        let mut acc = [_mm512_setzero_si512(); R];
+        for i in (0..n).step_by(64) {
+            let mask = chunk_mask(n, i);
+            let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
+            let (a_even, a_odd) = (_mm512_and_si512(va, low_bytes), _mm512_srli_epi16(va, 8));
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let vb = _mm512_maskz_loadu_epi8(mask, rows.add(r * n + i).cast());
+                if VNNI {
+                    // Masked tail bytes are a = 0: their (b − 128) adds nothing.
+                    *acc_r = _mm512_dpbusd_epi32(*acc_r, va, _mm512_xor_si512(vb, flip));
+                } else {
+                    let even = _mm512_madd_epi16(a_even, _mm512_and_si512(vb, low_bytes));
+                    let odd = _mm512_madd_epi16(a_odd, _mm512_srli_epi16(vb, 8));
+                    *acc_r = _mm512_add_epi32(*acc_r, _mm512_add_epi32(even, odd));
+                }
+            }
+        }
+        for (o, acc_r) in out.iter_mut().zip(acc) {
+            *o = _mm512_reduce_add_epi32(acc_r);
+        }
+    }
+
+    /// The AVX2 rows, 32 bytes at a time, groups of up to four; the tail in scalar.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn dot_rows_avx2(a: &[u8], rows: &[u8], out: &mut [i32]) {
+        let n = a.len();
+        let mut r = 0;
+        while r + 4 <= out.len() {
+            rows_avx2::<4>(a, &rows[r * n..(r + 4) * n], &mut out[r..r + 4]);
+            r += 4;
+        }
+        while r + 2 <= out.len() {
+            rows_avx2::<2>(a, &rows[r * n..(r + 2) * n], &mut out[r..r + 2]);
+            r += 2;
+        }
+        if r < out.len() {
+            rows_avx2::<1>(a, &rows[r * n..(r + 1) * n], &mut out[r..r + 1]);
+        }
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn rows_avx2<const R: usize>(a: &[u8], rows: &[u8], out: &mut [i32]) {
+        let n = a.len();
+        let full = n / 32 * 32;
+        let low_bytes = _mm256_set1_epi16(0x00ff);
+        let mut acc = [_mm256_setzero_si256(); R];
+        for i in (0..full).step_by(32) {
+            let va = _mm256_loadu_si256(a.as_ptr().add(i).cast());
+            let (a_even, a_odd) = (_mm256_and_si256(va, low_bytes), _mm256_srli_epi16(va, 8));
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let vb = _mm256_loadu_si256(rows.as_ptr().add(r * n + i).cast());
+                let even = _mm256_madd_epi16(a_even, _mm256_and_si256(vb, low_bytes));
+                let odd = _mm256_madd_epi16(a_odd, _mm256_srli_epi16(vb, 8));
+                *acc_r = _mm256_add_epi32(*acc_r, _mm256_add_epi32(even, odd));
+            }
+        }
+        for (r, (o, acc_r)) in out.iter_mut().zip(acc).enumerate() {
+            let mut lanes = [0i32; 8];
+            _mm256_storeu_si256(lanes.as_mut_ptr().cast(), acc_r);
+            let tail = raw_sums_scalar(&a[full..], &rows[r * n + full..(r + 1) * n]).ab;
+            *o = lanes.iter().fold(tail, |s, &x| s.wrapping_add(x));
         }
     }
 

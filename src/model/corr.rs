@@ -7,10 +7,15 @@
 //! sampled values from those small arrays (hundreds of kilobytes instead of half a gigabyte).
 
 use crate::kernels::conv::ConvElement;
+use crate::kernels::dot::dot_rows;
+use crate::kernels::microkernel::FloatElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
+use crate::kernels::qtile::dot_rows_u8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
 use crate::kernels::{Element, Isa, Layout, Quant};
+use half::f16;
 use rayon::prelude::*;
+use std::any::TypeId;
 
 pub const LEVELS: usize = 4;
 pub const RADIUS: i32 = 4;
@@ -68,17 +73,30 @@ pub struct Pyramid<'a, T> {
     features: &'a [T],
     columns: &'a [f32],
     rows: &'a [f32],
+    /// int8: `Σ` of each pooled feature vector's codes, all levels (empty otherwise).
+    sums: &'a [i32],
     q: PyramidQuant,
 }
 
+/// Length of the pyramid's side table of feature sums for element type `T`: one per pooled pixel for
+/// u8 codes, none for floats.
+pub fn sums_len<T: 'static>(h: usize, w: usize) -> usize {
+    if TypeId::of::<T>() == TypeId::of::<u8>() {
+        pyramid_lens(h, w)[0] / FEATURES
+    } else {
+        0
+    }
+}
+
 /// Pools levels 1..3 in place after level 0 of each array was written (features by the feature encoder,
-/// strips by the strip correlation).
-pub fn build<'a, T: Element>(
+/// strips by the strip correlation), and fills `sums` (`sums_len` long).
+pub fn build<'a, T: Element + 'static>(
     h: usize,
     w: usize,
     features: &'a mut [T],
     columns: &'a mut [f32],
     rows: &'a mut [f32],
+    sums: &'a mut [i32],
     q: PyramidQuant,
 ) -> Pyramid<'a, T> {
     let sizes = level_sizes(h, w);
@@ -102,12 +120,19 @@ pub fn build<'a, T: Element>(
             *o += p;
         }
     }
+    let sums = &mut sums[..sums_len::<T>(h, w)];
+    if let Some(codes) = same::<T, u8>(features) {
+        sums.par_iter_mut()
+            .zip(codes.par_chunks(FEATURES))
+            .for_each(|(s, v)| *s = v.iter().fold(0i32, |s, &c| s.wrapping_add(c as i32)));
+    }
     Pyramid {
         sizes,
         n,
         features,
         columns,
         rows,
+        sums,
         q,
     }
 }
@@ -117,46 +142,353 @@ impl<T: ConvElement> Pyramid<'_, T> {
     /// level for every pixel of `f1` (`h·w × 256`). Output channel `162·l + 81·ch + 9·a + b` holds volume
     /// channel `ch` at offset `(a − 4, b − 4)` in (x, y): the reference's transposed-meshgrid order.
     pub fn lookup(&self, isa: Isa, f1: &[T], coords: &[f32], out: &mut [T]) {
+        if let (Some(q), Some(features)) = (same::<T, u8>(f1), same::<T, u8>(self.features)) {
+            let fq = self.q.features;
+            self.lookup_with(isa, f1, coords, out, |p| {
+                QuantDots::new(isa, query(q, p), features, self.sums, fq)
+            });
+        } else if let (Some(q), Some(features)) =
+            (same::<T, f32>(f1), same::<T, f32>(self.features))
+        {
+            self.lookup_with(isa, f1, coords, out, |p| FloatDots {
+                isa,
+                query: query(q, p),
+                features,
+            });
+        } else if let (Some(q), Some(features)) =
+            (same::<T, f16>(f1), same::<T, f16>(self.features))
+        {
+            self.lookup_with(isa, f1, coords, out, |p| FloatDots {
+                isa,
+                query: query(q, p),
+                features,
+            });
+        } else {
+            self.lookup_with(isa, f1, coords, out, |_| Generic);
+        }
+    }
+
+    /// The lookup with the all-pairs values of pixel `p`'s windows computed by `dots(p)`.
+    fn lookup_with<D: Dots>(
+        &self,
+        isa: Isa,
+        f1: &[T],
+        coords: &[f32],
+        out: &mut [T],
+        dots: impl Fn(usize) -> D + Sync,
+    ) {
         out[..self.n * LOOKUP_CHANNELS]
             .par_chunks_mut(LOOKUP_CHANNELS)
             .enumerate()
             .for_each(|(p, px)| {
-                let query = &f1[p * FEATURES..(p + 1) * FEATURES];
-                self.lookup_pixel(isa, p, query, coords[2 * p], coords[2 * p + 1], px);
+                let d = dots(p);
+                let mut at = Offsets::default();
+                for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
+                    let level_scale = (1u32 << l) as f32;
+                    let (x, y) = (coords[2 * p] / level_scale, coords[2 * p + 1] / level_scale);
+                    let level_out = &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
+                    if !(D::FAST && self.level_fast(&d, p, l, x, y, at, level_out)) {
+                        // Generic fallback (also taken when non-finite coordinates spread the taps
+                        // beyond the table).
+                        self.level_generic(isa, p, query(f1, p), l, x, y, at, level_out);
+                    }
+                    at.pixels += hl * wl;
+                    at.columns += self.n * wl;
+                    at.rows += self.n * hl;
+                }
             });
     }
 
-    fn lookup_pixel(&self, isa: Isa, p: usize, query: &[T], cx: f32, cy: f32, out: &mut [T]) {
-        let fq = self.q.features;
-        let (mut features, mut columns, mut rows) = (self.features, self.columns, self.rows);
-        for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
-            let level_scale = (1u32 << l) as f32;
-            let (x, y) = (cx / level_scale, cy / level_scale);
-            let column_strip = &columns[p * wl..(p + 1) * wl];
-            let row_strip = &rows[p * hl..(p + 1) * hl];
-            let all_pairs = |gx: usize, gy: usize| {
-                let at = (gy * wl + gx) * FEATURES;
-                T::dot_real(isa, query, fq, &features[at..at + FEATURES], fq) * ALL_PAIRS_SCALE
-            };
-            let table = DotTable::new(x, y, wl, hl, all_pairs);
-            let level_out = &mut out[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
-            let [pairs_q, strip_q] = self.q.lookup[l];
-            for a in 0..WINDOW {
-                let sx = align_corners_round_trip(x + (a as i32 - RADIUS) as f32, wl);
-                for b in 0..WINDOW {
-                    let sy = align_corners_round_trip(y + (b as i32 - RADIUS) as f32, hl);
-                    let taps = bilinear(sx, sy);
-                    let pairs = taps.sample(wl, hl, |gx, gy| {
-                        table.get(gx, gy).unwrap_or_else(|| all_pairs(gx, gy))
-                    });
-                    let strip = taps.sample(wl, hl, |gx, gy| column_strip[gx] + row_strip[gy]);
-                    level_out[WINDOW * a + b] = T::encode(pairs, pairs_q);
-                    level_out[WINDOW * WINDOW + WINDOW * a + b] = T::encode(strip, strip_q);
+    /// One level of one pixel through a table of exactly the grid points the window's taps read
+    /// (zeros outside the grid), the all-pairs ones computed a table row at a time. `false` when the
+    /// taps span more than `TABLE` points in either direction.
+    #[allow(clippy::too_many_arguments)]
+    fn level_fast<D: Dots>(
+        &self,
+        dots: &D,
+        p: usize,
+        l: usize,
+        x: f32,
+        y: f32,
+        at: Offsets,
+        out: &mut [T],
+    ) -> bool {
+        let (hl, wl) = self.sizes[l];
+        let (Some(tx), Some(ty)) = (Taps::new(x, wl), Taps::new(y, hl)) else {
+            return false;
+        };
+        // Tables stored column by column (`x·th + y`), so a sample column reads consecutive values.
+        let th = ty.span;
+        let column_strip = &self.columns[at.columns + p * wl..at.columns + (p + 1) * wl];
+        let row_strip = &self.rows[at.rows + p * hl..at.rows + (p + 1) * hl];
+        let mut pairs = [0f32; TABLE * TABLE];
+        let mut strip = [0f32; TABLE * TABLE];
+        let (gx0, gx1) = tx.inside(wl);
+        let (gy0, gy1) = ty.inside(hl);
+        if gx0 < gx1 {
+            let i0 = (gx0 as i64 - tx.lo) as usize;
+            let mut row = [0f32; TABLE];
+            let row = &mut row[..gx1 - gx0];
+            for gy in gy0..gy1 {
+                let j = (gy as i64 - ty.lo) as usize;
+                dots.dots(at.pixels + gy * wl + gx0, row);
+                for (k, (&v, &c)) in row.iter().zip(&column_strip[gx0..gx1]).enumerate() {
+                    pairs[(i0 + k) * th + j] = v;
+                    strip[(i0 + k) * th + j] = c + row_strip[gy];
                 }
             }
-            features = &features[hl * wl * FEATURES..];
-            columns = &columns[self.n * wl..];
-            rows = &rows[self.n * hl..];
+        }
+        let [pairs_q, strip_q] = self.q.lookup[l];
+        let (pairs_out, strip_out) = out.split_at_mut(WINDOW * WINDOW);
+        let j0 = ty.index[0];
+        let consecutive = (0..WINDOW).all(|b| ty.index[b] == j0 + b);
+        let mut values = [[0f32; WINDOW]; 2];
+        for a in 0..WINDOW {
+            let west = tx.index[a] * th;
+            let (ex, wx) = (tx.low[a], tx.high[a]);
+            for (t, v) in [&pairs, &strip].into_iter().zip(&mut values) {
+                if consecutive {
+                    sample_column(
+                        &t[west + j0..west + j0 + SPAN],
+                        &t[west + th + j0..west + th + j0 + SPAN],
+                        (ex, wx),
+                        &ty,
+                        v,
+                    );
+                } else {
+                    for (b, v) in v.iter_mut().enumerate() {
+                        let (nw, ne) = (west + ty.index[b], west + th + ty.index[b]);
+                        let (ey, wy) = (ty.low[b], ty.high[b]);
+                        let mut acc = 0.0;
+                        acc += t[nw] * (ey * ex);
+                        acc += t[ne] * (ey * wx);
+                        acc += t[nw + 1] * (wy * ex);
+                        acc += t[ne + 1] * (wy * wx);
+                        *v = acc;
+                    }
+                }
+            }
+            for (o, &v) in pairs_out[WINDOW * a..WINDOW * (a + 1)]
+                .iter_mut()
+                .zip(&values[0])
+            {
+                *o = T::encode(v, pairs_q);
+            }
+            for (o, &v) in strip_out[WINDOW * a..WINDOW * (a + 1)]
+                .iter_mut()
+                .zip(&values[1])
+            {
+                *o = T::encode(v, strip_q);
+            }
+        }
+        true
+    }
+
+    /// The reference computation of one level of one pixel, a dot product per table entry.
+    #[allow(clippy::too_many_arguments)]
+    fn level_generic(
+        &self,
+        isa: Isa,
+        p: usize,
+        query: &[T],
+        l: usize,
+        x: f32,
+        y: f32,
+        at: Offsets,
+        level_out: &mut [T],
+    ) {
+        let fq = self.q.features;
+        let (hl, wl) = self.sizes[l];
+        let features = &self.features[at.pixels * FEATURES..];
+        let column_strip = &self.columns[at.columns + p * wl..at.columns + (p + 1) * wl];
+        let row_strip = &self.rows[at.rows + p * hl..at.rows + (p + 1) * hl];
+        let all_pairs = |gx: usize, gy: usize| {
+            let at = (gy * wl + gx) * FEATURES;
+            T::dot_real(isa, query, fq, &features[at..at + FEATURES], fq) * ALL_PAIRS_SCALE
+        };
+        let table = DotTable::new(x, y, wl, hl, all_pairs);
+        let [pairs_q, strip_q] = self.q.lookup[l];
+        for a in 0..WINDOW {
+            let sx = align_corners_round_trip(x + (a as i32 - RADIUS) as f32, wl);
+            for b in 0..WINDOW {
+                let sy = align_corners_round_trip(y + (b as i32 - RADIUS) as f32, hl);
+                let taps = bilinear(sx, sy);
+                let pairs = taps.sample(wl, hl, |gx, gy| {
+                    table.get(gx, gy).unwrap_or_else(|| all_pairs(gx, gy))
+                });
+                let strip = taps.sample(wl, hl, |gx, gy| column_strip[gx] + row_strip[gy]);
+                level_out[WINDOW * a + b] = T::encode(pairs, pairs_q);
+                level_out[WINDOW * WINDOW + WINDOW * a + b] = T::encode(strip, strip_q);
+            }
+        }
+    }
+}
+
+/// One sample column (fixed x taps, the 9 y positions) when the y taps are consecutive table rows:
+/// `west`/`east` hold the two tap columns from the first sample's upper tap on. Bilinear sums in the
+/// reference's tap order and weights.
+#[inline(always)]
+fn sample_column(
+    west: &[f32],
+    east: &[f32],
+    (ex, wx): (f32, f32),
+    ty: &Taps,
+    out: &mut [f32; WINDOW],
+) {
+    let (west, east) = (&west[..SPAN], &east[..SPAN]);
+    for b in 0..WINDOW {
+        let (ey, wy) = (ty.low[b], ty.high[b]);
+        let mut acc = 0.0;
+        acc += west[b] * (ey * ex);
+        acc += east[b] * (ey * wx);
+        acc += west[b + 1] * (wy * ex);
+        acc += east[b + 1] * (wy * wx);
+        out[b] = acc;
+    }
+}
+
+/// Where a level starts: in pooled pixels (features, sums), column strips and row strips.
+#[derive(Clone, Copy, Debug, Default)]
+struct Offsets {
+    pixels: usize,
+    columns: usize,
+    rows: usize,
+}
+
+fn query<E>(f1: &[E], p: usize) -> &[E] {
+    &f1[p * FEATURES..(p + 1) * FEATURES]
+}
+
+/// `s` as `[E]` when `T` is `E`.
+fn same<T: 'static, E: 'static>(s: &[T]) -> Option<&[E]> {
+    // SAFETY: `T` and `E` are the same type.
+    (TypeId::of::<T>() == TypeId::of::<E>())
+        .then(|| unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<E>(), s.len()) })
+}
+
+/// Most grid points a window's taps span in one direction: 10, and one more on either side where the
+/// coordinate round trip moves a sample point across a grid line.
+const TABLE: usize = WINDOW + 3;
+
+/// One direction of a window's bilinear taps: for each of the 9 sample points, its left (upper) tap as
+/// a table index, and the weights of the two taps, exactly as `bilinear` computes them.
+struct Taps {
+    /// Grid position of table index 0.
+    lo: i64,
+    /// Table points spanned.
+    span: usize,
+    index: [usize; WINDOW],
+    low: [f32; WINDOW],
+    high: [f32; WINDOW],
+}
+
+impl Taps {
+    fn new(x: f32, size: usize) -> Option<Taps> {
+        let mut x0 = [0i64; WINDOW];
+        let (mut low, mut high) = ([0f32; WINDOW], [0f32; WINDOW]);
+        for a in 0..WINDOW {
+            let s = align_corners_round_trip(x + (a as i32 - RADIUS) as f32, size);
+            let f = s.floor();
+            x0[a] = f as i32 as i64;
+            high[a] = s - f;
+            low[a] = 1.0 - high[a];
+        }
+        let lo = *x0.iter().min()?;
+        let span = (*x0.iter().max()? + 2 - lo) as usize;
+        (span <= TABLE).then(|| Taps {
+            lo,
+            span,
+            index: x0.map(|v| (v - lo) as usize),
+            low,
+            high,
+        })
+    }
+
+    /// The grid points `lo..lo + span` that lie inside `0..size`, as a range.
+    fn inside(&self, size: usize) -> (usize, usize) {
+        let start = self.lo.clamp(0, size as i64) as usize;
+        let end = (self.lo + self.span as i64).clamp(0, size as i64) as usize;
+        (start, end.max(start))
+    }
+}
+
+/// The all-pairs values `⟨query, pooled feature⟩ / 16` of one pixel's query.
+trait Dots {
+    /// Whether the table path applies (the generic stand-in has no dot products of its own).
+    const FAST: bool = true;
+    /// `out[i]` for the consecutive pooled pixels `first..first + out.len()` (numbered across levels).
+    fn dots(&self, first: usize, out: &mut [f32]);
+}
+
+/// Forces the reference path.
+struct Generic;
+
+impl Dots for Generic {
+    const FAST: bool = false;
+    fn dots(&self, _: usize, _: &mut [f32]) {
+        unreachable!()
+    }
+}
+
+struct FloatDots<'a, E> {
+    isa: Isa,
+    query: &'a [E],
+    features: &'a [E],
+}
+
+impl<E: FloatElement> Dots for FloatDots<'_, E> {
+    fn dots(&self, first: usize, out: &mut [f32]) {
+        let rows = &self.features[first * FEATURES..(first + out.len()) * FEATURES];
+        dot_rows(self.isa, self.query, rows, out);
+        for o in out {
+            *o *= ALL_PAIRS_SCALE;
+        }
+    }
+}
+
+/// u8 codes: `Σ(a − z)(b − z) = Σab − z·Σa − z·Σb + n·z²`, exact in wrapping i32 as in `dot_u8`, with
+/// `Σa` once per query and `Σb` from the pyramid's sums.
+struct QuantDots<'a> {
+    isa: Isa,
+    query: &'a [u8],
+    features: &'a [u8],
+    sums: &'a [i32],
+    zero: i32,
+    /// `n·z² − z·Σa`.
+    base: i32,
+    scale: f32,
+}
+
+impl<'a> QuantDots<'a> {
+    fn new(isa: Isa, query: &'a [u8], features: &'a [u8], sums: &'a [i32], q: Quant) -> Self {
+        let z = q.zero;
+        let sa = query.iter().fold(0i32, |s, &v| s.wrapping_add(v as i32));
+        QuantDots {
+            isa,
+            query,
+            features,
+            sums,
+            zero: z,
+            base: (FEATURES as i32)
+                .wrapping_mul(z)
+                .wrapping_mul(z)
+                .wrapping_sub(z.wrapping_mul(sa)),
+            scale: q.scale * q.scale,
+        }
+    }
+}
+
+impl Dots for QuantDots<'_> {
+    fn dots(&self, first: usize, out: &mut [f32]) {
+        let mut raw = [0i32; TABLE];
+        let raw = &mut raw[..out.len()];
+        let rows = &self.features[first * FEATURES..(first + out.len()) * FEATURES];
+        dot_rows_u8(self.isa, self.query, rows, raw);
+        for ((o, &ab), &sb) in out.iter_mut().zip(&*raw).zip(&self.sums[first..]) {
+            let d = ab
+                .wrapping_add(self.base)
+                .wrapping_sub(self.zero.wrapping_mul(sb));
+            *o = d as f32 * self.scale * ALL_PAIRS_SCALE;
         }
     }
 }

@@ -77,6 +77,12 @@ impl Plan {
         [columns, rows, 2 * n, 2 * n, 2 * n, 2 * n, n * HIDDEN]
     }
 
+    /// The pyramid's per-vector code sums (int8 only).
+    fn feature_sums<T: NetElement>(&self) -> usize {
+        let (h, w) = self.grid();
+        corr::sums_len::<T>(h, w)
+    }
+
     /// Image, then the encoders' three working buffers.
     fn encoder_scratch<T: NetElement>(&self) -> [usize; 4] {
         let e = Encoder::<T>::scratch_len(self.height, self.width);
@@ -106,7 +112,10 @@ impl Plan {
         let scratch = footprint::<T>(&self.encoder_scratch::<T>())
             .max(self.strip_words::<T>())
             .max(footprint::<T>(&self.update_scratch::<T>()));
-        footprint::<T>(&self.persistent()) + footprint::<f32>(&self.reals()) + scratch
+        footprint::<T>(&self.persistent())
+            + footprint::<f32>(&self.reals())
+            + footprint::<i32>(&[self.feature_sums::<T>()])
+            + scratch
     }
 }
 
@@ -159,6 +168,7 @@ impl<T: NetElement> Net<T> {
         let [f1, features, hx] = carver.take_array::<T, 3>(plan.persistent());
         let [columns, rows, coords, v0, flow, delta, hidden] =
             carver.take_array::<f32, 7>(plan.reals());
+        let sums = carver.take::<i32>(plan.feature_sums::<T>());
         let scratch = carver.rest();
 
         let [image, a, b, c] =
@@ -210,7 +220,7 @@ impl<T: NetElement> Net<T> {
         );
         let pq = self.pyramid_q;
         initial_flow(columns, rows, h, w, v0);
-        let pyramid = corr::build(h, w, features, columns, rows, pq);
+        let pyramid = corr::build(h, w, features, columns, rows, sums, pq);
 
         let coords = &mut coords[..2 * n];
         offset_grid(coords, w, v0);
