@@ -358,3 +358,32 @@ fn tile_throughput() {
         println!("{isa}: f32 {a:.1} GMAC/s, f16 {b:.1} GMAC/s");
     }
 }
+
+/// The profile's own half conversions (integer arithmetic, used by the element-wise ops) against the
+/// `half` crate: every half value decodes alike, and encoding rounds alike on a dense sweep of floats
+/// (ties, subnormals, overflow, infinities, NaN).
+#[test]
+fn element_conversions_match_the_half_crate() {
+    use csflow::kernels::{Element, Quant};
+    let q = Quant::IDENTITY;
+    for bits in 0..=u16::MAX {
+        let h = f16::from_bits(bits);
+        let (ours, theirs) = (h.decode(q), h.to_f32());
+        assert!(
+            ours.to_bits() == theirs.to_bits() || (ours.is_nan() && theirs.is_nan()),
+            "decode {bits:#06x}: {ours} vs {theirs}"
+        );
+    }
+    let mut x: u32 = 0;
+    while x < u32::MAX - 4093 {
+        let v = f32::from_bits(x);
+        let (ours, theirs) = (<f16 as Element>::encode(v, q), f16::from_f32(v));
+        assert!(
+            ours.to_bits() == theirs.to_bits() || (ours.is_nan() && theirs.is_nan()),
+            "encode {v:e} ({x:#010x}): {:#06x} vs {:#06x}",
+            ours.to_bits(),
+            theirs.to_bits()
+        );
+        x += 4093;
+    }
+}

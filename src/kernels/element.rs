@@ -62,15 +62,45 @@ impl Element for f32 {
     }
 }
 
+/// IEEE half conversions as plain integer arithmetic: `half`'s own check for F16C at every call costs
+/// more than the conversion in element-wise loops, and these inline and vectorise. Both are exact (round
+/// to nearest even), so they agree with F16C, which the kernels use.
 impl Element for f16 {
     const NAME: &'static str = "f16";
     #[inline(always)]
     fn decode(self, _: Quant) -> f32 {
-        self.to_f32()
+        let h = self.to_bits() as u32;
+        let magnitude = (h & 0x7fff) << 13;
+        let exponent = magnitude & 0x0f80_0000;
+        let bits = if exponent == 0x0f80_0000 {
+            magnitude + 0x7000_0000 // infinity or NaN
+        } else if exponent == 0 {
+            // Subnormal (or zero): let the float unit normalise it.
+            (f32::from_bits(magnitude + 0x3880_0000) - f32::from_bits(0x3880_0000)).to_bits()
+        } else {
+            magnitude + 0x3800_0000
+        };
+        f32::from_bits(bits | (h & 0x8000) << 16)
     }
     #[inline(always)]
     fn encode(v: f32, _: Quant) -> f16 {
-        f16::from_f32(v)
+        let b = v.to_bits();
+        let sign = (b >> 16) & 0x8000;
+        let a = b & 0x7fff_ffff;
+        let h = if a >= 0x4780_0000 {
+            if a > 0x7f80_0000 {
+                0x7e00 // NaN
+            } else {
+                0x7c00 // overflow to infinity
+            }
+        } else if a < 0x3880_0000 {
+            // Subnormal result: adding 0.5 aligns the f16 unit with the float's last bit.
+            (f32::from_bits(a) + 0.5).to_bits() - 0x3f00_0000
+        } else {
+            let odd = (a >> 13) & 1;
+            (a.wrapping_add(0xc800_0fff) + odd) >> 13
+        };
+        f16::from_bits((sign | h) as u16)
     }
 }
 
