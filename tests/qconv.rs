@@ -47,11 +47,14 @@ fn int8_convolutions_match_a_direct_integer_loop_on_every_isa() {
         let zeros: Vec<i32> = (0..cin)
             .map(|i| if i < cin / 2 { 0 } else { 131 })
             .collect();
-        let out_q = Quant {
-            scale: 0.05,
-            zero: rng.below(256) as i32,
-        };
-        let conv = PackedConv::pack_quantized(shape, &codes, &w_scale, &bias, &zeros, out_q);
+        // One output quantization per channel (as before instance norm).
+        let out_q: Vec<Quant> = (0..cout)
+            .map(|_| Quant {
+                scale: 0.02 + 0.06 * rng.unit(),
+                zero: rng.below(256) as i32,
+            })
+            .collect();
+        let conv = PackedConv::pack_quantized(shape, &codes, &w_scale, &bias, &zeros, &out_q);
         let il = Layout::dense(h, w, cin);
         let input: Vec<u8> = (0..il.span()).map(|_| rng.below(256) as u8).collect();
         let (oh, ow) = shape.output_size(h, w);
@@ -77,9 +80,10 @@ fn int8_convolutions_match_a_direct_integer_loop_on_every_isa() {
                         }
                     }
                 }
-                let (m, s) = quantize_multiplier(w_scale[o] as f64 / out_q.scale as f64);
-                let v = out_q.zero + requantize(acc as i32, m, s);
-                v.clamp(if relu { out_q.zero } else { 0 }, 255) as u8
+                let q = out_q[o];
+                let (m, s) = quantize_multiplier(w_scale[o] as f64 / q.scale as f64);
+                let v = q.zero + requantize(acc as i32, m, s);
+                v.clamp(if relu { q.zero } else { 0 }, 255) as u8
             };
             for isa in Isa::available() {
                 let mut out = vec![7u8; ol.span()];

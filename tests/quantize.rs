@@ -13,8 +13,10 @@ use safetensors::tensor::TensorView;
 use safetensors::SafeTensors;
 use std::collections::HashMap;
 
-/// The profiles test's limit on mean EPE(int8, f32) for the small procedural pair.
-const INT8_MEAN_EPE: f64 = 0.3;
+/// The profiles test's limits on EPE(int8, f32) for the small procedural pair (`INT8_SMALL_PAIR` there):
+/// mean and 99th percentile.
+const INT8_MEAN_EPE: f64 = 0.2;
+const INT8_P99_EPE: f64 = 0.8;
 
 fn pair(name: &str) -> (image::RgbImage, image::RgbImage) {
     let load = |k: u32| {
@@ -60,15 +62,24 @@ fn flow(
     out
 }
 
-fn mean_epe(a: &[f32], b: &[f32]) -> f64 {
-    let n = a.len() / 2;
-    (0..n)
+fn epes(a: &[f32], b: &[f32]) -> Vec<f64> {
+    (0..a.len() / 2)
         .map(|p| {
             let (du, dv) = (a[2 * p] - b[2 * p], a[2 * p + 1] - b[2 * p + 1]);
             ((du * du + dv * dv) as f64).sqrt()
         })
-        .sum::<f64>()
-        / n as f64
+        .collect()
+}
+
+fn mean_epe(a: &[f32], b: &[f32]) -> f64 {
+    let e = epes(a, b);
+    e.iter().sum::<f64>() / e.len() as f64
+}
+
+fn p99_epe(a: &[f32], b: &[f32]) -> f64 {
+    let mut e = epes(a, b);
+    e.sort_by(f64::total_cmp);
+    e[(e.len() - 1) * 99 / 100]
 }
 
 /// The bundled model with `f` applied to the values of f32 tensor `name`.
@@ -157,11 +168,14 @@ fn a_doubled_scale_is_caught_by_the_int8_tolerance() {
         };
         let bytes = edited(name, |v| v.iter_mut().take(scales).for_each(|s| *s *= 2.0));
         let model = Model::from_bytes(&bytes).unwrap();
-        let e = mean_epe(&flow(&model, Precision::Int8, &frames), &reference);
-        eprintln!("{name} x2: mean EPE(int8, f32) {e:.3} px (bundled {baseline:.3})");
+        let q = flow(&model, Precision::Int8, &frames);
+        let (mean, p99) = (mean_epe(&q, &reference), p99_epe(&q, &reference));
+        eprintln!(
+            "{name} x2: EPE(int8, f32) mean {mean:.3} p99 {p99:.3} px (bundled mean {baseline:.3})"
+        );
         assert!(
-            e > INT8_MEAN_EPE,
-            "{name} doubled went unnoticed: mean EPE {e}"
+            mean > INT8_MEAN_EPE || p99 > INT8_P99_EPE,
+            "{name} doubled went unnoticed: EPE mean {mean}, p99 {p99}"
         );
     }
 }
