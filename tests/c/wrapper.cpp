@@ -39,10 +39,13 @@ int main() {
     options.max_width = 128;
     options.max_height = 128;
     options.iterations = 1;
-    options.precision = CSFLOW_PRECISION_F16;
-    auto unsupported = csflow::Session::create(shared, options);
-    expect("f16 unsupported", !unsupported && unsupported.status().code() == CSFLOW_STATUS_UNSUPPORTED,
-           unsupported.status().message());
+    options.precision = 42;
+    auto invalid = csflow::Session::create(shared, options);
+    expect("unknown precision", !invalid && invalid.status().code() == CSFLOW_STATUS_INVALID_ARGUMENT,
+           invalid.status().message());
+    options.precision = CSFLOW_PRECISION_INT8;
+    auto int8 = csflow::Session::create(shared, options);
+    expect("int8 session", int8.ok(), int8.status().message());
     options.precision = CSFLOW_PRECISION_F32;
     auto session = csflow::Session::create(shared, options);
     expect("session", session.ok(), session.status().message());
