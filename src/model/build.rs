@@ -199,52 +199,40 @@ pub trait NetElement: ConvElement {
     fn dot_conv(b: &Builder, spec: &ConvSpec, input: Quant) -> PackedDot<Self>;
 }
 
-fn float_dot<T: Element>(b: &Builder, spec: &ConvSpec) -> PackedDot<T> {
-    let (weight, bias) = b.folded(spec);
-    PackedDot {
-        shape: spec.shape,
-        weights: channels_last(&spec.shape, &weight)
-            .into_iter()
-            .map(|v| T::encode(v, Quant::IDENTITY))
-            .collect(),
-        weight_q: vec![Quant::IDENTITY; spec.shape.cout],
-        bias,
-    }
+/// The float types: weights from the file with BatchNorm folded, no quantization.
+macro_rules! float_net_element {
+    ($t:ty) => {
+        impl NetElement for $t {
+            fn conv(
+                b: &Builder,
+                spec: &ConvSpec,
+                _: &[(Quant, usize)],
+                _: &[Quant],
+            ) -> PackedConv<$t> {
+                let (weight, bias) = b.folded(spec);
+                PackedConv::pack(spec.shape, &weight, Some(&bias))
+            }
+            fn scaled(mut conv: PackedConv<$t>, factor: f32) -> PackedConv<$t> {
+                conv.scale(factor);
+                conv
+            }
+            fn dot_conv(b: &Builder, spec: &ConvSpec, _: Quant) -> PackedDot<$t> {
+                let (weight, bias) = b.folded(spec);
+                PackedDot {
+                    shape: spec.shape,
+                    weights: channels_last(&spec.shape, &weight)
+                        .into_iter()
+                        .map(|v| <$t>::encode(v, Quant::IDENTITY))
+                        .collect(),
+                    weight_q: vec![Quant::IDENTITY; spec.shape.cout],
+                    bias,
+                }
+            }
+        }
+    };
 }
-
-fn float_conv<T>(b: &Builder, spec: &ConvSpec) -> PackedConv<T>
-where
-    T: crate::kernels::microkernel::FloatElement + ConvElement<Weight = T, Bias = f32>,
-{
-    let (weight, bias) = b.folded(spec);
-    PackedConv::pack(spec.shape, &weight, Some(&bias))
-}
-
-impl NetElement for f32 {
-    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: &[Quant]) -> PackedConv<f32> {
-        float_conv(b, spec)
-    }
-    fn scaled(mut conv: PackedConv<f32>, factor: f32) -> PackedConv<f32> {
-        conv.scale(factor);
-        conv
-    }
-    fn dot_conv(b: &Builder, spec: &ConvSpec, _: Quant) -> PackedDot<f32> {
-        float_dot(b, spec)
-    }
-}
-
-impl NetElement for f16 {
-    fn conv(b: &Builder, spec: &ConvSpec, _: &[(Quant, usize)], _: &[Quant]) -> PackedConv<f16> {
-        float_conv(b, spec)
-    }
-    fn scaled(mut conv: PackedConv<f16>, factor: f32) -> PackedConv<f16> {
-        conv.scale(factor);
-        conv
-    }
-    fn dot_conv(b: &Builder, spec: &ConvSpec, _: Quant) -> PackedDot<f16> {
-        float_dot(b, spec)
-    }
-}
+float_net_element!(f32);
+float_net_element!(f16);
 
 impl NetElement for u8 {
     /// Input channels are padded to a multiple of four with zero weights.
