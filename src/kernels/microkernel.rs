@@ -73,29 +73,59 @@ pub(crate) fn avx2_usable() -> bool {
     std::arch::is_x86_feature_detected!("f16c")
 }
 
+/// The lengths of a tile's slices.
+pub(crate) struct Reach {
+    pub input: usize,
+    pub panel: usize,
+    pub bias: usize,
+    pub out: usize,
+}
+
+/// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
+/// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
+/// the bound the float and int8 tiles check before their unchecked SIMD code.
+pub(crate) fn check_reach(
+    reach: Reach,
+    taps: &[Tap],
+    (a_base, a_step): (isize, usize),
+    (out_base, out_step): (usize, usize),
+    (m, n, mr): (usize, usize, usize),
+) {
+    assert!(
+        m >= 1 && m <= mr && n >= 1 && n <= NR,
+        "tile {m}x{n} exceeds {mr}x{NR}"
+    );
+    assert!(reach.bias >= NR, "bias needs {NR} values");
+    for tap in taps {
+        let first = a_base + tap.a;
+        assert!(first >= 0, "tap reads before the input");
+        let end = first as usize + (m - 1) * a_step + tap.k;
+        assert!(end <= reach.input, "tap reads past the input");
+        assert!(
+            tap.b + tap.k * NR <= reach.panel,
+            "tap reads past the weight panel"
+        );
+    }
+    assert!(
+        out_base + (m - 1) * out_step + n <= reach.out,
+        "tile writes past the output"
+    );
+}
+
 impl<T: FloatElement> Tile<'_, T> {
     /// Checks every index the tile will touch, so the SIMD tiles below may use unchecked pointers.
     fn check(&self, mr: usize) {
-        assert!(
-            self.m >= 1 && self.m <= mr && self.n >= 1 && self.n <= NR,
-            "tile {}x{} exceeds {mr}x{NR}",
-            self.m,
-            self.n
-        );
-        assert!(self.bias.len() >= NR);
-        for tap in self.taps {
-            let first = self.a_base + tap.a;
-            assert!(first >= 0, "tap reads before the input");
-            let end = first as usize + (self.m - 1) * self.a_step + tap.k;
-            assert!(end <= self.input.len(), "tap reads past the input");
-            assert!(
-                tap.b + tap.k * NR <= self.panel.len(),
-                "tap reads past the weight panel"
-            );
-        }
-        assert!(
-            self.out_base + (self.m - 1) * self.out_step + self.n <= self.out.len(),
-            "tile writes past the output"
+        check_reach(
+            Reach {
+                input: self.input.len(),
+                panel: self.panel.len(),
+                bias: self.bias.len(),
+                out: self.out.len(),
+            },
+            self.taps,
+            (self.a_base, self.a_step),
+            (self.out_base, self.out_step),
+            (self.m, self.n, mr),
         );
     }
 

@@ -8,6 +8,7 @@
 
 use super::conv::ConvShape;
 use super::isa::Isa;
+use super::microkernel::{check_reach, Reach};
 pub use super::microkernel::{Tap, NR};
 
 /// Output stage of one NR-channel panel: `value_j = zero[j] + round(acc_j · multiplier[j] / 2^shift[j])`
@@ -169,13 +170,6 @@ impl QTile<'_> {
     /// Checks every index the tile will touch and the requantization parameters, so the SIMD tiles
     /// below may use unchecked pointers.
     fn check(&self, mr: usize) {
-        assert!(
-            self.m >= 1 && self.m <= mr && self.n >= 1 && self.n <= NR,
-            "tile {}x{} exceeds {mr}x{NR}",
-            self.m,
-            self.n
-        );
-        assert!(self.bias.len() >= NR, "bias needs {NR} values");
         let rq = self.requant;
         assert!(
             rq.shift.iter().all(|s| (1..=62).contains(s)),
@@ -185,23 +179,23 @@ impl QTile<'_> {
             rq.zero.iter().all(|z| (0..=255).contains(z)),
             "output zero point outside 0..=255"
         );
-        for tap in self.taps {
-            assert!(
-                tap.k % 4 == 0 && tap.b % (4 * NR) == 0,
-                "int8 taps must be whole groups of 4 reduction values"
-            );
-            let first = self.a_base + tap.a;
-            assert!(first >= 0, "tap reads before the input");
-            let end = first as usize + (self.m - 1) * self.a_step + tap.k;
-            assert!(end <= self.input.len(), "tap reads past the input");
-            assert!(
-                tap.b + tap.k * NR <= self.panel.len(),
-                "tap reads past the weight panel"
-            );
-        }
         assert!(
-            self.out_base + (self.m - 1) * self.out_step + self.n <= self.out.len(),
-            "tile writes past the output"
+            self.taps
+                .iter()
+                .all(|t| t.k % 4 == 0 && t.b % (4 * NR) == 0),
+            "int8 taps must be whole groups of 4 reduction values"
+        );
+        check_reach(
+            Reach {
+                input: self.input.len(),
+                panel: self.panel.len(),
+                bias: self.bias.len(),
+                out: self.out.len(),
+            },
+            self.taps,
+            (self.a_base, self.a_step),
+            (self.out_base, self.out_step),
+            (self.m, self.n, mr),
         );
     }
 
