@@ -128,6 +128,16 @@ typedef enum CsflowStatus {
      * The caller was compiled against an incompatible header (`csflow_check_abi`).
      */
     CSFLOW_STATUS_ABI_MISMATCH = 10,
+    /**
+     * Another thread is using the session right now (sessions are one thread at a time); nothing
+     * was done. Not an error of the session: it stays usable.
+     */
+    CSFLOW_STATUS_BUSY = 11,
+    /**
+     * The run was stopped by `csflow_session_cancel`; its outputs are unspecified. The session
+     * stays usable.
+     */
+    CSFLOW_STATUS_CANCELLED = 12,
 } CsflowStatus;
 
 /**
@@ -246,8 +256,11 @@ typedef struct CsflowImageData CsflowImageData;
 typedef struct CsflowModel CsflowModel;
 
 /**
- * One camera's worth of planned memory and worker threads. Opaque. Not thread-safe: use a session
- * from one thread at a time (it may move between threads); create one session per camera/thread.
+ * One camera's worth of planned memory and worker threads. Opaque. One thread at a time: a session
+ * may move between threads, but a call that finds another thread inside the same session returns
+ * `CSFLOW_STATUS_BUSY` and does nothing (detected, never undefined behaviour). The exceptions are
+ * `csflow_session_cancel`, which any thread may call at any time, and `csflow_session_free`, which
+ * must not race with any other call on the session.
  */
 typedef struct CsflowSession CsflowSession;
 
@@ -595,12 +608,24 @@ enum CsflowStatus csflow_session_create(const struct CsflowModel *model,
 void csflow_session_free(struct CsflowSession *session);
 
 /**
+ * Stops the run in progress on `session`: it returns `CSFLOW_STATUS_CANCELLED` at its next
+ * refinement-iteration boundary (within about one iteration's time). A cancel when no run is in
+ * progress does nothing; it is not remembered for the next run.
+ *
+ * @param session The session. Any thread may call this at any time, also while another thread is
+ *        inside `csflow_session_run` on the same session (but not during or after
+ *        `csflow_session_free`).
+ * @return `CSFLOW_STATUS_OK` (whether or not a run was in progress), `CSFLOW_STATUS_NULL_ARGUMENT`.
+ */
+enum CsflowStatus csflow_session_cancel(const struct CsflowSession *session);
+
+/**
  * Describes what a session resolved its options to.
  *
  * @param session The session.
  * @param info Caller's struct with `struct_size` set (at least `CSFLOW_SESSION_INFO_SIZE_V1`).
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
- *         `struct_size`). Not thread-safe with respect to a concurrent run on the same session.
+ *         `struct_size`). Thread-safe: the information is fixed when the session is created.
  */
 enum CsflowStatus csflow_session_get_info(const struct CsflowSession *session,
                                           struct CsflowSessionInfo *info);

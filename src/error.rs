@@ -2,7 +2,9 @@
 
 use std::fmt;
 
+/// New variants may be added in later versions (hence `non_exhaustive`): match with a `_` arm.
 #[derive(Debug, Clone, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum Error {
     /// An argument is out of range or inconsistent (image sizes, strides, options).
     InvalidArgument(String),
@@ -18,6 +20,11 @@ pub enum Error {
     OutOfMemory(String),
     /// A bug: an invariant of the library did not hold.
     Internal(String),
+    /// The run was stopped by its session's [`CancelHandle`](crate::CancelHandle) at an iteration
+    /// boundary; the outputs are unspecified.
+    Cancelled(String),
+    /// An earlier run of this session panicked (a csflow bug); the session refuses further runs.
+    SessionPoisoned(String),
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
@@ -31,7 +38,9 @@ impl Error {
             | Error::Io(m)
             | Error::SizeExceedsPlan(m)
             | Error::OutOfMemory(m)
-            | Error::Internal(m) => m,
+            | Error::Internal(m)
+            | Error::Cancelled(m)
+            | Error::SessionPoisoned(m) => m,
         }
     }
 
@@ -44,6 +53,8 @@ impl Error {
             Error::SizeExceedsPlan(_) => "size exceeds plan",
             Error::OutOfMemory(_) => "out of memory",
             Error::Internal(_) => "internal error",
+            Error::Cancelled(_) => "cancelled",
+            Error::SessionPoisoned(_) => "session poisoned",
         }
     }
 }

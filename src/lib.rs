@@ -18,7 +18,9 @@ mod arena;
 pub mod capi;
 mod error;
 pub mod flo;
+mod framing;
 pub mod kernels;
+pub mod limits;
 pub mod model;
 mod quantize;
 mod session;
@@ -29,7 +31,7 @@ pub use error::{Error, Result};
 pub use kernels::Isa;
 pub use model::padding::PadMode;
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
-pub use session::{FlowOutput, Session, SessionOptions};
+pub use session::{CancelHandle, FlowOutput, Session, SessionOptions};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
 
 use error::invalid;
@@ -206,9 +208,17 @@ impl Model {
 
     pub(crate) fn from_weights(file: weights::WeightFile) -> Result<Model> {
         let default_iters = match file.metadata.get("default_iters") {
-            Some(v) => v.trim().parse().ok().filter(|&n| n > 0).ok_or_else(|| {
-                error::format_error(format!("default_iters {v:?} is not a positive integer"))
-            })?,
+            Some(v) => v
+                .trim()
+                .parse()
+                .ok()
+                .filter(|n| (1..=limits::MAX_ITERS).contains(n))
+                .ok_or_else(|| {
+                    error::format_error(format!(
+                        "default_iters {v:?} is not an integer in 1..={}",
+                        limits::MAX_ITERS
+                    ))
+                })?,
             None => DEFAULT_ITERS,
         };
         let float = |file| Builder::new(file, QuantSource::Float);
@@ -216,7 +226,7 @@ impl Model {
             Some(section) => {
                 let b = Builder::new(&file, QuantSource::Load(section));
                 let net = Net::load(&b);
-                b.finish()?;
+                section.check_all_used(&b.finish()?)?;
                 Some(net)
             }
             None => None,
@@ -242,10 +252,20 @@ impl Model {
         })
     }
 
+    /// Loads a model file. The file is read no further than its header says it extends, and not at all
+    /// when it is larger than [`limits::MAX_MODEL_BYTES`].
     pub fn from_file(path: impl AsRef<std::path::Path>) -> Result<Model> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path)
-            .map_err(|e| Error::Io(format!("cannot read model {}: {e}", path.display())))?;
+        let io =
+            |e: std::io::Error| Error::Io(format!("cannot read model {}: {e}", path.display()));
+        let file = std::fs::File::open(path).map_err(io)?;
+        let meta = file.metadata().map_err(io)?;
+        let bytes =
+            framing::read(file, meta.is_file().then(|| meta.len())).map_err(|e| match e {
+                Error::Io(m) => Error::Io(format!("{}: {m}", path.display())),
+                Error::ModelFormat(m) => Error::ModelFormat(format!("{}: {m}", path.display())),
+                other => other,
+            })?;
         Model::from_bytes(&bytes)
     }
 
@@ -278,5 +298,14 @@ impl Model {
                 )
             })?),
         })
+    }
+}
+
+/// Hooks for the test-suite; not part of the API.
+#[doc(hidden)]
+pub mod testing {
+    /// Makes the next run of `session` panic on its worker thread, as an engine bug would.
+    pub fn panic_on_next_run(session: &mut crate::Session) {
+        session.panic_next_run = true;
     }
 }

@@ -1,25 +1,28 @@
 //! A session: one camera's worth of planned memory, a thread pool and the options it was made with.
 
 use crate::error::{invalid, Error, Result};
-use crate::model::csflow::{Ctx, Job, Plan};
+use crate::limits::{MAX_ITERS, MAX_SIDE, MAX_THREADS};
+use crate::model::csflow::{Ctx, Finish, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
 use crate::model::quant::Observer;
 use crate::{Image, Isa, Model, NetRef, Precision};
 use rayon::prelude::*;
 use std::panic::{self, AssertUnwindSafe};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::sync::Arc;
 
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SessionOptions {
-    /// Largest frame the session accepts; memory is planned for it.
+    /// Largest frame the session accepts (each side at most [`MAX_SIDE`]); memory is planned for it.
     pub max_width: usize,
     pub max_height: usize,
-    /// Refinement iterations per frame; 0 takes the model's default.
+    /// Refinement iterations per frame, at most [`MAX_ITERS`]; 0 takes the model's default.
     pub iters: usize,
-    /// Worker threads; 0 uses every core.
+    /// Worker threads, at most [`MAX_THREADS`]; 0 uses every core.
     pub threads: usize,
     pub pad_mode: PadMode,
     pub precision: Precision,
@@ -42,13 +45,31 @@ impl Default for SessionOptions {
 }
 
 impl SessionOptions {
-    fn plan(&self) -> Result<Plan> {
-        if self.max_width == 0 || self.max_height == 0 {
+    /// Checks every option against its bound, so that planning arithmetic cannot overflow.
+    fn validate(&self) -> Result<()> {
+        let (w, h) = (self.max_width, self.max_height);
+        if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
             return Err(invalid(format!(
-                "max size {}x{} must be positive",
-                self.max_width, self.max_height
+                "max size {w}x{h}: each side must be in 1..={MAX_SIDE}"
             )));
         }
+        if self.iters > MAX_ITERS {
+            return Err(invalid(format!(
+                "iters {} is more than the maximum {MAX_ITERS}",
+                self.iters
+            )));
+        }
+        if self.threads > MAX_THREADS {
+            return Err(invalid(format!(
+                "threads {} is more than the maximum {MAX_THREADS}",
+                self.threads
+            )));
+        }
+        Ok(())
+    }
+
+    fn plan(&self) -> Result<Plan> {
+        self.validate()?;
         let pad = Padding::new(self.max_height, self.max_width, PadMode::Sintel);
         Ok(Plan {
             height: pad.height.max(MIN_PADDED_SIDE),
@@ -58,7 +79,10 @@ impl SessionOptions {
 
     /// Bytes of arena a session with these options needs.
     pub fn arena_bytes(&self) -> Result<usize> {
-        Ok(self.arena_words()? * std::mem::size_of::<f32>())
+        self.arena_words()?
+            .checked_mul(std::mem::size_of::<f32>())
+            .filter(|&b| b <= isize::MAX as usize)
+            .ok_or_else(|| Error::OutOfMemory("the arena would exceed the address space".into()))
     }
 
     fn arena_words(&self) -> Result<usize> {
@@ -99,6 +123,9 @@ impl<'a> FlowOutput<'a> {
     }
 }
 
+/// One camera's worth of planned memory and worker threads. `Send` (it may move between threads) but
+/// not `Sync`: `run` takes `&mut self`, so the compiler rules out two runs at once; a
+/// [`CancelHandle`] is how another thread reaches a running session.
 pub struct Session<'a> {
     model: Model,
     options: SessionOptions,
@@ -107,6 +134,41 @@ pub struct Session<'a> {
     plan: Plan,
     driver: Driver,
     memory: Memory<'a>,
+    control: Arc<RunControl>,
+    /// The message of the engine panic that poisoned the session, if one did.
+    poisoned: Option<String>,
+    /// Test hook (`testing::panic_on_next_run`): the next run panics on the worker.
+    pub(crate) panic_next_run: bool,
+}
+
+/// Whether a run is in progress and whether it was asked to stop. One atomic, so that a cancel can
+/// only ever hit the run in progress: one that arrives between runs finds no run and does nothing.
+struct RunControl(AtomicU8);
+
+const IDLE: u8 = 0;
+const RUNNING: u8 = 1;
+const CANCELLING: u8 = 2;
+
+impl RunControl {
+    fn cancelled(&self) -> bool {
+        self.0.load(Ordering::Relaxed) == CANCELLING
+    }
+}
+
+/// Stops the run in progress on a session from any thread (`Send + Sync + Clone`). The run returns
+/// [`Error::Cancelled`] at its next iteration boundary (within one refinement iteration of work).
+#[derive(Clone)]
+pub struct CancelHandle(Arc<RunControl>);
+
+impl CancelHandle {
+    /// Asks the run in progress to stop; returns whether a run was in progress. A cancel when no run
+    /// is in progress does nothing (it is not remembered for the next run).
+    pub fn cancel(&self) -> bool {
+        self.0
+             .0
+            .compare_exchange(RUNNING, CANCELLING, Ordering::Relaxed, Ordering::Relaxed)
+            .is_ok()
+    }
 }
 
 /// How long the worker waits on its empty inbox at start-up (see `Driver::start`).
@@ -200,10 +262,11 @@ impl Session<'static> {
     /// A session owning its arena (allocated here, once).
     pub fn new(model: &Model, options: SessionOptions) -> Result<Session<'static>> {
         model.net(options.precision)?;
-        let len = options.arena_words()?;
+        let bytes = options.arena_bytes()?;
+        let len = bytes / 4;
         let mut arena = Vec::new();
         arena.try_reserve_exact(len).map_err(|_| {
-            Error::OutOfMemory(format!("cannot allocate a {} MiB arena", len * 4 >> 20))
+            Error::OutOfMemory(format!("cannot allocate a {} MiB arena", bytes >> 20))
         })?;
         arena.resize(len, 0.0);
         Session::build(model, options, Memory::Owned(arena))
@@ -229,10 +292,11 @@ impl<'a> Session<'a> {
     }
 
     fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
+        options.validate()?;
         model.net(options.precision)?;
         let isa = Isa::resolve(options.max_isa).map_err(invalid)?;
         let threads = if options.threads == 0 {
-            std::thread::available_parallelism().map_or(1, |n| n.get())
+            std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
         } else {
             options.threads
         };
@@ -250,7 +314,15 @@ impl<'a> Session<'a> {
             plan: options.plan()?,
             driver,
             memory,
+            control: Arc::new(RunControl(AtomicU8::new(IDLE))),
+            poisoned: None,
+            panic_next_run: false,
         })
+    }
+
+    /// A handle that stops this session's run in progress from another thread.
+    pub fn cancel_handle(&self) -> CancelHandle {
+        CancelHandle(self.control.clone())
     }
 
     pub fn options(&self) -> &SessionOptions {
@@ -286,7 +358,13 @@ impl<'a> Session<'a> {
         out: &mut FlowOutput,
         observer: Option<&dyn Observer>,
     ) -> Result<()> {
+        if let Some(why) = &self.poisoned {
+            return Err(Error::SessionPoisoned(format!(
+                "the session is poisoned by a panic in an earlier run ({why}); drop it and create a new one"
+            )));
+        }
         self.check(frame1, frame2, out)?;
+        let control = &*self.control;
         let arena = match &mut self.memory {
             Memory::Owned(v) => v.as_mut_slice(),
             Memory::Borrowed(s) => &mut **s,
@@ -300,6 +378,7 @@ impl<'a> Session<'a> {
             flow_stride: out.stride,
             low: out.low.as_deref_mut(),
             initial: out.initial.as_deref_mut(),
+            cancelled: &|| control.cancelled(),
         };
         let net = self.model.net(self.options.precision)?;
         let ctx = Ctx {
@@ -307,24 +386,41 @@ impl<'a> Session<'a> {
             observer,
         };
         let plan = &self.plan;
+        let panic_now = std::mem::take(&mut self.panic_next_run);
         let mut job = Some(job);
+        let mut finish = Finish::Cancelled;
         let mut work = || {
+            if panic_now {
+                panic!("test-induced panic (csflow::testing::panic_on_next_run)");
+            }
             if let Some(job) = job.take() {
-                match net {
+                finish = match net {
                     NetRef::F32(net) => net.run(&ctx, plan, &mut *arena, job),
                     NetRef::F16(net) => net.run(&ctx, plan, &mut *arena, job),
                     NetRef::Int8(net) => net.run(&ctx, plan, &mut *arena, job),
                 }
             }
         };
-        self.driver.run(&mut work).map_err(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .copied()
-                .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
-                .unwrap_or("unknown panic");
-            Error::Internal(format!("the network panicked: {what}"))
-        })
+        control.0.store(RUNNING, Ordering::Relaxed);
+        let result = self.driver.run(&mut work);
+        control.0.store(IDLE, Ordering::Relaxed);
+        match result {
+            Ok(()) if finish == Finish::Done => Ok(()),
+            Ok(()) => Err(Error::Cancelled(
+                "the run was cancelled; its outputs are unspecified".into(),
+            )),
+            Err(panic) => {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .copied()
+                    .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
+                    .unwrap_or("unknown panic");
+                self.poisoned = Some(what.to_string());
+                Err(Error::Internal(format!(
+                    "panic in the engine: {what}; the session is now poisoned"
+                )))
+            }
+        }
     }
 
     fn check(&self, frame1: &Image, frame2: &Image, out: &FlowOutput) -> Result<()> {

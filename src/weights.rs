@@ -141,6 +141,7 @@ pub struct WeightFile {
 
 impl WeightFile {
     pub fn parse(bytes: &[u8]) -> Result<WeightFile> {
+        crate::framing::check(bytes)?;
         let (_, header) = SafeTensors::read_metadata(bytes)
             .map_err(|e| format_error(format!("not a safetensors file: {e}")))?;
         let metadata: BTreeMap<String, String> = header
@@ -176,6 +177,15 @@ impl WeightFile {
                             "tensor `{}` holds a non-finite value at index {bad}",
                             spec.name
                         )));
+                    }
+                    // A negative variance folds into NaN weights, which a following ReLU would hide.
+                    if spec.name.ends_with(".running_var") {
+                        if let Some(bad) = values.iter().position(|v| *v < 0.0) {
+                            return Err(format_error(format!(
+                                "tensor `{}` holds a negative variance {} at index {bad}",
+                                spec.name, values[bad]
+                            )));
+                        }
                     }
                     tensors.insert(spec.name.clone(), values);
                 }

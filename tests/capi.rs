@@ -174,10 +174,12 @@ fn version_abi_and_status_strings() {
     assert_eq!(s(0), "ok");
     assert_eq!(s(CsflowStatus::SizeExceedsPlan as i32), "size exceeds plan");
     assert_eq!(s(CsflowStatus::SessionPoisoned as i32), "session poisoned");
-    for v in 0..=10 {
+    for v in 0..=12 {
         assert_ne!(s(v), "unknown status", "{v}");
     }
-    for v in [-1, 11, 1000, i32::MIN] {
+    assert_eq!(s(CsflowStatus::Busy as i32), "busy");
+    assert_eq!(s(CsflowStatus::Cancelled as i32), "cancelled");
+    for v in [-1, 13, 1000, i32::MIN] {
         assert_eq!(s(v), "unknown status");
     }
     // Fixed values of the ABI.
@@ -192,6 +194,8 @@ fn version_abi_and_status_strings() {
     assert_eq!(CsflowStatus::Internal as i32, 8);
     assert_eq!(CsflowStatus::SessionPoisoned as i32, 9);
     assert_eq!(CsflowStatus::AbiMismatch as i32, 10);
+    assert_eq!(CsflowStatus::Busy as i32, 11);
+    assert_eq!(CsflowStatus::Cancelled as i32, 12);
 }
 
 #[test]
@@ -943,4 +947,163 @@ fn a_panicking_run_poisons_the_session() {
     // Other sessions are unaffected.
     let other = session(&model, &options());
     run(&other, &fr.a, &fr.b);
+}
+
+#[test]
+fn a_session_in_use_answers_busy_and_stays_usable() {
+    let model = bundled();
+    let fr = frames(CsflowPixelFormat::Rgb8);
+    let s = session(&model, &options());
+    let reference = run(&s, &fr.a, &fr.b);
+    let mut flow = vec![0f32; (W * H * 2) as usize];
+    unsafe {
+        let held = csflow::capi::testing::hold_busy(s.0).expect("an idle session");
+        expect(
+            csflow_session_run(s.0, &fr.a, &fr.b, flow.as_mut_ptr(), 8 * W as usize),
+            CsflowStatus::Busy,
+            &["csflow_session_run", "another thread is using this session"],
+        );
+        // Information and cancel do not need the session's state.
+        let mut info = std::mem::zeroed::<CsflowSessionInfo>();
+        info.struct_size = std::mem::size_of::<CsflowSessionInfo>();
+        expect(
+            csflow_session_get_info(s.0, &mut info),
+            CsflowStatus::Ok,
+            &[],
+        );
+        assert_eq!(info.max_width, W);
+        expect(csflow_session_cancel(s.0), CsflowStatus::Ok, &[]);
+        drop(held);
+        expect(
+            csflow_session_cancel(ptr::null()),
+            CsflowStatus::NullArgument,
+            &["session"],
+        );
+    }
+    assert_eq!(bits(&run(&s, &fr.a, &fr.b)), bits(&reference));
+}
+
+/// Four threads on one session (forbidden by the header, and now detected): every call either runs
+/// alone and gives the right flow, or returns BUSY having done nothing.
+#[test]
+fn four_threads_on_one_session_get_busy_never_wrong_flow() {
+    struct Shared(*mut CsflowSession, CsflowImage, CsflowImage);
+    // SAFETY: the point of the test: the session pointer is shared, and the library detects it; the
+    // frames are read only.
+    unsafe impl Sync for Shared {}
+    let model = bundled();
+    let fr = frames(CsflowPixelFormat::Rgb8);
+    let s = session(&model, &options());
+    let reference = bits(&run(&s, &fr.a, &fr.b));
+    let shared = Shared(s.0, fr.a, fr.b);
+    let counts: Vec<(usize, usize)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..4)
+            .map(|_| {
+                let (shared, reference) = (&shared, &reference);
+                scope.spawn(move || {
+                    let (mut ok, mut busy) = (0, 0);
+                    for _ in 0..6 {
+                        let mut flow = vec![f32::NAN; (W * H * 2) as usize];
+                        let Shared(session, a, b) = shared;
+                        let st = unsafe {
+                            csflow_session_run(*session, a, b, flow.as_mut_ptr(), 8 * W as usize)
+                        };
+                        match st {
+                            CsflowStatus::Ok => {
+                                assert_eq!(
+                                    &bits(&flow),
+                                    reference,
+                                    "a concurrent run gave wrong flow"
+                                );
+                                ok += 1;
+                            }
+                            CsflowStatus::Busy => busy += 1,
+                            other => panic!("status {other:?}: {}", last_error()),
+                        }
+                    }
+                    (ok, busy)
+                })
+            })
+            .collect();
+        workers.into_iter().map(|w| w.join().unwrap()).collect()
+    });
+    let ok: usize = counts.iter().map(|c| c.0).sum();
+    let busy: usize = counts.iter().map(|c| c.1).sum();
+    println!("4 threads x 6 calls on one session: {ok} ran, {busy} busy");
+    assert!(ok > 0);
+}
+
+#[test]
+fn cancel_from_another_thread_stops_a_run() {
+    struct Shared(*mut CsflowSession);
+    // SAFETY: csflow_session_cancel may be called from any thread during a run.
+    unsafe impl Sync for Shared {}
+    let model = bundled();
+    let fr = frames(CsflowPixelFormat::Rgb8);
+    let mut o = options();
+    o.iterations = 100;
+    let s = session(&model, &o);
+    let shared = &Shared(s.0);
+    let done = std::sync::atomic::AtomicBool::new(false);
+    let mut flow = vec![0f32; (W * H * 2) as usize];
+    let status = std::thread::scope(|scope| {
+        scope.spawn(|| {
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+                let Shared(session) = shared;
+                assert_eq!(unsafe { csflow_session_cancel(*session) }, CsflowStatus::Ok);
+            }
+        });
+        let st =
+            unsafe { csflow_session_run(s.0, &fr.a, &fr.b, flow.as_mut_ptr(), 8 * W as usize) };
+        done.store(true, std::sync::atomic::Ordering::Relaxed);
+        st
+    });
+    expect(status, CsflowStatus::Cancelled, &["cancelled"]);
+    run(&s, &fr.a, &fr.b);
+}
+
+#[test]
+fn limits_on_options_are_invalid_arguments() {
+    let model = bundled();
+    let mut size = 0usize;
+    for (edit, needle) in [
+        (
+            (|o: &mut CsflowSessionOptions| o.iterations = 100_000)
+                as fn(&mut CsflowSessionOptions),
+            "iters 100000",
+        ),
+        (|o| o.iterations = u32::MAX, "iters"),
+        (|o| o.threads = 1000, "threads 1000"),
+        (
+            |o| {
+                o.max_width = 1 << 30;
+                o.max_height = 1 << 30
+            },
+            "max size",
+        ),
+        (
+            |o| {
+                o.max_width = 1 << 31;
+                o.max_height = 1 << 30
+            },
+            "max size",
+        ),
+        (|o| o.max_width = u32::MAX, "max size"),
+    ] {
+        let mut o = options();
+        edit(&mut o);
+        expect(
+            unsafe { csflow_session_arena_size(model.0, &o, &mut size) },
+            CsflowStatus::InvalidArgument,
+            &[needle],
+        );
+        let mut s = ptr::null_mut();
+        expect(
+            unsafe { csflow_session_create(model.0, &o, &mut s) },
+            CsflowStatus::InvalidArgument,
+            &[needle],
+        );
+        assert!(s.is_null());
+    }
 }

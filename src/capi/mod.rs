@@ -13,8 +13,12 @@
 
 mod util;
 
-use crate::{FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions};
+use crate::{
+    CancelHandle, FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions,
+};
+use std::cell::UnsafeCell;
 use std::ffi::{c_char, c_void};
+use std::sync::atomic::{AtomicBool, Ordering};
 use util::{
     cstr_path, entry, fail, read_versioned, write_versioned, Fail, ImageIn, OutPtr, MAX_STRUCT_SIZE,
 };
@@ -73,6 +77,12 @@ pub enum CsflowStatus {
     SessionPoisoned = 9,
     /// The caller was compiled against an incompatible header (`csflow_check_abi`).
     AbiMismatch = 10,
+    /// Another thread is using the session right now (sessions are one thread at a time); nothing
+    /// was done. Not an error of the session: it stays usable.
+    Busy = 11,
+    /// The run was stopped by `csflow_session_cancel`; its outputs are unspecified. The session
+    /// stays usable.
+    Cancelled = 12,
 }
 
 /// Pixel layouts of input frames, 8 bits per channel, channels interleaved. Values for
@@ -162,14 +172,68 @@ pub struct CsflowModel {
     model: Model,
 }
 
-/// One camera's worth of planned memory and worker threads. Opaque. Not thread-safe: use a session
-/// from one thread at a time (it may move between threads); create one session per camera/thread.
+/// One camera's worth of planned memory and worker threads. Opaque. One thread at a time: a session
+/// may move between threads, but a call that finds another thread inside the same session returns
+/// `CSFLOW_STATUS_BUSY` and does nothing (detected, never undefined behaviour). The exceptions are
+/// `csflow_session_cancel`, which any thread may call at any time, and `csflow_session_free`, which
+/// must not race with any other call on the session.
 pub struct CsflowSession {
+    /// Set while a call works in `state`: the one way into it (see `CsflowSession::enter`).
+    busy: AtomicBool,
+    cancel: CancelHandle,
+    /// What `csflow_session_get_info` reports, fixed at creation (it reads nothing a run writes).
+    info: CsflowSessionInfo,
+    state: UnsafeCell<SessionState>,
+}
+
+struct SessionState {
     session: Session<'static>,
-    /// Why the session refuses work: the message of the panic that poisoned it.
+    /// Why the session refuses work: the message of a panic in this layer that poisoned it (the
+    /// engine's own panics poison the Rust session, which then refuses runs itself).
     poisoned: Option<String>,
-    /// Test hook (see `testing`): the next run panics inside the engine call.
-    panic_next_run: bool,
+}
+
+// SAFETY: `state` is only reached through `enter`, whose atomic flag admits one thread at a time; the
+// other fields are immutable after creation or atomic. `SessionState` is `Send` (a `Session` may move
+// between threads), which is what handing it from one thread to the next needs.
+unsafe impl Sync for CsflowSession {}
+
+/// Exclusive access to a session's state for the duration of one call.
+struct Entered<'a>(&'a CsflowSession);
+
+impl CsflowSession {
+    fn enter(&self) -> Result<Entered<'_>, Fail> {
+        self.busy
+            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+            .map(|_| Entered(self))
+            .map_err(|_| {
+                Fail::new(
+                    CsflowStatus::Busy,
+                    "another thread is using this session (a session is one thread at a time)",
+                )
+            })
+    }
+}
+
+impl std::ops::Deref for Entered<'_> {
+    type Target = SessionState;
+    fn deref(&self) -> &SessionState {
+        // SAFETY: the busy flag this guard holds admits no other access to `state`.
+        unsafe { &*self.0.state.get() }
+    }
+}
+
+impl std::ops::DerefMut for Entered<'_> {
+    fn deref_mut(&mut self) -> &mut SessionState {
+        // SAFETY: as in `deref`; `&mut self` makes this the only reference made through the guard.
+        unsafe { &mut *self.0.state.get() }
+    }
+}
+
+impl Drop for Entered<'_> {
+    fn drop(&mut self) {
+        self.0.busy.store(false, Ordering::Release);
+    }
 }
 
 /// A decoded image file (see `csflow_image_data_load`). Opaque; owns its pixels.
@@ -455,6 +519,8 @@ pub extern "C" fn csflow_status_str(status: i32) -> *const c_char {
         8 => c"internal error",
         9 => c"session poisoned",
         10 => c"abi mismatch",
+        11 => c"busy",
+        12 => c"cancelled",
         _ => c"unknown status",
     };
     s.as_ptr()
@@ -737,9 +803,13 @@ pub unsafe extern "C" fn csflow_session_create(
             Session::with_arena(&model.model, rust, arena)?
         };
         out.write(Box::into_raw(Box::new(CsflowSession {
-            session: inner,
-            poisoned: None,
-            panic_next_run: false,
+            busy: AtomicBool::new(false),
+            cancel: inner.cancel_handle(),
+            info: session_info(&inner),
+            state: UnsafeCell::new(SessionState {
+                session: inner,
+                poisoned: None,
+            }),
         })));
         Ok(())
     })
@@ -759,39 +829,61 @@ pub unsafe extern "C" fn csflow_session_free(session: *mut CsflowSession) {
     }
 }
 
+/// Stops the run in progress on `session`: it returns `CSFLOW_STATUS_CANCELLED` at its next
+/// refinement-iteration boundary (within about one iteration's time). A cancel when no run is in
+/// progress does nothing; it is not remembered for the next run.
+///
+/// @param session The session. Any thread may call this at any time, also while another thread is
+///        inside `csflow_session_run` on the same session (but not during or after
+///        `csflow_session_free`).
+/// @return `CSFLOW_STATUS_OK` (whether or not a run was in progress), `CSFLOW_STATUS_NULL_ARGUMENT`.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_cancel(session: *const CsflowSession) -> CsflowStatus {
+    entry("csflow_session_cancel", || {
+        // SAFETY: a live session (caller contract); only its atomic cancel handle is touched.
+        unsafe { util::as_ref(session, "session") }?.cancel.cancel();
+        Ok(())
+    })
+}
+
+fn session_info(s: &Session) -> CsflowSessionInfo {
+    let o = s.options();
+    CsflowSessionInfo {
+        struct_size: 0,
+        max_width: o.max_width as u32,
+        max_height: o.max_height as u32,
+        iterations: u32::try_from(s.iters()).unwrap_or(u32::MAX),
+        isa: match s.isa() {
+            Isa::Scalar => CsflowIsa::Scalar as i32,
+            Isa::Avx2 => CsflowIsa::Avx2 as i32,
+            Isa::Avx512 => CsflowIsa::Avx512 as i32,
+            Isa::Vnni => CsflowIsa::Vnni as i32,
+        },
+        precision: precision_value(o.precision),
+        pad_mode: match o.pad_mode {
+            PadMode::Sintel => CsflowPadMode::Sintel as i32,
+            PadMode::Kitti => CsflowPadMode::Kitti as i32,
+        },
+        arena_size: s.arena_bytes(),
+    }
+}
+
 /// Describes what a session resolved its options to.
 ///
 /// @param session The session.
 /// @param info Caller's struct with `struct_size` set (at least `CSFLOW_SESSION_INFO_SIZE_V1`).
 /// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
-///         `struct_size`). Not thread-safe with respect to a concurrent run on the same session.
+///         `struct_size`). Thread-safe: the information is fixed when the session is created.
 #[no_mangle]
 pub unsafe extern "C" fn csflow_session_get_info(
     session: *const CsflowSession,
     info: *mut CsflowSessionInfo,
 ) -> CsflowStatus {
     entry("csflow_session_get_info", || {
-        let s = &util::as_ref(session, "session")?.session;
-        let o = s.options();
-        let out = CsflowSessionInfo {
-            struct_size: 0,
-            max_width: o.max_width as u32,
-            max_height: o.max_height as u32,
-            iterations: u32::try_from(s.iters()).unwrap_or(u32::MAX),
-            isa: match s.isa() {
-                Isa::Scalar => CsflowIsa::Scalar as i32,
-                Isa::Avx2 => CsflowIsa::Avx2 as i32,
-                Isa::Avx512 => CsflowIsa::Avx512 as i32,
-                Isa::Vnni => CsflowIsa::Vnni as i32,
-            },
-            precision: precision_value(o.precision),
-            pad_mode: match o.pad_mode {
-                PadMode::Sintel => CsflowPadMode::Sintel as i32,
-                PadMode::Kitti => CsflowPadMode::Kitti as i32,
-            },
-            arena_size: s.arena_bytes(),
-        };
-        write_versioned(info, "info", CSFLOW_SESSION_INFO_SIZE_V1, out)
+        // SAFETY: a live session (caller contract); `info` is immutable after creation.
+        let s = unsafe { util::as_ref(session, "session") }?;
+        // SAFETY: `info` is checked and written by write_versioned per its contract.
+        unsafe { write_versioned(info, "info", CSFLOW_SESSION_INFO_SIZE_V1, s.info) }
     })
 }
 
@@ -913,15 +1005,21 @@ unsafe fn run(
     output: &CsflowFlowOutput,
 ) -> CsflowStatus {
     entry(name, || {
-        let s = util::as_mut(session, "session")?;
+        // SAFETY: a live session (caller contract); its state is reached only through `enter`.
+        let mut s = unsafe { util::as_ref(session.cast_const(), "session") }?.enter()?;
         if let Some(why) = &s.poisoned {
             return Err(Fail::new(
                 CsflowStatus::SessionPoisoned,
                 format!("the session is poisoned by a panic in an earlier run ({why}); free it and create a new one"),
             ));
         }
-        let f1 = ImageIn::read(frame1, "frame1")?;
-        let f2 = ImageIn::read(frame2, "frame2")?;
+        // SAFETY: the descriptors and buffers are checked by these readers per their contracts.
+        let (f1, f2) = unsafe {
+            (
+                ImageIn::read(frame1, "frame1")?,
+                ImageIn::read(frame2, "frame2")?,
+            )
+        };
         if (f1.width, f1.height) != (f2.width, f2.height) {
             return Err(fail::invalid(format!(
                 "frames differ in size: {}x{} and {}x{}",
@@ -931,22 +1029,23 @@ unsafe fn run(
         let (w, h) = (f1.width, f1.height);
         let image1 = f1.image()?;
         let image2 = f2.image()?;
-        let flow = util::flow_slice(output.flow, output.flow_stride, w, h)?;
         let low_len = 2 * w.div_ceil(8) * h.div_ceil(8);
-        let low = util::optional_slice(output.low, low_len, "output.low")?;
-        let initial = util::optional_slice(output.initial, low_len, "output.initial")?;
+        // SAFETY: as above: pointers, sizes and alignment are checked against the frame size.
+        let (flow, low, initial) = unsafe {
+            (
+                util::flow_slice(output.flow, output.flow_stride, w, h)?,
+                util::optional_slice(output.low, low_len, "output.low")?,
+                util::optional_slice(output.initial, low_len, "output.initial")?,
+            )
+        };
         let mut out = FlowOutput {
             flow,
             stride: output.flow_stride / 4,
             low,
             initial,
         };
-        let panic_now = std::mem::take(&mut s.panic_next_run);
         let inner = &mut s.session;
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            if panic_now {
-                panic!("test-induced panic (csflow::capi::testing::panic_on_next_run)");
-            }
             inner.run(&image1, &image2, &mut out)
         }));
         match result {
@@ -1034,13 +1133,26 @@ pub unsafe extern "C" fn csflow_image_data_free(image: *mut CsflowImageData) {
 pub mod testing {
     use super::CsflowSession;
 
-    /// Makes the next run of `session` panic inside the engine call (to test poisoning).
+    /// Makes the next run of `session` panic on its engine worker, as a csflow bug would (to test
+    /// poisoning).
     ///
     /// # Safety
-    /// `session` must be a live session not used by another thread.
-    pub unsafe fn panic_on_next_run(session: *mut CsflowSession) {
-        if let Some(s) = unsafe { session.as_mut() } {
-            s.panic_next_run = true;
+    /// `session` must be a live session.
+    pub unsafe fn panic_on_next_run(session: *const CsflowSession) {
+        // SAFETY: a live session (the caller's promise); `enter` gives exclusive access or nothing.
+        if let Some(s) = unsafe { session.as_ref() } {
+            if let Ok(mut state) = s.enter() {
+                crate::testing::panic_on_next_run(&mut state.session);
+            }
         }
+    }
+
+    /// Holds `session` busy, as a call running on another thread would, until the guard is dropped.
+    ///
+    /// # Safety
+    /// `session` must be a live session that outlives the guard.
+    pub unsafe fn hold_busy(session: *const CsflowSession) -> Option<impl Drop> {
+        // SAFETY: as above.
+        unsafe { session.as_ref() }?.enter().ok()
     }
 }

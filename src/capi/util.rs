@@ -35,6 +35,8 @@ impl From<Error> for Fail {
             Error::SizeExceedsPlan(_) => CsflowStatus::SizeExceedsPlan,
             Error::OutOfMemory(_) => CsflowStatus::OutOfMemory,
             Error::Internal(_) => CsflowStatus::Internal,
+            Error::Cancelled(_) => CsflowStatus::Cancelled,
+            Error::SessionPoisoned(_) => CsflowStatus::SessionPoisoned,
         };
         Fail::new(status, e.message())
     }
@@ -156,11 +158,6 @@ impl<T> OutPtr<*mut T> {
 pub unsafe fn as_ref<'a, T>(ptr: *const T, what: &str) -> Result<&'a T, Fail> {
     // SAFETY: a non-NULL handle is live (caller contract).
     unsafe { ptr.as_ref() }.ok_or_else(|| fail::null(what))
-}
-
-pub unsafe fn as_mut<'a, T>(ptr: *mut T, what: &str) -> Result<&'a mut T, Fail> {
-    // SAFETY: a non-NULL handle is live and not used elsewhere during the call (caller contract).
-    unsafe { ptr.as_mut() }.ok_or_else(|| fail::null(what))
 }
 
 unsafe fn struct_size_of<T>(ptr: *const T, what: &str, min: usize) -> Result<usize, Fail> {

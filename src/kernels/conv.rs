@@ -7,7 +7,7 @@ use super::isa::Isa;
 use super::layout::Layout;
 use super::microkernel::{tile_pixels, FloatElement, Tap, Tile, NR};
 use super::qtile::{
-    dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, zero_sums_into, QTile, Requant,
+    checked_multiplier, dot_u8, pack_int8_into, q_rows_per_tile, zero_sums_into, QTile, Requant,
 };
 use crate::arena::Pod;
 use half::f16;
@@ -251,7 +251,8 @@ impl PackedConv<u8> {
     /// An int8 convolution: weights `wq` (`[cout, cin, kh, kw]`, `cin` a multiple of 4) with real value
     /// `wq · w_scale[o]` per unit of input code (the input scales are folded in), bias in the same units,
     /// `input_zeros` per input channel, requantized to `out_q` (one quantization, or one per channel;
-    /// `out_q` of the result is then the first channel's).
+    /// `out_q` of the result is then the first channel's). Fails when a channel's requantization
+    /// multiplier `w_scale[o] / out_q.scale` is not representable.
     pub fn pack_quantized(
         shape: ConvShape,
         wq: &[i8],
@@ -259,7 +260,7 @@ impl PackedConv<u8> {
         bias_q: &[i32],
         input_zeros: &[i32],
         out_q: &[Quant],
-    ) -> PackedConv<u8> {
+    ) -> Result<PackedConv<u8>, String> {
         assert_eq!(shape.cin % 4, 0, "int8 convolutions need channels in fours");
         let panels_n = shape.cout.div_ceil(NR);
         let mut panels = vec![0i8; packed_len(&shape)];
@@ -270,19 +271,20 @@ impl PackedConv<u8> {
         bias[..shape.cout].copy_from_slice(bias_q);
         let requant = (0..panels_n)
             .map(|p| requant_for(p, shape.cout, w_scale, out_q))
-            .collect();
-        PackedConv {
+            .collect::<Result<_, _>>()?;
+        Ok(PackedConv {
             shape,
             panels: Panels::new(&panels),
             bias,
             requant,
             zero_sums,
             out_q: out_q[0],
-        }
+        })
     }
 
     /// Multiplies the real output by a power of two (the mask head's 0.25): an exact shift change.
-    pub fn scale(&mut self, factor: f32) {
+    /// Fails, leaving the shifts unusable, when a shift leaves `1..=62`.
+    pub fn scale(&mut self, factor: f32) -> Result<(), String> {
         let exponent = factor.log2();
         assert!(
             exponent.fract() == 0.0,
@@ -292,28 +294,40 @@ impl PackedConv<u8> {
             for (shift, m) in r.shift.iter_mut().zip(&r.multiplier) {
                 if *m != 0 {
                     *shift -= exponent as i32;
-                    assert!(
-                        (1..=62).contains(shift),
-                        "requantization shift out of range"
-                    );
+                    if !(1..=62).contains(shift) {
+                        return Err(format!(
+                            "requantization shift {shift} outside 1..=62 after scaling by {factor}"
+                        ));
+                    }
                 }
             }
         }
+        Ok(())
     }
 }
 
 /// The output stage of panel `p`: channel `o` is requantized by `w_scale[o] / out_q[o].scale` (`out_q`:
 /// one quantization for all channels, or one per channel).
-pub fn requant_for(p: usize, cout: usize, w_scale: &[f32], out_q: &[Quant]) -> Requant {
+pub fn requant_for(
+    p: usize,
+    cout: usize,
+    w_scale: &[f32],
+    out_q: &[Quant],
+) -> Result<Requant, String> {
     let mut r = NO_REQUANT;
     for j in 0..NR.min(cout.saturating_sub(p * NR)) {
         let o = p * NR + j;
         let q = out_q[if out_q.len() == 1 { 0 } else { o }];
         let real = w_scale[o] as f64 / q.scale as f64;
-        (r.multiplier[j], r.shift[j]) = quantize_multiplier(real);
+        (r.multiplier[j], r.shift[j]) = checked_multiplier(real).map_err(|e| {
+            format!(
+                "output channel {o} (weight scale {}, output scale {}): {e}",
+                w_scale[o], q.scale
+            )
+        })?;
         r.zero[j] = q.zero;
     }
-    r
+    Ok(r)
 }
 
 impl<T: ConvElement> PackedConv<T> {

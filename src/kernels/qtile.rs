@@ -25,34 +25,39 @@ pub struct Requant {
 
 /// `real ≈ multiplier · 2^-shift` with `multiplier` in `[2^30, 2^31)` and `shift` in `1..=62` (relative
 /// error ≤ 2^-31); `real == 0` gives `(0, 31)`. Panics when `real` is negative, not finite, or outside
-/// the representable range `[2^-32, 2^30)`.
+/// the representable range `[2^-32, 2^30)` (see `checked_multiplier`).
 pub fn quantize_multiplier(real: f64) -> (i32, i32) {
-    assert!(
-        real.is_finite() && real >= 0.0,
-        "requantization multiplier {real} is not a finite non-negative number"
-    );
-    if real == 0.0 {
-        return (0, 31);
+    checked_multiplier(real).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// `quantize_multiplier`, or why `real` has no representation.
+pub fn checked_multiplier(real: f64) -> Result<(i32, i32), String> {
+    if !(real.is_finite() && real >= 0.0) {
+        return Err(format!(
+            "requantization multiplier {real} is not a finite non-negative number"
+        ));
     }
+    if real == 0.0 {
+        return Ok((0, 31));
+    }
+    let out_of_range = || format!("requantization multiplier {real} outside [2^-32, 2^30)");
     // real = 1.f · 2^e; subnormals (exponent field 0) land far outside the range and fail below.
     let e = ((real.to_bits() >> 52) & 0x7ff) as i32 - 1023;
     let mut shift = 30 - e;
     let in_range = |shift: i32| (1..=62).contains(&shift);
-    assert!(
-        in_range(shift),
-        "requantization multiplier {real} outside [2^-32, 2^30)"
-    );
+    if !in_range(shift) {
+        return Err(out_of_range());
+    }
     // Scaling by a power of two is exact, so this is the only rounding.
     let mut multiplier = (real * 2f64.powi(shift)).round() as i64;
     if multiplier == 1 << 31 {
         multiplier >>= 1;
         shift -= 1;
-        assert!(
-            in_range(shift),
-            "requantization multiplier {real} outside [2^-32, 2^30)"
-        );
+        if !in_range(shift) {
+            return Err(out_of_range());
+        }
     }
-    (multiplier as i32, shift)
+    Ok((multiplier as i32, shift))
 }
 
 /// The scalar specification of one output before zero point and clamp:

@@ -92,6 +92,15 @@ impl<'a> Builder<'a> {
         q
     }
 
+    /// The name of the point handed out as `q`, for messages.
+    fn point_name(&self, q: &[Quant]) -> String {
+        let made = self.made.borrow();
+        match made.points.iter().find(|(_, p)| p.as_slice() == q) {
+            Some((name, _)) => format!("`{}point.{name}`", super::quant::PREFIX),
+            None => "(a fixed-range point)".into(),
+        }
+    }
+
     /// A point whose range the network fixes (tanh and sigmoid outputs, the normalised image).
     pub fn fixed(&self, lo: f32, hi: f32) -> Quant {
         match self.source {
@@ -192,8 +201,8 @@ pub trait NetElement: ConvElement {
         input: &[(Quant, usize)],
         out: &[Quant],
     ) -> PackedConv<Self>;
-    /// `conv` with its real output multiplied by `factor`.
-    fn scaled(conv: PackedConv<Self>, factor: f32) -> PackedConv<Self>;
+    /// `conv` (named `name`) with its real output multiplied by `factor`.
+    fn scaled(b: &Builder, name: &str, conv: PackedConv<Self>, factor: f32) -> PackedConv<Self>;
     /// The convolution `spec`, reading an input quantized as `input`, computed as dot products into
     /// reals (see `dotconv`).
     fn dot_conv(b: &Builder, spec: &ConvSpec, input: Quant) -> PackedDot<Self>;
@@ -212,7 +221,12 @@ macro_rules! float_net_element {
                 let (weight, bias) = b.folded(spec);
                 PackedConv::pack(spec.shape, &weight, Some(&bias))
             }
-            fn scaled(mut conv: PackedConv<$t>, factor: f32) -> PackedConv<$t> {
+            fn scaled(
+                _: &Builder,
+                _: &str,
+                mut conv: PackedConv<$t>,
+                factor: f32,
+            ) -> PackedConv<$t> {
                 conv.scale(factor);
                 conv
             }
@@ -260,10 +274,21 @@ impl NetElement for u8 {
         let mut zeros: Vec<i32> = input.iter().map(|q| q.zero).collect();
         zeros.resize(cin, 0);
         let shape = ConvShape { cin, ..s };
-        PackedConv::pack_quantized(shape, &codes, &q.scale, &q.bias, &zeros, out)
+        PackedConv::pack_quantized(shape, &codes, &q.scale, &q.bias, &zeros, out).unwrap_or_else(
+            |e| {
+                b.fail(format!(
+                    "int8 convolution `{}` writing point {}: {e}",
+                    spec.name,
+                    b.point_name(out)
+                ));
+                unit_scaled(shape, &codes, &zeros, out)
+            },
+        )
     }
-    fn scaled(mut conv: PackedConv<u8>, factor: f32) -> PackedConv<u8> {
-        conv.scale(factor);
+    fn scaled(b: &Builder, name: &str, mut conv: PackedConv<u8>, factor: f32) -> PackedConv<u8> {
+        if let Err(e) = conv.scale(factor) {
+            b.fail(format!("int8 convolution `{name}`: {e}"));
+        }
         conv
     }
     /// The int8 codes are stored offset by 128 (u8 with zero point 128); the input scale folded into
@@ -292,6 +317,18 @@ impl NetElement for u8 {
                 .collect(),
         }
     }
+}
+
+/// A stand-in for an int8 convolution whose scales are unusable, so that building can go on to report
+/// the problem (`Builder::finish` then fails, and the network is never run). Its weight scales equal
+/// its output scales: every multiplier is exactly 1, and the output quantization is kept.
+fn unit_scaled(shape: ConvShape, codes: &[i8], zeros: &[i32], out: &[Quant]) -> PackedConv<u8> {
+    let scales: Vec<f32> = (0..shape.cout)
+        .map(|o| out[if out.len() == 1 { 0 } else { o }].scale)
+        .collect();
+    let bias = vec![0; shape.cout];
+    PackedConv::pack_quantized(shape, codes, &scales, &bias, zeros, out)
+        .expect("a multiplier of 1 is representable")
 }
 
 /// Elements a buffer of `c` logical channels holds per pixel for element type `T`.

@@ -145,6 +145,16 @@ pub struct Job<'a> {
     /// Optional `h/8 × w/8 × 2` outputs on the padded grid: final low-resolution flow and CRI's V0.
     pub low: Option<&'a mut [f32]>,
     pub initial: Option<&'a mut [f32]>,
+    /// Asked before each refinement iteration: true stops the run there.
+    pub cancelled: &'a (dyn Fn() -> bool + Sync),
+}
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Finish {
+    Done,
+    /// Stopped by `Job::cancelled`; the outputs are unspecified.
+    Cancelled,
 }
 
 impl<T: NetElement> Net<T> {
@@ -172,7 +182,7 @@ impl<T: NetElement> Net<T> {
     }
 
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
-    pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) {
+    pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) -> Finish {
         let (height, width) = (job.frame1.height, job.frame1.width);
         let pad = Padding::new(height, width, job.pad);
         let (h, w) = (pad.height / 8, pad.width / 8);
@@ -251,6 +261,9 @@ impl<T: NetElement> Net<T> {
         let corr_l = Layout::dense(h, w, LOOKUP_CHANNELS);
         let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[4]).with_q(uq.flow);
         for iter in 0..job.iters {
+            if (job.cancelled)() {
+                return Finish::Cancelled;
+            }
             pyramid.lookup(ctx.isa, f1, coords, s.corr);
             for (l, names) in LOOKUP_POINTS.iter().enumerate() {
                 for (ch, name) in names.iter().enumerate() {
@@ -294,6 +307,7 @@ impl<T: NetElement> Net<T> {
         if let Some(initial) = job.initial {
             initial[..2 * n].copy_from_slice(&v0[..2 * n]);
         }
+        Finish::Done
     }
 }
 

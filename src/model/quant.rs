@@ -11,6 +11,14 @@ use std::sync::Mutex;
 /// Tensor names of the int8 section start with this.
 pub const PREFIX: &str = "int8.";
 
+/// The scales a calibrated network can have (a code step of an activation, or a weight unit with the
+/// input scale folded in); a scale outside is taken for damage, named, and the file rejected.
+pub const SCALE_RANGE: std::ops::RangeInclusive<f32> = 1e-12..=1e7;
+
+fn plausible(scale: f32) -> bool {
+    SCALE_RANGE.contains(&scale)
+}
+
 /// A quantized convolution as stored: codes `[cout, cin, kh, kw]`; per output channel the real value of
 /// one unit of `code × input code` (input scales are folded in); the bias in those units.
 #[derive(Clone, Debug, PartialEq)]
@@ -214,13 +222,11 @@ impl Int8Section {
                 let mut quants = Vec::new();
                 for v in f32s(view.data()).chunks_exact(2) {
                     let zero = v[1] as i32;
-                    if !(v[0].is_finite() && v[0] > 0.0)
-                        || v[1] != zero as f32
-                        || !(0..=255).contains(&zero)
-                    {
-                        return Err(bad(
-                            "has a scale that is not positive or a zero point outside 0..=255",
-                        ));
+                    if !plausible(v[0]) || v[1] != zero as f32 || !(0..=255).contains(&zero) {
+                        return Err(bad(&format!(
+                            "has a scale outside {SCALE_RANGE:?} ({}) or a zero point outside 0..=255 ({})",
+                            v[0], v[1]
+                        )));
                     }
                     quants.push(Quant { scale: v[0], zero });
                 }
@@ -238,8 +244,8 @@ impl Int8Section {
                     return Err(bad("must be F32 with 1 dimension"));
                 }
                 let v = f32s(view.data());
-                if v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-                    return Err(bad("holds a scale that is not positive and finite"));
+                if let Some(s) = v.iter().find(|s| !plausible(**s)) {
+                    return Err(bad(&format!("holds a scale {s} outside {SCALE_RANGE:?}")));
                 }
                 section
                     .convs
@@ -272,6 +278,23 @@ impl Int8Section {
             }
         }
         Ok((!section.points.is_empty() || !section.convs.is_empty()).then_some(section))
+    }
+
+    /// Fails on an entry of this section that building the network (which made `used`) did not read:
+    /// an int8 tensor for a layer or point the network does not have.
+    pub fn check_all_used(&self, used: &Int8Section) -> Result<()> {
+        let unused_point = self.points.keys().find(|k| !used.points.contains_key(*k));
+        if let Some(name) = unused_point {
+            return Err(format_error(format!(
+                "int8 tensor `{PREFIX}point.{name}` is not a quantization point of the network"
+            )));
+        }
+        match self.convs.keys().find(|k| !used.convs.contains_key(*k)) {
+            Some(name) => Err(format_error(format!(
+                "int8 convolution `{name}` is not a layer of the network"
+            ))),
+            None => Ok(()),
+        }
     }
 
     /// The section as safetensors entries (name, dtype, shape, little-endian bytes), in name order.

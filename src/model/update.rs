@@ -178,6 +178,8 @@ impl<T: NetElement> UpdateBlock<T> {
             ),
             mask1: conv("mask.0", 256, 128, 3, 3, &h, m0),
             mask2: T::scaled(
+                b,
+                "update_block.mask.2",
                 conv("mask.2", 576, 256, 1, 1, &[(m0, 256)], point("mask.2")),
                 0.25,
             ),
