@@ -14,6 +14,8 @@
 //! # Ok(()) }
 //! ```
 
+#![warn(clippy::undocumented_unsafe_blocks)]
+
 mod arena;
 pub mod capi;
 mod error;
@@ -261,7 +263,7 @@ impl Model {
         let file = std::fs::File::open(path).map_err(io)?;
         let meta = file.metadata().map_err(io)?;
         let bytes =
-            framing::read(file, meta.is_file().then(|| meta.len())).map_err(|e| match e {
+            framing::read(file, meta.is_file().then_some(meta.len())).map_err(|e| match e {
                 Error::Io(m) => Error::Io(format!("{}: {m}", path.display())),
                 Error::ModelFormat(m) => Error::ModelFormat(format!("{}: {m}", path.display())),
                 other => other,

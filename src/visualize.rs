@@ -55,6 +55,8 @@ pub fn flow_to_rgb(flow: &[f32], width: usize, height: usize, stride: usize) -> 
         let k0 = (position.floor() as usize).min(n - 1);
         let k1 = (k0 + 1) % n;
         let f = position - k0 as f32;
+        // `ch` blends the same channel of two wheel colours.
+        #[allow(clippy::needless_range_loop)]
         for ch in 0..3 {
             let c = (1.0 - f) * colours[k0][ch] + f * colours[k1][ch];
             let c = if radius <= 1.0 {

@@ -234,7 +234,7 @@ fn last_error_truncates_reports_needed_and_is_per_thread() {
 fn null_arguments() {
     use CsflowStatus::NullArgument as N;
     let model = bundled();
-    let mut m = 0x1 as *mut CsflowModel; // must be reset to NULL on failure
+    let mut m = ptr::dangling_mut::<CsflowModel>(); // must be reset to NULL on failure
     let mut s = ptr::null_mut();
     let o = options();
     let fr = frames(CsflowPixelFormat::Rgb8);
@@ -477,7 +477,7 @@ fn unknown_enum_values() {
             let mut o = options();
             o.precision = p as i32;
             expect(csflow_session_create(model.0, &o, &mut s), Ok, &[]);
-            unsafe { csflow_session_free(s) };
+            csflow_session_free(s);
             s = std::ptr::null_mut();
         }
         let mut o = options();
@@ -626,7 +626,7 @@ fn corrupt_models() {
     use CsflowStatus::*;
     let good = std::fs::read(repo("models/csflow-default.safetensors")).unwrap();
     let load = |bytes: &[u8], flags: u32| {
-        let mut m = 0x8 as *mut CsflowModel;
+        let mut m = ptr::dangling_mut::<CsflowModel>();
         let st =
             unsafe { csflow_model_load_memory(bytes.as_ptr().cast(), bytes.len(), flags, &mut m) };
         if st != Ok {

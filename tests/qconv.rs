@@ -54,7 +54,8 @@ fn int8_convolutions_match_a_direct_integer_loop_on_every_isa() {
                 zero: rng.below(256) as i32,
             })
             .collect();
-        let conv = PackedConv::pack_quantized(shape, &codes, &w_scale, &bias, &zeros, &out_q);
+        let conv = PackedConv::pack_quantized(shape, &codes, &w_scale, &bias, &zeros, &out_q)
+            .expect("representable multipliers");
         let il = Layout::dense(h, w, cin);
         let input: Vec<u8> = (0..il.span()).map(|_| rng.below(256) as u8).collect();
         let (oh, ow) = shape.output_size(h, w);

@@ -350,6 +350,8 @@ fn packed_weights_drive_the_tile_like_a_convolution_tap() {
                 n,
             }
             .run(isa);
+            // `j` is a tile column: it picks the output channel and the output slot.
+            #[allow(clippy::needless_range_loop)]
             for j in 0..n {
                 let o = p * NR + j;
                 let acc: i32 = (0..cin)

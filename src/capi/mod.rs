@@ -658,6 +658,8 @@ pub unsafe extern "C" fn csflow_model_free(model: *mut CsflowModel) {
     if !model.is_null() {
         // SAFETY: `model` came from Box::into_raw in new_model and is released once.
         let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            // SAFETY: `model` came from Box::into_raw in new_model and is released once (caller
+            // contract).
             drop(unsafe { Box::from_raw(model) })
         }));
     }
@@ -783,7 +785,7 @@ pub unsafe extern "C" fn csflow_session_create(
         let inner = if o.arena.is_null() {
             Session::new(&model.model, rust)?
         } else {
-            if o.arena as usize % CSFLOW_ARENA_ALIGNMENT != 0 {
+            if !(o.arena as usize).is_multiple_of(CSFLOW_ARENA_ALIGNMENT) {
                 return Err(fail::invalid(format!(
                     "options.arena {:?} is not aligned to {CSFLOW_ARENA_ALIGNMENT} bytes",
                     o.arena
@@ -824,6 +826,8 @@ pub unsafe extern "C" fn csflow_session_free(session: *mut CsflowSession) {
     if !session.is_null() {
         // SAFETY: `session` came from Box::into_raw in csflow_session_create, released once.
         let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            // SAFETY: `session` came from Box::into_raw in csflow_session_create and is released once (caller
+            // contract).
             drop(unsafe { Box::from_raw(session) })
         }));
     }
@@ -1123,6 +1127,8 @@ pub unsafe extern "C" fn csflow_image_data_free(image: *mut CsflowImageData) {
     if !image.is_null() {
         // SAFETY: `image` came from Box::into_raw in csflow_image_data_load, released once.
         let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            // SAFETY: `image` came from Box::into_raw in csflow_image_data_load and is released once (caller
+            // contract).
             drop(unsafe { Box::from_raw(image) })
         }));
     }

@@ -188,6 +188,8 @@ pub unsafe fn read_versioned<T: Copy>(
     min: usize,
     default: T,
 ) -> Result<T, Fail> {
+    // SAFETY: `ptr` is NULL or points to a versioned struct of at least its `struct_size` (caller
+    // contract), which struct_size_of checks before reading further.
     let size = unsafe { struct_size_of(ptr, what, min)? };
     let known = std::mem::size_of::<T>();
     if size > known {
@@ -224,6 +226,8 @@ pub unsafe fn write_versioned<T: Copy>(
     min: usize,
     value: T,
 ) -> Result<(), Fail> {
+    // SAFETY: `ptr` is NULL or points to a versioned struct of at least its `struct_size` (caller
+    // contract), which struct_size_of checks before reading further.
     let size = unsafe { struct_size_of(ptr, what, min)? };
     let known = std::mem::size_of::<T>();
     let head = std::mem::size_of::<usize>();
@@ -332,7 +336,7 @@ pub unsafe fn flow_slice(
     if ptr.is_null() {
         return Err(fail::null("flow"));
     }
-    if stride % 4 != 0 {
+    if !stride.is_multiple_of(4) {
         return Err(fail::invalid(format!(
             "flow_stride {stride} bytes is not a multiple of sizeof(float) = 4"
         )));
@@ -343,7 +347,7 @@ pub unsafe fn flow_slice(
             8 * width
         )));
     }
-    if ptr as usize % std::mem::align_of::<f32>() != 0 {
+    if !(ptr as usize).is_multiple_of(std::mem::align_of::<f32>()) {
         return Err(fail::invalid(format!(
             "flow buffer {ptr:?} is not 4-byte aligned"
         )));
@@ -365,7 +369,7 @@ pub unsafe fn optional_slice(
     if ptr.is_null() {
         return Ok(None);
     }
-    if ptr as usize % std::mem::align_of::<f32>() != 0 {
+    if !(ptr as usize).is_multiple_of(std::mem::align_of::<f32>()) {
         return Err(fail::invalid(format!(
             "{what} buffer {ptr:?} is not 4-byte aligned"
         )));

@@ -336,7 +336,7 @@ impl<T: ConvElement> PackedConv<T> {
     pub fn concat_outputs(a: &PackedConv<T>, b: &PackedConv<T>) -> PackedConv<T> {
         let s = a.shape;
         assert!(
-            s.cout % NR == 0
+            s.cout.is_multiple_of(NR)
                 && ConvShape {
                     cout: b.shape.cout,
                     ..s

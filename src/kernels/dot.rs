@@ -15,6 +15,7 @@ pub fn dot<T: FloatElement>(isa: Isa, a: &[T], b: &[T]) -> f32 {
         // here); lengths are equal.
         Isa::Avx2 if super::microkernel::avx2_usable() => unsafe { x86::dot_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above: selected only after detection; lengths are equal.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_avx512(a, b) },
         _ => dot_scalar(a, b),
     }
@@ -36,6 +37,7 @@ pub fn dot_rows<T: FloatElement>(isa: Isa, a: &[T], rows: &[T], out: &mut [f32])
             x86::dot_rows_avx2(a, rows, out)
         },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_rows_avx512(a, rows, out) },
         _ => {
             for (o, row) in out.iter_mut().zip(rows.chunks_exact(a.len().max(1))) {

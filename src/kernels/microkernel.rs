@@ -92,7 +92,7 @@ pub(crate) fn check_reach(
     (m, n, mr): (usize, usize, usize),
 ) {
     assert!(
-        m >= 1 && m <= mr && n >= 1 && n <= NR,
+        m >= 1 && m <= mr && (1..=NR).contains(&n),
         "tile {m}x{n} exceeds {mr}x{NR}"
     );
     assert!(reach.bias >= NR, "bias needs {NR} values");
@@ -150,6 +150,7 @@ impl<T: FloatElement> Tile<'_, T> {
             // here), and `check` bounded every pointer the tile dereferences.
             Isa::Avx2 if avx2_usable() => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
             Isa::Avx512 | Isa::Vnni => unsafe { x86::tile_avx512(self) },
             _ => self.run_scalar(),
         }

@@ -214,8 +214,10 @@ impl QTile<'_> {
             // every pointer the tiles dereference.
             Isa::Avx2 => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
             Isa::Avx512 => unsafe { x86::tile_avx512(self) },
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
             Isa::Vnni => unsafe { x86::tile_vnni(self) },
             #[cfg(not(target_arch = "x86_64"))]
             _ => self.run_scalar(),
@@ -255,8 +257,10 @@ pub fn dot_u8(isa: Isa, a: &[u8], za: i32, b: &[u8], zb: i32) -> i32 {
         // SAFETY: the session selects these paths only after detecting the features; lengths are equal.
         Isa::Avx2 => unsafe { x86::raw_sums_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         Isa::Avx512 => unsafe { x86::raw_sums_avx512(a, b) },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         Isa::Vnni => unsafe { x86::raw_sums_vnni(a, b) },
         #[cfg(not(target_arch = "x86_64"))]
         _ => raw_sums_scalar(a, b),
@@ -284,8 +288,10 @@ pub fn dot_rows_u8(isa: Isa, a: &[u8], rows: &[u8], out: &mut [i32]) {
         // SAFETY: the session selects these paths only after detecting the features; lengths checked.
         Isa::Avx2 => unsafe { x86::dot_rows_avx2(a, rows, out) },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         Isa::Avx512 => unsafe { x86::dot_rows_avx512(a, rows, out) },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         Isa::Vnni => unsafe { x86::dot_rows_vnni(a, rows, out) },
         _ => {
             for (o, row) in out.iter_mut().zip(rows.chunks_exact(a.len().max(1))) {

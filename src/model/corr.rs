@@ -229,6 +229,8 @@ impl<T: ConvElement> Pyramid<'_, T> {
             let i0 = (gx0 as i64 - tx.lo) as usize;
             let mut row = [0f32; TABLE];
             let row = &mut row[..gx1 - gx0];
+            // `gy` is a grid row: it indexes the features and the row strip, and places the table row.
+            #[allow(clippy::needless_range_loop)]
             for gy in gy0..gy1 {
                 let j = (gy as i64 - ty.lo) as usize;
                 dots.dots(at.pixels + gy * wl + gx0, row);

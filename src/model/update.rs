@@ -194,6 +194,8 @@ impl<T: NetElement> UpdateBlock<T> {
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
     /// `delta`, and, when `mask` is set, the upsampling mask to `s.corr`.
+    // The step reads and writes the whole recurrent state; bundling it would only rename it.
+    #[allow(clippy::too_many_arguments)]
     pub fn step(
         &self,
         ctx: &Ctx,
