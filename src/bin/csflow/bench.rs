@@ -1,0 +1,304 @@
+//! `csflow bench`: every precision profile on the same frames, each in its own process (so that each
+//! peak RSS is that profile's alone), compared with f32.
+
+use crate::common::{self, CliResult, Common, Run};
+use csflow::{FlowOutput, Isa, Precision};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(default_value = "examples/frame1.png")]
+    frame1: PathBuf,
+    #[arg(default_value = "examples/frame2.png")]
+    frame2: PathBuf,
+    #[arg(long, default_value_t = 436)]
+    height: u32,
+    #[arg(long, default_value_t = 1024)]
+    width: u32,
+    /// Timed frames per profile, after one warm-up frame.
+    #[arg(long, default_value_t = 5)]
+    runs: usize,
+    /// Worker threads (0: all cores).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Profiles to measure, comma-separated.
+    #[arg(long, default_value = "f32,f16,int8", value_delimiter = ',', value_parser = common::parse_precision)]
+    precision: Vec<Precision>,
+    /// Internal: measure the one profile in this process, write its flow to this .flo file and print
+    /// one `key=value` line for the parent.
+    #[arg(long, hide = true)]
+    child: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+/// One profile measured by a child process.
+struct Measured {
+    isa: String,
+    median_s: f64,
+    runs: String,
+    arena_bytes: usize,
+    peak_rss_bytes: usize,
+    flow: Vec<f32>,
+}
+
+/// `csflow bench`: runs every profile in a child process of this executable (so that each peak RSS is that
+/// profile's alone), then prints one row per profile, compared with f32, and a JSON summary line.
+pub fn run(args: &Args) -> CliResult<()> {
+    if let Some(out) = &args.child {
+        return bench_child(args, out);
+    }
+    let iters = match args.common.iters {
+        Some(n) => n,
+        None => common::load_model(&args.common.model)?.info().default_iters,
+    };
+    let isa = Isa::resolve(args.common.max_isa)?;
+    let threads = common::rayon_threads(args.threads);
+    println!(
+        "csflow bench: {}x{} (WxH), {iters} iterations, {threads} threads, CPU ISA {isa} (detected {}), median of {} frames after 1 warm-up",
+        args.width,
+        args.height,
+        Isa::detected(),
+        args.runs
+    );
+    let results: Vec<(Precision, CliResult<Measured>)> = args
+        .precision
+        .iter()
+        .map(|&p| (p, bench_in_child(args, p)))
+        .collect();
+    let reference = results.iter().find_map(|(p, r)| match r {
+        Ok(m) if *p == Precision::F32 => Some(m),
+        _ => None,
+    });
+    println!(
+        "{:<8}{:<8}{:>10}{:>11}{:>11}{:>10}{:>10}{:>10}{:>10}",
+        "profile",
+        "isa",
+        "s/frame",
+        "arena MiB",
+        "peak MiB",
+        "speed",
+        "arena",
+        "EPE mean",
+        "EPE p99"
+    );
+    let mib = |bytes: usize| bytes as f64 / (1 << 20) as f64;
+    let mut json = Vec::new();
+    for (p, result) in &results {
+        let name = common::profile_name(*p);
+        let m = match result {
+            Ok(m) => m,
+            Err(e) => {
+                println!("{name:<8}error: {e}");
+                json.push(format!(
+                    "{{\"precision\":\"{name}\",\"error\":\"{}\"}}",
+                    json_escape(e)
+                ));
+                continue;
+            }
+        };
+        let (speed, arena, (mean, p99)) = match reference {
+            Some(r) => (
+                r.median_s / m.median_s,
+                m.arena_bytes as f64 / r.arena_bytes as f64,
+                epe_stats(&m.flow, &r.flow),
+            ),
+            None => (f64::NAN, f64::NAN, (f64::NAN, f64::NAN)),
+        };
+        println!(
+            "{name:<8}{:<8}{:>10.3}{:>11.1}{:>11.1}{:>10.2}{:>10.2}{:>10.4}{:>10.4}",
+            m.isa,
+            m.median_s,
+            mib(m.arena_bytes),
+            mib(m.peak_rss_bytes),
+            speed,
+            arena,
+            mean,
+            p99
+        );
+        json.push(format!(
+            "{{\"precision\":\"{name}\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"arena_bytes\":{},\"peak_rss_bytes\":{},\"epe_mean\":{},\"epe_p99\":{}}}",
+            m.isa, m.median_s, m.runs, m.arena_bytes, m.peak_rss_bytes, json_number(mean), json_number(p99)
+        ));
+    }
+    println!("speed = f32 s/frame / profile s/frame; arena = profile arena / f32 arena; EPE against the f32 flow");
+    // The summary keeps the single-profile fields of earlier versions (f32's) for tools/bench_compare.py.
+    let f32_fields = reference.map_or(String::new(), |r| {
+        format!(
+            "\"precision\":\"F32\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"arena_bytes\":{},",
+            r.isa, r.median_s, r.runs, r.arena_bytes
+        )
+    });
+    println!(
+        "{{\"runtime\":\"csflow\",\"height\":{},\"width\":{},\"iters\":{iters},\"threads\":{threads},{f32_fields}\"profiles\":[{}]}}",
+        args.height,
+        args.width,
+        json.join(",")
+    );
+    match results.iter().find(|(p, _)| *p == Precision::F32) {
+        Some((_, Err(e))) => Err(format!("f32 failed: {e}")),
+        _ => Ok(()),
+    }
+}
+
+/// Runs `csflow bench --child` for one profile and reads back its result line and flow.
+fn bench_in_child(args: &Args, precision: Precision) -> CliResult<Measured> {
+    let name = common::profile_name(precision);
+    let flo = std::env::temp_dir().join(format!("csflow-bench-{}-{name}.flo", std::process::id()));
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find this executable: {e}"))?;
+    let mut command = std::process::Command::new(exe);
+    command.arg("bench").arg(&args.frame1).arg(&args.frame2);
+    for (flag, value) in [
+        ("--width", args.width.to_string()),
+        ("--height", args.height.to_string()),
+        ("--runs", args.runs.to_string()),
+        ("--threads", args.threads.to_string()),
+        ("--precision", name),
+        ("--pad", format!("{:?}", args.common.pad)),
+    ] {
+        command.arg(flag).arg(value);
+    }
+    if let Some(model) = &args.common.model {
+        command.arg("--model").arg(model);
+    }
+    if let Some(iters) = args.common.iters {
+        command.arg("--iters").arg(iters.to_string());
+    }
+    if let Some(isa) = args.common.max_isa {
+        command.arg("--max-isa").arg(isa.name());
+    }
+    let output = command
+        .arg("--child")
+        .arg(&flo)
+        .output()
+        .map_err(|e| format!("cannot start the child process: {e}"))?;
+    let flow = csflow::flo::read(&flo);
+    let _ = std::fs::remove_file(&flo);
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        let last = stderr.lines().rev().find(|l| !l.trim().is_empty());
+        return Err(match last {
+            Some(line) => line.trim_start_matches("csflow: error: ").to_string(),
+            None => format!("the child process failed ({})", output.status),
+        });
+    }
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let fields: std::collections::HashMap<&str, &str> = stdout
+        .split_whitespace()
+        .filter_map(|kv| kv.split_once('='))
+        .collect();
+    let field = |key: &str| {
+        fields
+            .get(key)
+            .copied()
+            .ok_or_else(|| format!("the child printed no {key}: {stdout:?}"))
+    };
+    let number =
+        |key: &str| -> CliResult<usize> { field(key)?.parse().map_err(|e| format!("{key}: {e}")) };
+    Ok(Measured {
+        isa: field("isa")?.to_string(),
+        median_s: field("median_s")?
+            .parse()
+            .map_err(|e| format!("median_s: {e}"))?,
+        runs: field("runs")?.to_string(),
+        arena_bytes: number("arena_bytes")?,
+        peak_rss_bytes: number("peak_rss_bytes")?,
+        flow: flow.map_err(|e| e.to_string())?.2,
+    })
+}
+
+/// The child: one profile, one warm-up frame, `runs` timed frames; writes the last flow to `out`.
+fn bench_child(args: &Args, out: &Path) -> CliResult<()> {
+    let &[precision] = args.precision.as_slice() else {
+        return Err("--child measures exactly one --precision".into());
+    };
+    let (width, height) = (args.width, args.height);
+    let resize = |i: image::RgbImage| {
+        image::imageops::resize(&i, width, height, image::imageops::FilterType::Triangle)
+    };
+    let (a, b) = (
+        resize(common::load_rgb(&args.frame1)?),
+        resize(common::load_rgb(&args.frame2)?),
+    );
+    let (f1, f2) = common::frames(&a, &b)?;
+    let model = common::load_model(&args.common.model)?;
+    let run = Run {
+        threads: args.threads,
+        precision,
+    };
+    let mut session = common::session(&args.common, run, &model, width, height)?;
+    let (w, h) = (f1.width, f1.height);
+    let mut flow = vec![0f32; w * h * 2];
+    let mut times = Vec::with_capacity(args.runs);
+    for run in 0..=args.runs {
+        let start = Instant::now();
+        session
+            .run(&f1, &f2, &mut FlowOutput::dense(&mut flow, w))
+            .map_err(|e| e.to_string())?;
+        if run > 0 {
+            times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    csflow::flo::write(out, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
+    let runs = times
+        .iter()
+        .map(|t| format!("{t:.4}"))
+        .collect::<Vec<_>>()
+        .join(",");
+    times.sort_by(f64::total_cmp);
+    let median = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
+    println!(
+        "isa={} median_s={median:.6} runs={runs} arena_bytes={} peak_rss_bytes={}",
+        session.isa(),
+        session.arena_bytes(),
+        peak_rss_bytes()?
+    );
+    Ok(())
+}
+
+/// This process's peak resident set (`VmHWM`), in bytes.
+fn peak_rss_bytes() -> CliResult<usize> {
+    let status = std::fs::read_to_string("/proc/self/status")
+        .map_err(|e| format!("cannot read /proc/self/status: {e}"))?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<usize>().ok())
+        .map(|kib| kib * 1024)
+        .ok_or_else(|| "no VmHWM in /proc/self/status".into())
+}
+
+/// Mean and 99th-percentile (nearest rank) end-point error between two interleaved flows.
+fn epe_stats(flow: &[f32], reference: &[f32]) -> (f64, f64) {
+    if flow.len() != reference.len() || flow.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut epe: Vec<f64> = flow
+        .chunks_exact(2)
+        .zip(reference.chunks_exact(2))
+        .map(|(a, b)| f64::from(a[0] - b[0]).hypot(f64::from(a[1] - b[1])))
+        .collect();
+    let mean = epe.iter().sum::<f64>() / epe.len() as f64;
+    let rank = ((0.99 * epe.len() as f64).ceil() as usize).clamp(1, epe.len()) - 1;
+    let (_, p99, _) = epe.select_nth_unstable_by(rank, f64::total_cmp);
+    (mean, *p99)
+}
+
+fn json_escape(s: &str) -> String {
+    s.chars()
+        .flat_map(|c| match c {
+            '"' | '\\' => vec!['\\', c],
+            c if c.is_control() => format!("\\u{:04x}", c as u32).chars().collect(),
+            c => vec![c],
+        })
+        .collect()
+}
+
+fn json_number(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.6}")
+    } else {
+        "null".into()
+    }
+}

@@ -1,0 +1,60 @@
+//! `csflow flow`: the flow of one pair, written as `.flo` and optionally as a colour picture.
+
+use crate::common::{self, CliResult, Common, Run};
+use csflow::{FlowOutput, Precision};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    frame1: PathBuf,
+    frame2: PathBuf,
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Also write the colour-wheel visualisation here.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// f32 (reference), f16 or int8 (int8 needs a quantized model, as the bundled one is).
+    #[arg(long, default_value = "f32", value_parser = common::parse_precision)]
+    precision: Precision,
+    #[command(flatten)]
+    common: Common,
+}
+
+pub fn run(args: &Args) -> CliResult<()> {
+    let (a, b) = (
+        common::load_rgb(&args.frame1)?,
+        common::load_rgb(&args.frame2)?,
+    );
+    let (f1, f2) = common::frames(&a, &b)?;
+    let model = common::load_model(&args.common.model)?;
+    let threads = common::rayon_threads(args.threads);
+    let run = Run {
+        threads: args.threads,
+        precision: args.precision,
+    };
+    let mut session = common::session(&args.common, run, &model, a.width(), a.height())?;
+    let (w, h) = (f1.width, f1.height);
+    let mut flow = vec![0f32; w * h * 2];
+    let start = Instant::now();
+    session
+        .run(&f1, &f2, &mut FlowOutput::dense(&mut flow, w))
+        .map_err(|e| e.to_string())?;
+    let seconds = start.elapsed().as_secs_f64();
+    csflow::flo::write(&args.output, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
+    if let Some(png) = &args.png {
+        let rgb = csflow::visualize::flow_to_rgb(&flow, w, h, 2 * w);
+        image::save_buffer(png, &rgb, w as u32, h as u32, image::ColorType::Rgb8)
+            .map_err(|e| format!("cannot write {}: {e}", png.display()))?;
+    }
+    eprintln!(
+        "{w}x{h}, {} iterations, {threads} threads, {}: {:.3} s",
+        session.iters(),
+        session.isa(),
+        seconds
+    );
+    Ok(())
+}

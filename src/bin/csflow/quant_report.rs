@@ -1,0 +1,44 @@
+//! `csflow quant-report`: per quantization point, a profile's relative error against f32 on one pair.
+
+use crate::common::{self, CliResult, Common, Run};
+use csflow::Precision;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    frame1: PathBuf,
+    frame2: PathBuf,
+    #[arg(long, default_value = "int8", value_parser = common::parse_precision)]
+    precision: Precision,
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    #[command(flatten)]
+    common: Common,
+}
+
+pub fn run(args: &Args) -> CliResult<()> {
+    let (a, b) = (
+        common::load_rgb(&args.frame1)?,
+        common::load_rgb(&args.frame2)?,
+    );
+    let (f1, f2) = common::frames(&a, &b)?;
+    let model = common::load_model(&args.common.model)?;
+    let run = Run {
+        threads: args.threads,
+        precision: args.precision,
+    };
+    let options = *common::session(&args.common, run, &model, a.width(), a.height())?.options();
+    let report =
+        csflow::quantization_report(&model, &f1, &f2, options).map_err(|e| e.to_string())?;
+    println!(
+        "{:<44} {:>5} {:>12} {:>12}",
+        "point", "times", "rel RMS 1st", "rel RMS last"
+    );
+    for p in report {
+        println!(
+            "{:<44} {:>5} {:>12.5} {:>12.5}",
+            p.name, p.occurrences, p.first, p.last
+        );
+    }
+    Ok(())
+}
