@@ -52,11 +52,13 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<f32>), Str
         return Err(format!("bad size {w}x{h}"));
     }
     let (w, h) = (w as usize, h as usize);
-    if bytes.len() != 12 + w * h * 8 {
+    // Checked: a crafted header must not wrap the size into one that matches a short file.
+    let expected = w.checked_mul(h).and_then(|n| n.checked_mul(8)).and_then(|n| n.checked_add(12));
+    if expected != Some(bytes.len()) {
         return Err(format!(
             "{} bytes for a {w}x{h} flow, expected {}",
             bytes.len(),
-            12 + w * h * 8
+            expected.map_or("more than any file holds".to_string(), |n| n.to_string())
         ));
     }
     Ok((
@@ -66,4 +68,18 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<f32>), Str
             .map(|i| f32::from_le_bytes(word(3 + i)))
             .collect(),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    /// Found by the fuzzer (fuzz/run.sh flo): a 1.6e9 x 1.8e9 header once overflowed the size check.
+    #[test]
+    fn a_size_that_overflows_is_refused() {
+        let mut bytes = b"PIEH".to_vec();
+        bytes.extend_from_slice(&0x6d6a_3f00i32.to_le_bytes());
+        bytes.extend_from_slice(&0x6d00_0000i32.to_le_bytes());
+        bytes.extend_from_slice(&[0; 8]);
+        let e = super::decode(&bytes).unwrap_err();
+        assert!(e.contains("more than any file holds"), "{e}");
+    }
 }

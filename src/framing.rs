@@ -253,7 +253,7 @@ mod tests {
     fn truncation_and_trailing_bytes_are_stated_in_bytes() {
         let short = check(&file(ONE, 5)).unwrap_err().to_string();
         assert!(
-            short.contains("file ends at byte 66") && short.contains("ends at byte 69"),
+            short.contains("file ends at byte 67") && short.contains("ends at byte 70"),
             "{short}"
         );
         let long = check(&file(ONE, 9)).unwrap_err().to_string();

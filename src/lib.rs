@@ -21,6 +21,7 @@ pub mod capi;
 mod error;
 pub mod flo;
 mod framing;
+mod image_file;
 pub mod kernels;
 pub mod limits;
 pub mod model;
@@ -309,5 +310,11 @@ pub mod testing {
     /// Makes the next run of `session` panic on its worker thread, as an engine bug would.
     pub fn panic_on_next_run(session: &mut crate::Session) {
         session.panic_next_run = true;
+    }
+
+    /// Decodes an image as `csflow_image_data_load` does (for the fuzzer): its size, or the error.
+    pub fn decode_image(bytes: &[u8]) -> crate::Result<(u32, u32)> {
+        let image = crate::image_file::from_bytes(bytes)?;
+        Ok((image.width(), image.height()))
     }
 }

@@ -379,12 +379,7 @@ pub unsafe fn optional_slice(
 }
 
 pub fn decode_image(path: &std::path::Path, format: PixelFormat) -> Result<CsflowImageData, Fail> {
-    let img = image::open(path).map_err(|e| {
-        Fail::new(
-            CsflowStatus::Io,
-            format!("cannot read image {}: {e}", path.display()),
-        )
-    })?;
+    let img = crate::image_file::open(path).map_err(Fail::from)?;
     let (width, height) = (img.width(), img.height());
     let swap = |mut px: Vec<u8>, n: usize| {
         px.chunks_exact_mut(n).for_each(|p| p.swap(0, 2));
