@@ -9,9 +9,14 @@ use std::sync::OnceLock;
 
 type Tensor = (String, safetensors::Dtype, Vec<usize>, Vec<u8>);
 
-fn bundled() -> &'static (Vec<Tensor>, Option<std::collections::HashMap<String, String>>) {
-    static PARTS: OnceLock<(Vec<Tensor>, Option<std::collections::HashMap<String, String>>)> =
-        OnceLock::new();
+fn bundled() -> &'static (
+    Vec<Tensor>,
+    Option<std::collections::HashMap<String, String>>,
+) {
+    static PARTS: OnceLock<(
+        Vec<Tensor>,
+        Option<std::collections::HashMap<String, String>>,
+    )> = OnceLock::new();
     PARTS.get_or_init(|| {
         let bytes = csflow::bundled_model_bytes().expect("a build with the bundled model");
         let file = SafeTensors::deserialize(bytes).unwrap();
