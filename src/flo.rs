@@ -53,7 +53,10 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<f32>), Str
     }
     let (w, h) = (w as usize, h as usize);
     // Checked: a crafted header must not wrap the size into one that matches a short file.
-    let expected = w.checked_mul(h).and_then(|n| n.checked_mul(8)).and_then(|n| n.checked_add(12));
+    let expected = w
+        .checked_mul(h)
+        .and_then(|n| n.checked_mul(8))
+        .and_then(|n| n.checked_add(12));
     if expected != Some(bytes.len()) {
         return Err(format!(
             "{} bytes for a {w}x{h} flow, expected {}",

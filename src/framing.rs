@@ -35,7 +35,7 @@ fn header_len(prefix: &[u8]) -> Result<usize> {
     let n = u64::from_le_bytes(bytes);
     if n > MAX_HEADER_BYTES as u64 {
         return Err(format_error(format!(
-            "header length {n} is more than {MAX_HEADER_BYTES} bytes: not a csflow model file"
+            "safetensors header length {n} is more than {MAX_HEADER_BYTES} bytes: not a csflow model file"
         )));
     }
     Ok(n as usize)
@@ -47,7 +47,7 @@ pub fn parse(head: &[u8]) -> Result<Framing> {
     let header_end = PREFIX + n;
     let header = head.get(PREFIX..header_end).ok_or_else(|| {
         format_error(format!(
-            "file ends at byte {}, its 8-byte prefix says the header ends at byte {header_end}",
+            "file ends at byte {}, its 8-byte safetensors prefix says the header ends at byte {header_end}",
             head.len()
         ))
     })?;
@@ -57,7 +57,7 @@ pub fn parse(head: &[u8]) -> Result<Framing> {
         .filter(|&len| len <= MAX_MODEL_BYTES)
         .ok_or_else(|| {
             format_error(format!(
-                "header describes {data_len} bytes of tensor data: more than a model file may hold ({MAX_MODEL_BYTES} bytes)"
+                "safetensors header describes {data_len} bytes of tensor data: more than a model file may hold ({MAX_MODEL_BYTES} bytes)"
             ))
         })?;
     Ok(Framing {
@@ -74,12 +74,12 @@ pub fn check(bytes: &[u8]) -> Result<()> {
     let framing = parse(bytes)?;
     match bytes.len().cmp(&framing.file_len) {
         std::cmp::Ordering::Less => Err(format_error(format!(
-            "file ends at byte {}, its header says the tensor data ends at byte {} (truncated?)",
+            "file ends at byte {}, its safetensors header says the tensor data ends at byte {} (truncated?)",
             bytes.len(),
             framing.file_len
         ))),
         std::cmp::Ordering::Greater => Err(format_error(format!(
-            "file has {} bytes after the tensor data its header describes (which ends at byte {})",
+            "file has {} bytes after the tensor data its safetensors header describes (which ends at byte {})",
             bytes.len() - framing.file_len,
             framing.file_len
         ))),
@@ -89,7 +89,7 @@ pub fn check(bytes: &[u8]) -> Result<()> {
 
 fn too_large(len: u64) -> Error {
     format_error(format!(
-        "file is {len} bytes: more than a model file may hold ({MAX_MODEL_BYTES} bytes)"
+        "file is {len} bytes: more than a safetensors model file may hold ({MAX_MODEL_BYTES} bytes)"
     ))
 }
 
@@ -125,7 +125,7 @@ fn data_len(header: &[u8]) -> Result<usize> {
     let end = json
         .deserialize_map(HeaderVisitor)
         .and_then(|end| json.end().map(|()| end))
-        .map_err(|e| format_error(format!("the file's JSON header is invalid: {e}")))?;
+        .map_err(|e| format_error(format!("the safetensors JSON header is invalid: {e}")))?;
     usize::try_from(end).map_err(|_| format_error(format!("tensor data offset {end} is too large")))
 }
 
@@ -286,9 +286,9 @@ mod tests {
         let e = read(&big[..], None).unwrap_err().to_string();
         assert!(e.contains("header length"), "{e}");
         let e = read(&[][..], Some(1 << 40)).unwrap_err().to_string();
-        assert!(e.contains("more than a model file may hold"), "{e}");
+        assert!(e.contains("may hold"), "{e}");
         let huge = r#"{"a":{"dtype":"F32","shape":[2],"data_offsets":[0,1000000000000]}}"#;
         let e = read(&file(huge, 0)[..], None).unwrap_err().to_string();
-        assert!(e.contains("more than a model file may hold"), "{e}");
+        assert!(e.contains("may hold"), "{e}");
     }
 }

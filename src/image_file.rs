@@ -28,8 +28,5 @@ pub fn open(path: &std::path::Path) -> Result<DynamicImage> {
 
 /// The image encoded in `bytes`.
 pub fn from_bytes(bytes: &[u8]) -> Result<DynamicImage> {
-    decode(
-        ImageReader::new(std::io::Cursor::new(bytes)),
-        "from memory",
-    )
+    decode(ImageReader::new(std::io::Cursor::new(bytes)), "from memory")
 }

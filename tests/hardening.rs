@@ -255,7 +255,7 @@ fn model_files_are_checked_before_they_are_read() {
         .unwrap();
     match Model::from_file(&big) {
         Err(Error::ModelFormat(m)) => {
-            assert!(m.contains("more than a model file may hold"), "{m}")
+            assert!(m.contains("may hold (268435456 bytes)"), "{m}")
         }
         other => panic!("expected a model format error, got {:?}", other.err()),
     }
@@ -270,7 +270,7 @@ fn model_files_are_checked_before_they_are_read() {
     let bundled = csflow::bundled_model_bytes().unwrap();
     let cut = bundled.len() - 1000;
     let message = format!(
-        "file ends at byte {cut}, its header says the tensor data ends at byte {}",
+        "file ends at byte {cut}, its safetensors header says the tensor data ends at byte {}",
         bundled.len()
     );
     model_format(&bundled[..cut], &[&message]);
