@@ -17,8 +17,9 @@
 mod arena;
 pub mod capi;
 mod error;
-pub mod flo;
+pub mod formats;
 pub mod kernels;
+pub mod metrics;
 pub mod model;
 mod quantize;
 mod session;
@@ -26,6 +27,8 @@ pub mod visualize;
 mod weights;
 
 pub use error::{Error, Result};
+/// Middlebury `.flo` files (also `formats::flo`).
+pub use formats::flo;
 pub use kernels::Isa;
 pub use model::padding::PadMode;
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};

@@ -28,7 +28,7 @@ pub fn parse_pad(s: &str) -> Result<PadMode, String> {
 pub fn parse_precision(s: &str) -> Result<Precision, String> {
     Precision::parse(s).ok_or_else(|| format!("{s:?} is not f32, f16 or int8"))
 }
-fn parse_isa(s: &str) -> Result<Isa, String> {
+pub fn parse_isa(s: &str) -> Result<Isa, String> {
     Isa::parse(s).ok_or_else(|| format!("{s:?} is not scalar, avx2, avx512 or vnni"))
 }
 

@@ -1,6 +1,7 @@
-//! `csflow flow`: the flow of one pair, written as `.flo` and optionally as a colour picture.
+//! `csflow flow`: the flow of one pair, written as `.flo`, KITTI PNG and/or a colour picture.
 
 use crate::common::{self, CliResult, Common, Run};
+use csflow::formats::FlowMap;
 use csflow::{FlowOutput, Precision};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -9,8 +10,12 @@ use std::time::Instant;
 pub struct Args {
     frame1: PathBuf,
     frame2: PathBuf,
+    /// Write the flow here as Middlebury .flo.
     #[arg(short, long)]
-    output: PathBuf,
+    output: Option<PathBuf>,
+    /// Write the flow here as a KITTI 16-bit flow PNG (1/64 px steps, |u|, |v| up to 512 px).
+    #[arg(long)]
+    kitti_png: Option<PathBuf>,
     /// Also write the colour-wheel visualisation here.
     #[arg(long)]
     png: Option<PathBuf>,
@@ -25,6 +30,9 @@ pub struct Args {
 }
 
 pub fn run(args: &Args) -> CliResult<()> {
+    if args.output.is_none() && args.kitti_png.is_none() && args.png.is_none() {
+        return Err("no output: give -o FILE.flo, --kitti-png FILE or --png FILE".into());
+    }
     let (a, b) = (
         common::load_rgb(&args.frame1)?,
         common::load_rgb(&args.frame2)?,
@@ -44,11 +52,17 @@ pub fn run(args: &Args) -> CliResult<()> {
         .run(&f1, &f2, &mut FlowOutput::dense(&mut flow, w))
         .map_err(|e| e.to_string())?;
     let seconds = start.elapsed().as_secs_f64();
-    csflow::flo::write(&args.output, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
+    if let Some(output) = &args.output {
+        csflow::flo::write(output, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
+    }
     if let Some(png) = &args.png {
         let rgb = csflow::visualize::flow_to_rgb(&flow, w, h, 2 * w);
         image::save_buffer(png, &rgb, w as u32, h as u32, image::ColorType::Rgb8)
             .map_err(|e| format!("cannot write {}: {e}", png.display()))?;
+    }
+    if let Some(path) = &args.kitti_png {
+        csflow::formats::kitti::write(path, &FlowMap::dense(w, h, flow))
+            .map_err(|e| e.to_string())?;
     }
     eprintln!(
         "{w}x{h}, {} iterations, {threads} threads, {}: {:.3} s",

@@ -3,6 +3,8 @@
 
 mod bench;
 mod common;
+mod datasets;
+mod eval;
 mod flow;
 mod quant_report;
 mod quantize;
@@ -19,7 +21,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Flow from FRAME1 to FRAME2, written as Middlebury .flo (and optionally a colour PNG).
+    /// Flow from FRAME1 to FRAME2, written as Middlebury .flo, KITTI 16-bit PNG and/or a colour PNG.
     Flow(flow::Args),
     /// Per precision profile: median time per frame, arena, peak RSS, speed and flow error against f32
     /// (frames are resized copies of FRAME1/FRAME2; each profile runs in its own process).
@@ -29,6 +31,9 @@ enum Command {
     /// Calibrate the int8 profile on frame pairs and write a model file with its int8 quantization
     /// (the float weights are kept, so the file serves every precision).
     Quantize(quantize::Args),
+    /// Evaluate on a benchmark's layout (Sintel, KITTI, Middlebury, FlyingChairs or a pair list) with
+    /// its protocol, for one or more precision profiles in one pass.
+    Eval(eval::Args),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +42,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::QuantReport(args) => quant_report::run(args),
         Command::Quantize(args) => quantize::run(args),
+        Command::Eval(args) => eval::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,8 +1,7 @@
 //! Middlebury `.flo` files: magic 202021.25, width, height (little-endian i32), then interleaved (u, v)
 //! float32 rows.
 
-use crate::error::{Error, Result};
-use std::io::{Read, Write};
+use crate::error::Result;
 
 const MAGIC: f32 = 202021.25;
 
@@ -27,19 +26,12 @@ pub fn write(
     height: usize,
     stride: usize,
 ) -> Result<()> {
-    let io = |e: std::io::Error| Error::Io(format!("cannot write {}: {e}", path.display()));
-    std::fs::File::create(path)
-        .and_then(|mut f| f.write_all(&encode(flow, width, height, stride)))
-        .map_err(io)
+    super::write_bytes(path, &encode(flow, width, height, stride))
 }
 
 /// Reads a `.flo` file: `(width, height, interleaved flow)`.
 pub fn read(path: &std::path::Path) -> Result<(usize, usize, Vec<f32>)> {
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| Error::Io(format!("cannot read {}: {e}", path.display())))?;
-    decode(&bytes).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))
+    decode(&super::read_bytes(path)?).map_err(super::named(path))
 }
 
 pub fn decode(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<f32>), String> {
@@ -52,11 +44,15 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<f32>), Str
         return Err(format!("bad size {w}x{h}"));
     }
     let (w, h) = (w as usize, h as usize);
-    if bytes.len() != 12 + w * h * 8 {
+    let expected = w
+        .checked_mul(h)
+        .and_then(|n| n.checked_mul(8))
+        .map(|n| n + 12);
+    if Some(bytes.len()) != expected {
         return Err(format!(
             "{} bytes for a {w}x{h} flow, expected {}",
             bytes.len(),
-            12 + w * h * 8
+            expected.map_or_else(|| "more than can be addressed".into(), |n| n.to_string())
         ));
     }
     Ok((
