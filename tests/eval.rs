@@ -638,3 +638,45 @@ fn wrong_roots_missing_and_mismatched_files_are_named() {
         &["no splits"],
     );
 }
+
+#[test]
+fn flow_writes_a_kitti_png_of_the_same_flow() {
+    let dir = temp_dir("flow-kitti");
+    let (flo, png) = (dir.join("f.flo"), dir.join("f_10.png"));
+    let args = [
+        "flow",
+        "tests/fixtures/pairs/small_1.png",
+        "tests/fixtures/pairs/small_2.png",
+        "--iters",
+        "1",
+    ];
+    let repo = env!("CARGO_MANIFEST_DIR");
+    let with_repo = |a: &str| {
+        if a.starts_with("tests/") {
+            format!("{repo}/{a}")
+        } else {
+            a.to_string()
+        }
+    };
+    let mut all: Vec<String> = args.iter().map(|a| with_repo(a)).collect();
+    all.extend(
+        [
+            "-o",
+            flo.to_str().unwrap(),
+            "--kitti-png",
+            png.to_str().unwrap(),
+        ]
+        .map(String::from),
+    );
+    let (ok, _, stderr) = csflow(&all.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{stderr}");
+    let (_, _, flow) = csflow::flo::read(&flo).unwrap();
+    let kitti = formats::kitti::read(&png).unwrap();
+    assert!(kitti.valid.iter().all(|&v| v));
+    for (a, b) in kitti.uv.iter().zip(&flow) {
+        assert!((a - b).abs() <= 1.0 / 128.0 + 1e-6, "{a} against {b}");
+    }
+    let bare: Vec<&str> = all[..5].iter().map(String::as_str).collect();
+    let (ok, _, stderr) = csflow(&bare);
+    assert!(!ok && stderr.contains("no output"), "{stderr}");
+}

@@ -30,26 +30,12 @@ sys.path.insert(0, os.path.join(HERE, "..", "reference"))
 
 from csflow_ref import CSFlow, InputPadder, load_weights  # noqa: E402
 import scenes  # noqa: E402
+from metrics import flow_metrics, pooled  # noqa: E402,F401  (numpy only; also used by tools/check_eval.py)
 
 # Seeds of held-out scenes: training draws scenes with seed (train_seed, step, index), train_seed < 2**31,
 # validation uses a first seed component no training run uses.
 VAL_SEED = 2**40 + 7
 DEFAULT_WEIGHTS = "/work/shared/pretrain/csflow-synthetic-pretrain.safetensors"
-
-
-def flow_metrics(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> dict:
-    """pred, gt [H,W,2]; valid [H,W] bool. Returns EPE, Fl-all (%) and pixel count over valid pixels."""
-    epe = np.sqrt(((pred - gt) ** 2).sum(axis=2))[valid]
-    mag = np.sqrt((gt ** 2).sum(axis=2))[valid]
-    out = (epe > 3.0) & (epe > 0.05 * mag)
-    return {"epe": float(epe.mean()), "fl": float(100.0 * out.mean()), "n": int(valid.sum()),
-            "sum_epe": float(epe.sum()), "sum_out": int(out.sum())}
-
-
-def pooled(metrics: list[dict]) -> dict:
-    """EPE averaged per image (as the KITTI protocol does), Fl-all pooled over pixels."""
-    return {"epe": float(np.mean([m["epe"] for m in metrics])),
-            "fl": float(100.0 * sum(m["sum_out"] for m in metrics) / max(1, sum(m["n"] for m in metrics)))}
 
 
 def dis_flow(img1: np.ndarray, img2: np.ndarray) -> np.ndarray:

@@ -121,7 +121,20 @@ pub fn run(args: &Args) -> CliResult<()> {
     }
     bar.finish_and_clear();
     let summaries = summarize(args.dataset, &results, &precisions);
-    print_table(args.dataset, &summaries, &results, &precisions);
+    let description = format!(
+        "{} pairs of {}, {} iterations, {} padding, {} model, ISA {}, {} threads",
+        results.len(),
+        args.root.display(),
+        sessions[0].iters(),
+        format!("{:?}", common.pad).to_ascii_lowercase(),
+        common
+            .model
+            .as_ref()
+            .map_or("bundled".into(), |p| p.display().to_string()),
+        sessions[0].isa(),
+        common::rayon_threads(args.threads),
+    );
+    print_table(&description, args.dataset, &summaries, &precisions);
     if let Some(path) = &args.json {
         let document = json!({
             "dataset": format!("{:?}", args.dataset).to_ascii_lowercase(),
@@ -459,9 +472,9 @@ fn columns(dataset: Dataset, masked: bool, vs_f32: bool) -> Vec<Column> {
 }
 
 fn print_table(
+    description: &str,
     dataset: Dataset,
     summaries: &[Summary],
-    results: &[PairResult],
     precisions: &[Precision],
 ) {
     let masked = summaries.iter().any(|s| s.masked.is_some());
@@ -474,13 +487,7 @@ fn print_table(
         .unwrap_or(0)
         .max(3)
         + 2;
-    let first = results.first().map(|r| (r.width, r.height));
-    println!(
-        "csflow eval: {:?}, {} pairs{}",
-        dataset,
-        results.len(),
-        first.map_or(String::new(), |(w, h)| format!(" (first {w}x{h})"))
-    );
+    println!("csflow eval: {description}");
     let mut header = format!("{:<set_width$}{:<10}{:>6}", "set", "profile", "pairs");
     for (name, _) in &columns {
         header += &format!("{name:>12}");
