@@ -629,6 +629,17 @@ fn wrong_roots_missing_and_mismatched_files_are_named() {
             &needles,
         );
     }
+    std::fs::write(&list, "a.png a.png\n").unwrap();
+    expect(
+        run(&[
+            "--dataset",
+            "list",
+            list.to_str().unwrap(),
+            "--json",
+            "/no/such/dir/x.json",
+        ]),
+        &["cannot write /no/such/dir/x.json"],
+    );
     expect(
         run(&["--dataset", "sintel", root, "--pass", "albedo"]),
         &["--pass albedo"],

@@ -88,18 +88,11 @@ pub fn run(args: &Args) -> CliResult<()> {
     if let Some(limit) = args.limit {
         limit_per_set(&mut pairs, limit);
     }
-    let common = Common {
-        model: args.model.clone(),
-        iters: Some(args.iters.unwrap_or(match args.dataset {
-            Dataset::Kitti => 24,
-            _ => 32,
-        })),
-        pad: args.pad.unwrap_or(match args.dataset {
-            Dataset::Kitti => PadMode::Kitti,
-            _ => PadMode::Sintel,
-        }),
-        max_isa: args.max_isa,
-    };
+    if let Some(path) = &args.json {
+        // Fail now rather than after the whole dataset.
+        std::fs::File::create(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    let common = protocol(args);
     let (max_width, max_height) = largest_frame(&pairs)?;
     let model = common::load_model(&common.model)?;
     let mut sessions: Vec<Session> = precisions
@@ -121,38 +114,50 @@ pub fn run(args: &Args) -> CliResult<()> {
     }
     bar.finish_and_clear();
     let summaries = summarize(args.dataset, &results, &precisions);
-    let description = format!(
-        "{} pairs of {}, {} iterations, {} padding, {} model, ISA {}, {} threads",
+    let settings = json!({
+        "dataset": format!("{:?}", args.dataset).to_ascii_lowercase(),
+        "root": args.root.display().to_string(),
+        "model": common.model.as_ref().map_or("bundled".into(), |p| p.display().to_string()),
+        "iters": sessions[0].iters(),
+        "pad": format!("{:?}", common.pad).to_ascii_lowercase(),
+        "isa": sessions[0].isa().name(),
+        "threads": common::rayon_threads(args.threads),
+        "precisions": precisions.iter().map(|&p| common::profile_name(p)).collect::<Vec<_>>(),
+    });
+    println!(
+        "csflow eval: {} pairs of {root}, {iters} iterations, {pad} padding, {model} model, ISA {isa}, {threads} threads",
         results.len(),
-        args.root.display(),
-        sessions[0].iters(),
-        format!("{:?}", common.pad).to_ascii_lowercase(),
-        common
-            .model
-            .as_ref()
-            .map_or("bundled".into(), |p| p.display().to_string()),
-        sessions[0].isa(),
-        common::rayon_threads(args.threads),
+        root = settings["root"].as_str().unwrap_or(""),
+        iters = settings["iters"],
+        pad = settings["pad"].as_str().unwrap_or(""),
+        model = settings["model"].as_str().unwrap_or(""),
+        isa = settings["isa"].as_str().unwrap_or(""),
+        threads = settings["threads"],
     );
-    print_table(&description, args.dataset, &summaries, &precisions);
+    print_table(args.dataset, &summaries, &precisions);
     if let Some(path) = &args.json {
-        let document = json!({
-            "dataset": format!("{:?}", args.dataset).to_ascii_lowercase(),
-            "root": args.root.display().to_string(),
-            "model": common.model.as_ref().map_or("bundled".into(), |p| p.display().to_string()),
-            "iters": sessions[0].iters(),
-            "pad": format!("{:?}", common.pad).to_ascii_lowercase(),
-            "isa": sessions[0].isa().name(),
-            "threads": common::rayon_threads(args.threads),
-            "precisions": precisions.iter().map(|&p| common::profile_name(p)).collect::<Vec<_>>(),
-            "summary": summaries.iter().map(Summary::to_json).collect::<Vec<_>>(),
-            "pairs": results.iter().map(|r| pair_json(r, &precisions)).collect::<Vec<_>>(),
-        });
+        let mut document = settings;
+        document["summary"] = summaries.iter().map(Summary::to_json).collect();
+        document["pairs"] = results.iter().map(|r| pair_json(r, &precisions)).collect();
         let text = serde_json::to_string_pretty(&document).map_err(|e| e.to_string())?;
         std::fs::write(path, text + "\n")
             .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     }
     Ok(())
+}
+
+/// The benchmark's protocol (iterations, padding) unless the options override it.
+fn protocol(args: &Args) -> Common {
+    let (iters, pad) = match args.dataset {
+        Dataset::Kitti => (24, PadMode::Kitti),
+        _ => (32, PadMode::Sintel),
+    };
+    Common {
+        model: args.model.clone(),
+        iters: Some(args.iters.unwrap_or(iters)),
+        pad: args.pad.unwrap_or(pad),
+        max_isa: args.max_isa,
+    }
 }
 
 /// The precisions in the order given, each once.
@@ -471,12 +476,7 @@ fn columns(dataset: Dataset, masked: bool, vs_f32: bool) -> Vec<Column> {
     columns
 }
 
-fn print_table(
-    description: &str,
-    dataset: Dataset,
-    summaries: &[Summary],
-    precisions: &[Precision],
-) {
+fn print_table(dataset: Dataset, summaries: &[Summary], precisions: &[Precision]) {
     let masked = summaries.iter().any(|s| s.masked.is_some());
     let vs_f32 = precisions.contains(&Precision::F32) && precisions.len() > 1;
     let columns = columns(dataset, masked, vs_f32);
@@ -487,7 +487,6 @@ fn print_table(
         .unwrap_or(0)
         .max(3)
         + 2;
-    println!("csflow eval: {description}");
     let mut header = format!("{:<set_width$}{:<10}{:>6}", "set", "profile", "pairs");
     for (name, _) in &columns {
         header += &format!("{name:>12}");
