@@ -3,6 +3,7 @@
 //! magnitude; Fl-all is their percentage) and Middlebury's angular error (the angle between the
 //! space-time vectors (u, v, 1) and (u_gt, v_gt, 1)).
 
+use crate::error::{invalid, Result};
 use crate::formats::FlowMap;
 
 /// End-point error: the Euclidean distance between a flow vector and the ground truth.
@@ -37,15 +38,18 @@ pub struct FlowErrors {
 
 impl FlowErrors {
     /// The errors of `flow` (interleaved (u, v), `gt`'s size) over `gt`'s valid pixels.
-    ///
-    /// # Panics
-    /// If `flow` does not have `gt`'s size.
-    pub fn measure(flow: &[f32], gt: &FlowMap) -> FlowErrors {
-        assert_eq!(
-            flow.len(),
-            gt.uv.len(),
-            "flow and ground truth differ in size"
-        );
+    pub fn measure(flow: &[f32], gt: &FlowMap) -> Result<FlowErrors> {
+        let pixels = gt.width * gt.height;
+        if gt.uv.len() != 2 * pixels || gt.valid.len() != pixels || flow.len() != gt.uv.len() {
+            return Err(invalid(format!(
+                "a {}x{} ground truth ({} values, {} flags) against a flow of {} values",
+                gt.width,
+                gt.height,
+                gt.uv.len(),
+                gt.valid.len(),
+                flow.len()
+            )));
+        }
         let mut errors = FlowErrors::default();
         let pixels = flow.chunks_exact(2).zip(gt.uv.chunks_exact(2));
         for ((f, g), _) in pixels.zip(&gt.valid).filter(|(_, &valid)| valid) {
@@ -59,7 +63,7 @@ impl FlowErrors {
                 *count += u64::from(epe < limit);
             }
         }
-        errors
+        Ok(errors)
     }
 
     /// Pools another set of pixels into these sums.

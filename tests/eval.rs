@@ -165,7 +165,7 @@ fn metric_functions_on_hand_made_values() {
         valid: vec![true, true, false, true],
     };
     let flow = [3.0, 4.0, 1.0, 1.0, 0.0, 0.0, 60.0, 84.0];
-    let e = FlowErrors::measure(&flow, &gt);
+    let e = FlowErrors::measure(&flow, &gt).unwrap();
     assert_eq!(e.pixels, 3);
     assert_eq!(e.epe(), 3.0);
     assert_eq!(e.kitti_outliers, 1);
@@ -181,6 +181,13 @@ fn metric_functions_on_hand_made_values() {
     pooled.add(&e);
     assert_eq!((pooled.pixels, pooled.epe()), (6, 3.0));
     assert!(FlowErrors::default().epe().is_nan());
+    let message = FlowErrors::measure(&flow[..6], &gt)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("a 2x2 ground truth") && message.contains("6 values"),
+        "{message}"
+    );
 }
 
 /// Sintel: two scenes' worth of frames in both passes; one invalid mask.

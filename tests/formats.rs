@@ -177,7 +177,7 @@ fn pfm_reads_either_byte_order_bottom_row_last_and_disparity_as_flow() {
     for (scale, big) in [("1.0", true), ("-1.0", false), ("-0.5", false), ("2", true)] {
         let map = pfm::decode(&hand_made("PF", scale, &rows, big)).unwrap();
         assert_eq!(map.data, rows.concat(), "scale {scale}");
-        let flow = map.to_flow();
+        let flow = map.to_flow().unwrap();
         assert_eq!(flow.uv, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, -8.5]);
         assert!(flow.valid.iter().all(|&v| v));
     }

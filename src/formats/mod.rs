@@ -58,7 +58,7 @@ pub fn read_flow(path: &Path) -> Result<FlowMap> {
             })
         }
         "png" => kitti::read(path),
-        "pfm" => Ok(pfm::read(path)?.to_flow()),
+        "pfm" => pfm::read(path)?.to_flow(),
         _ => Err(invalid(format!(
             "{}: unknown flow format (expected .flo, a KITTI .png or .pfm)",
             path.display()

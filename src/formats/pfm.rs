@@ -3,7 +3,7 @@
 //! (negative: little-endian), each followed by whitespace; rows are stored bottom to top.
 
 use super::FlowMap;
-use crate::error::Result;
+use crate::error::{invalid, Result};
 use std::path::Path;
 
 /// A decoded map: `height` rows of `width` pixels of `channels` (1 or 3) interleaved values, top row
@@ -19,7 +19,18 @@ pub struct Pfm {
 impl Pfm {
     /// As flow: channels 0 and 1 of a three-channel map, or (−d, 0) of a disparity d; non-finite
     /// values are invalid pixels.
-    pub fn to_flow(&self) -> FlowMap {
+    pub fn to_flow(&self) -> Result<FlowMap> {
+        if ![1, 3].contains(&self.channels)
+            || self.data.len() != self.width * self.height * self.channels
+        {
+            return Err(invalid(format!(
+                "a {}x{} map of {} channels with {} values is not a PFM flow or disparity",
+                self.width,
+                self.height,
+                self.channels,
+                self.data.len()
+            )));
+        }
         let (uv, valid): (Vec<[f32; 2]>, Vec<bool>) = self
             .data
             .chunks_exact(self.channels)
@@ -32,12 +43,12 @@ impl Pfm {
                 (uv, uv.iter().all(|c| c.is_finite()))
             })
             .unzip();
-        FlowMap {
+        Ok(FlowMap {
             width: self.width,
             height: self.height,
             uv: uv.into_iter().flatten().collect(),
             valid,
-        }
+        })
     }
 }
 

@@ -284,23 +284,21 @@ fn evaluate<'p>(
         .iter()
         .position(|&p| p == Precision::F32)
         .map(|i| FlowMap::dense(width, height, flows[i].clone()));
-    let profiles = flows
-        .iter()
-        .zip(seconds)
-        .zip(precisions)
-        .map(|((flow, seconds), &precision)| Scored {
+    let mut profiles = Vec::with_capacity(flows.len());
+    for ((flow, seconds), &precision) in flows.iter().zip(seconds).zip(precisions) {
+        let score = |against: Option<&FlowMap>| {
+            against
+                .map(|map| FlowErrors::measure(flow, map))
+                .transpose()
+                .map_err(|e| format!("pair {}: {e}", pair.name))
+        };
+        profiles.push(Scored {
             seconds,
-            gt: gt.as_ref().map(|(g, _)| FlowErrors::measure(flow, g)),
-            gt_masked: gt
-                .as_ref()
-                .and_then(|(_, m)| m.as_ref())
-                .map(|m| FlowErrors::measure(flow, m)),
-            vs_f32: reference
-                .as_ref()
-                .filter(|_| precision != Precision::F32)
-                .map(|r| FlowErrors::measure(flow, r)),
-        })
-        .collect();
+            gt: score(gt.as_ref().map(|(g, _)| g))?,
+            gt_masked: score(gt.as_ref().and_then(|(_, m)| m.as_ref()))?,
+            vs_f32: score(reference.as_ref().filter(|_| precision != Precision::F32))?,
+        });
+    }
     Ok(PairResult {
         pair,
         width,
