@@ -373,22 +373,24 @@ fn or_nan(errors: &Option<FlowErrors>, metric: fn(&FlowErrors) -> f64) -> f64 {
 }
 
 impl Summary {
+    /// The summary's fields; the pooled metrics (all but `epe`, which follows the protocol) only with
+    /// ground truth.
     fn to_json(&self) -> Value {
-        let under = or_nan(&self.pooled, |e| e.under_percent()[0]);
-        json!({
+        let mut value = json!({
             "set": self.set,
             "precision": common::profile_name(self.precision),
             "pairs": self.pairs,
             "epe": self.epe,
-            "fl_all_percent": or_nan(&self.pooled, FlowErrors::fl_all_percent),
-            "angular_error_deg": or_nan(&self.pooled, FlowErrors::angular_error_deg),
-            "under_1px_percent": under,
-            "under_3px_percent": or_nan(&self.pooled, |e| e.under_percent()[1]),
-            "under_5px_percent": or_nan(&self.pooled, |e| e.under_percent()[2]),
             "epe_valid": self.masked.map(|m| m.epe()),
             "epe_vs_f32": self.vs_f32.map(|e| e.epe()),
             "mean_time_s": self.mean_seconds,
-        })
+        });
+        if let Value::Object(pooled) = errors_json(&self.pooled) {
+            for (key, metric) in pooled.into_iter().filter(|(key, _)| key != "epe") {
+                value[key] = metric;
+            }
+        }
+        value
     }
 }
 
