@@ -19,11 +19,12 @@
 mod arena;
 pub mod capi;
 mod error;
-pub mod flo;
+pub mod formats;
 mod framing;
 mod image_file;
 pub mod kernels;
 pub mod limits;
+pub mod metrics;
 pub mod model;
 mod quantize;
 mod session;
@@ -31,6 +32,8 @@ pub mod visualize;
 mod weights;
 
 pub use error::{Error, Result};
+/// Middlebury `.flo` files (also `formats::flo`).
+pub use formats::flo;
 pub use kernels::Isa;
 pub use model::padding::PadMode;
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};

@@ -38,7 +38,7 @@ fn calibration_pairs(values: &[String]) -> CliResult<Vec<(PathBuf, PathBuf)>> {
                 })
                 .collect();
             images.sort();
-            if images.is_empty() || images.len() % 2 != 0 {
+            if images.is_empty() || !images.len().is_multiple_of(2) {
                 return Err(format!(
                     "{value} holds {} images: a calibration directory needs pairs (an even, non-zero count)",
                     images.len()
