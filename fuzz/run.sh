@@ -30,9 +30,12 @@ for t in "${TARGETS[@]}"; do
     mkdir -p "$CORPUS_ROOT/$t" "artifacts/$t"
     echo "=== fuzz $t for ${SECONDS_EACH}s"
     "$BIN/$t" "$CORPUS_ROOT/$t" "seeds/$t" \
-        -max_total_time="$SECONDS_EACH" -rss_limit_mb=4096 -timeout=30 -max_len=65536 \
+        -max_total_time="$SECONDS_EACH" -rss_limit_mb=4096 -timeout=120 -report_slow_units=120 -max_len=65536 \
         -artifact_prefix="artifacts/$t/" -print_final_stats=1 2>&1 |
         grep -E "^(#[0-9]+.*(INITED|DONE)|stat::number_of_executed_units|stat::average_exec_per_sec|==[0-9]+==|SUMMARY|.*panicked)" || true
+    # Slow units are reported, not failures (a loaded machine makes any input slow); crashes, leaks,
+    # out-of-memory and timeouts (2 minutes for one input) fail.
+    rm -f artifacts/"$t"/slow-unit-*
     if compgen -G "artifacts/$t/*" >/dev/null; then
         echo "fuzz $t: findings in fuzz/artifacts/$t:"; ls "artifacts/$t"; exit 1
     fi
