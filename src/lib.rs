@@ -22,15 +22,19 @@ pub mod kernels;
 pub mod model;
 mod quantize;
 mod session;
+pub mod threads;
 pub mod visualize;
 mod weights;
+pub mod yuv;
 
 pub use error::{Error, Result};
 pub use kernels::Isa;
 pub use model::padding::PadMode;
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
 pub use session::{FlowOutput, Session, SessionOptions};
+pub use threads::{CpuSet, WorkerPriority};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
+pub use yuv::{Plane, YuvEncoding, YuvMatrix, YuvRange};
 
 use error::invalid;
 use model::build::{Builder, QuantSource};
@@ -59,7 +63,8 @@ impl Precision {
     }
 }
 
-/// Pixel layouts accepted for input frames (8 bits per channel).
+/// Pixel layouts accepted for input frames (8 bits per sample). The YUV formats are converted to RGB
+/// with the session's [`YuvEncoding`] (see [`yuv`] for the exact formula).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PixelFormat {
     Rgb8,
@@ -67,19 +72,41 @@ pub enum PixelFormat {
     Rgba8,
     Bgra8,
     Gray8,
+    /// 4:2:0, a Y plane and one plane of interleaved U, V pairs (even width and height).
+    Nv12,
+    /// NV12 with V before U in the chroma plane (Android camera default).
+    Nv21,
+    /// 4:2:0, three planes Y, U, V (also called YU12 / IYUV; even width and height).
+    I420,
+    /// 4:2:2 packed, Y0 U Y1 V per pair of pixels (YUY2; even width).
+    Yuyv,
+    /// 4:2:2 packed, U Y0 V Y1 per pair of pixels (even width).
+    Uyvy,
 }
 
 impl PixelFormat {
+    /// Bytes per pixel of the first (or only) plane.
     pub const fn bytes_per_pixel(self) -> usize {
         match self {
             PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
             PixelFormat::Rgba8 | PixelFormat::Bgra8 => 4,
-            PixelFormat::Gray8 => 1,
+            PixelFormat::Yuyv | PixelFormat::Uyvy => 2,
+            PixelFormat::Gray8 | PixelFormat::Nv12 | PixelFormat::Nv21 | PixelFormat::I420 => 1,
+        }
+    }
+
+    /// Planes of a frame: 1, 2 (NV12, NV21) or 3 (I420).
+    pub const fn planes(self) -> usize {
+        match self {
+            PixelFormat::Nv12 | PixelFormat::Nv21 => 2,
+            PixelFormat::I420 => 3,
+            _ => 1,
         }
     }
 }
 
-/// A borrowed 8-bit frame: `height` rows of `width` pixels, rows `stride` bytes apart.
+/// A borrowed 8-bit frame: `height` rows of `width` pixels, rows `stride` bytes apart; for the planar
+/// formats `data` and `stride` are the Y plane and `chroma` holds the others.
 #[derive(Clone, Copy, Debug)]
 pub struct Image<'a> {
     pub data: &'a [u8],
@@ -87,9 +114,14 @@ pub struct Image<'a> {
     pub height: usize,
     pub stride: usize,
     pub format: PixelFormat,
+    /// NV12/NV21: `[UV plane, unused]`; I420: `[U plane, V plane]`; empty for one-plane formats.
+    pub chroma: [Plane<'a>; 2],
 }
 
 impl<'a> Image<'a> {
+    /// A frame in one buffer. Planar formats have their planes back to back: NV12/NV21 chroma rows
+    /// `stride` apart after the `height` Y rows, I420's U then V rows `stride / 2` apart (the layout
+    /// of V4L2's single-planar formats and of OpenCV's `(height·3/2) × width` YUV Mats).
     pub fn new(
         data: &'a [u8],
         width: usize,
@@ -103,12 +135,41 @@ impl<'a> Image<'a> {
             height,
             stride,
             format,
+            chroma: yuv::contiguous_chroma(format, data, height, stride)?,
         };
         image.validate()?;
         Ok(image)
     }
 
-    /// Rows packed back to back.
+    /// A frame from its planes (`format.planes()` of them: Y, UV for NV12; Y, VU for NV21; Y, U, V
+    /// for I420; the only one otherwise), each with its own stride.
+    pub fn from_planes(
+        planes: &[Plane<'a>],
+        width: usize,
+        height: usize,
+        format: PixelFormat,
+    ) -> Result<Image<'a>> {
+        if planes.len() != format.planes() {
+            return Err(invalid(format!(
+                "a {format:?} frame has {} planes, {} given",
+                format.planes(),
+                planes.len()
+            )));
+        }
+        let plane = |i: usize| planes.get(i).copied().unwrap_or_default();
+        let image = Image {
+            data: planes[0].data,
+            width,
+            height,
+            stride: planes[0].stride,
+            format,
+            chroma: [plane(1), plane(2)],
+        };
+        image.validate()?;
+        Ok(image)
+    }
+
+    /// Rows packed back to back (planar formats: planes too, see [`Image::new`]).
     pub fn packed(
         data: &'a [u8],
         width: usize,
@@ -131,24 +192,7 @@ impl<'a> Image<'a> {
                 self.width, self.height
             )));
         }
-        let row = self.width * self.format.bytes_per_pixel();
-        if self.stride < row {
-            return Err(invalid(format!(
-                "image stride {} is less than a row of {} {:?} pixels ({row} bytes)",
-                self.stride, self.width, self.format
-            )));
-        }
-        let needed = (self.height - 1) * self.stride + row;
-        if self.data.len() < needed {
-            return Err(invalid(format!(
-                "image buffer holds {} bytes, a {}x{} image with stride {} needs {needed}",
-                self.data.len(),
-                self.width,
-                self.height,
-                self.stride
-            )));
-        }
-        Ok(())
+        yuv::validate_planes(self)
     }
 }
 

@@ -159,6 +159,7 @@ fn session(
         pad_mode: common.pad,
         precision: run.precision,
         max_isa: common.max_isa,
+        ..Default::default()
     };
     if common.iters == Some(0) {
         return Err("--iters must be at least 1".into());

@@ -4,6 +4,8 @@ use crate::error::{invalid, Error, Result};
 use crate::model::csflow::{Ctx, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
 use crate::model::quant::Observer;
+use crate::threads::{self, CpuSet, WorkerPriority};
+use crate::yuv::{Coefficients, YuvEncoding};
 use crate::{Image, Isa, Model, NetRef, Precision};
 use rayon::prelude::*;
 use std::panic::{self, AssertUnwindSafe};
@@ -25,6 +27,12 @@ pub struct SessionOptions {
     pub precision: Precision,
     /// Widest instruction set to use (also lowered by `CSFLOW_MAX_ISA`); `None` = what the CPU has.
     pub max_isa: Option<Isa>,
+    /// How YUV frames (NV12, I420, YUYV, ...) are converted to RGB. Default BT.601, limited range.
+    pub yuv: YuvEncoding,
+    /// CPUs the worker threads may run on; `None` inherits the creating thread's (see `threads`).
+    pub affinity: Option<CpuSet>,
+    /// Scheduling of the worker threads; `None` inherits the creating thread's.
+    pub priority: Option<WorkerPriority>,
 }
 
 impl Default for SessionOptions {
@@ -37,6 +45,9 @@ impl Default for SessionOptions {
             pad_mode: PadMode::Sintel,
             precision: Precision::F32,
             max_isa: None,
+            yuv: YuvEncoding::default(),
+            affinity: None,
+            priority: None,
         }
     }
 }
@@ -132,7 +143,7 @@ struct Driver {
 }
 
 impl Driver {
-    fn start(threads: usize) -> Result<Driver> {
+    fn start(threads: usize, options: &SessionOptions) -> Result<Driver> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("csflow-{i}"))
@@ -140,7 +151,12 @@ impl Driver {
             .map_err(|e| Error::Internal(format!("cannot start {threads} worker threads: {e}")))?;
         // Workers start asynchronously and allocate their thread state on first run and first steal;
         // make that happen now rather than in some later frame.
-        pool.broadcast(|_| ());
+        // Placement first, so that no work runs before it.
+        let placed = pool.broadcast(|ctx| {
+            let name = format!("csflow-{}", ctx.index());
+            threads::apply(&name, options.affinity.as_ref(), options.priority)
+        });
+        placed.into_iter().collect::<Result<Vec<()>>>()?;
         pool.install(|| {
             (0..16 * threads)
                 .into_par_iter()
@@ -236,7 +252,13 @@ impl<'a> Session<'a> {
         } else {
             options.threads
         };
-        let driver = Driver::start(threads)?;
+        if options.affinity.is_some_and(|set| set.is_empty()) {
+            return Err(invalid("the CPU affinity set is empty"));
+        }
+        if let Some(p) = options.priority {
+            p.check()?;
+        }
+        let driver = Driver::start(threads, &options)?;
         let iters = if options.iters == 0 {
             model.info().default_iters
         } else {
@@ -295,6 +317,7 @@ impl<'a> Session<'a> {
             frame1,
             frame2,
             pad: self.options.pad_mode,
+            yuv: Coefficients::of(self.options.yuv),
             iters: self.iters,
             flow: &mut *out.flow,
             flow_stride: out.stride,

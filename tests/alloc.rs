@@ -48,7 +48,13 @@ fn frames_allocate_nothing(precision: Precision) {
         csflow::Image::packed(&fx.image1, fx.width, fx.height, csflow::PixelFormat::Rgb8).unwrap();
     let f2 =
         csflow::Image::packed(&fx.image2, fx.width, fx.height, csflow::PixelFormat::Rgb8).unwrap();
+    // Camera-native input converts inside the engine, also without allocating: NV12 (planes in one
+    // buffer, contents arbitrary) on every other frame, on a fixture of even size.
+    let (w, h) = (fx.width & !1, fx.height & !1);
+    let nv12 = vec![77u8; w * h * 3 / 2];
+    let y1 = csflow::Image::new(&nv12, w, h, w, csflow::PixelFormat::Nv12).unwrap();
     let (mut flow, mut low) = (vec![0f32; fx.flow_up.len()], vec![0f32; fx.low_len()]);
+    let mut frame = 0;
     let mut run = |session: &mut Session| {
         let mut out = csflow::FlowOutput {
             flow: &mut flow,
@@ -56,7 +62,9 @@ fn frames_allocate_nothing(precision: Precision) {
             low: Some(&mut low),
             initial: None,
         };
-        session.run(&f1, &f2, &mut out).unwrap();
+        let (a, b) = if frame % 2 == 0 { (&f1, &f2) } else { (&y1, &y1) };
+        frame += 1;
+        session.run(a, b, &mut out).unwrap();
     };
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     for _ in 0..30 {

@@ -11,12 +11,17 @@
 
 #![allow(clippy::missing_safety_doc)]
 
+pub(crate) mod os;
 mod util;
 
-use crate::{FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions};
+use crate::{
+    CpuSet, FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions,
+    WorkerPriority, YuvEncoding, YuvMatrix, YuvRange,
+};
 use std::ffi::{c_char, c_void};
 use util::{
-    cstr_path, entry, fail, read_versioned, write_versioned, Fail, ImageIn, OutPtr, MAX_STRUCT_SIZE,
+    cstr_path, entry, fail, read_versioned, write_versioned, Fail, FrameDesc, OutPtr,
+    MAX_STRUCT_SIZE,
 };
 
 /// Major version of the library this header belongs to.
@@ -75,8 +80,11 @@ pub enum CsflowStatus {
     AbiMismatch = 10,
 }
 
-/// Pixel layouts of input frames, 8 bits per channel, channels interleaved. Values for
-/// `CsflowImage.pixel_format`.
+/// Pixel layouts of input frames, 8 bits per sample. Values for `CsflowImage.pixel_format` and
+/// `CsflowPlanarImage.pixel_format`. The YUV formats (5 and up) are converted to RGB inside the
+/// engine with the session's `yuv_matrix` and `yuv_range` (exact integer formula in the README);
+/// chroma is upsampled by nearest neighbour (each 2x2 block, or 2x1 pair for 4:2:2, shares one
+/// chroma sample, as in OpenCV's cvtColor).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CsflowPixelFormat {
@@ -90,6 +98,55 @@ pub enum CsflowPixelFormat {
     Bgra8 = 3,
     /// One grey channel (1 byte per pixel), used for all three colour inputs.
     Gray8 = 4,
+    /// 4:2:0: a Y plane, then a plane of interleaved U, V bytes at half width and height. Even width
+    /// and height. In a `CsflowImage` the UV rows follow the `height` Y rows, `stride` bytes apart.
+    Nv12 = 5,
+    /// NV12 with V before U (Android's camera default).
+    Nv21 = 6,
+    /// 4:2:0: planes Y, U, V (YU12 / IYUV), chroma planes at half width and height. Even width and
+    /// height. In a `CsflowImage` the U rows, then the V rows, follow the Y rows, `stride / 2` bytes
+    /// apart (`stride` must be even).
+    I420 = 7,
+    /// 4:2:2 packed: Y0 U Y1 V for each pair of pixels (YUY2), 2 bytes per pixel. Even width.
+    Yuyv = 8,
+    /// 4:2:2 packed: U Y0 V Y1 for each pair of pixels, 2 bytes per pixel. Even width.
+    Uyvy = 9,
+}
+
+/// YCbCr matrix of YUV frames. Values for `CsflowSessionOptions.yuv_matrix`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowYuvMatrix {
+    /// ITU-R BT.601 (SD video, most cameras, OpenCV's cvtColor). The default.
+    Bt601 = 0,
+    /// ITU-R BT.709 (HD video).
+    Bt709 = 1,
+}
+
+/// Code range of YUV frames. Values for `CsflowSessionOptions.yuv_range`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowYuvRange {
+    /// Limited ("video") range: Y 16..235, U and V 16..240. The default.
+    Limited = 0,
+    /// Full ("PC", JPEG) range: 0..255.
+    Full = 1,
+}
+
+/// Scheduling of a session's worker threads (Linux). Values for `CsflowSessionOptions.sched_policy`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowSchedPolicy {
+    /// Inherit the creating thread's policy and priority (`sched_priority` must be 0). The default.
+    Inherit = 0,
+    /// `SCHED_OTHER` with nice value `sched_priority` (-20..19; below the caller's needs
+    /// CAP_SYS_NICE or RLIMIT_NICE).
+    Other = 1,
+    /// `SCHED_FIFO` at real-time priority `sched_priority` (1..99; needs CAP_SYS_NICE or
+    /// RLIMIT_RTPRIO).
+    Fifo = 2,
+    /// `SCHED_RR` at real-time priority `sched_priority` (1..99; same privileges).
+    Rr = 3,
 }
 
 /// Arithmetic of a session. Values for `CsflowSessionOptions.precision` and bits (`1u << value`) of
@@ -146,6 +203,11 @@ pub enum CsflowModelMemoryFlags {
 
 /// Size of the first version of `CsflowSessionOptions`; smaller `struct_size` values are rejected.
 pub const CSFLOW_SESSION_OPTIONS_SIZE_V1: usize = 56;
+/// Size of the second version of `CsflowSessionOptions` (YUV encoding, worker affinity and
+/// scheduling appended).
+pub const CSFLOW_SESSION_OPTIONS_SIZE_V2: usize = 88;
+/// Size of the first version of `CsflowPlanarImage`.
+pub const CSFLOW_PLANAR_IMAGE_SIZE_V1: usize = 72;
 /// Size of the first version of `CsflowModelInfo`.
 pub const CSFLOW_MODEL_INFO_SIZE_V1: usize = 56;
 /// Size of the first version of `CsflowSessionInfo`.
@@ -230,6 +292,25 @@ pub struct CsflowSessionOptions {
     pub arena: *mut c_void,
     /// Size in bytes of `arena`; 0 when `arena` is NULL.
     pub arena_size: usize,
+    /// Version 2 (`CSFLOW_SESSION_OPTIONS_SIZE_V2`) from here; a version-1 struct gets the defaults.
+    /// A `CsflowYuvMatrix` value for YUV frames. Default `CSFLOW_YUV_MATRIX_BT601`.
+    pub yuv_matrix: i32,
+    /// A `CsflowYuvRange` value for YUV frames. Default `CSFLOW_YUV_RANGE_LIMITED`.
+    pub yuv_range: i32,
+    /// Optional CPU indices (0..1023) the worker threads may run on, `cpu_core_count` of them; NULL
+    /// (default) inherits the creating thread's affinity. Read during `csflow_session_create` only.
+    /// If the OS does not grant exactly this set (a CPU offline or outside the process's cpuset),
+    /// session creation fails with `CSFLOW_STATUS_UNSUPPORTED` and a message naming it.
+    pub cpu_cores: *const u32,
+    /// Entries at `cpu_cores`; 0 when it is NULL.
+    pub cpu_core_count: usize,
+    /// A `CsflowSchedPolicy` value for the worker threads. Default `CSFLOW_SCHED_POLICY_INHERIT`.
+    /// When the OS refuses it (no privilege), session creation fails with
+    /// `CSFLOW_STATUS_UNSUPPORTED` naming the error: a real-time caller learns it at start-up, not
+    /// from missed deadlines; to accept best effort, retry with `CSFLOW_SCHED_POLICY_INHERIT`.
+    pub sched_policy: i32,
+    /// The nice value (`CSFLOW_SCHED_POLICY_OTHER`) or real-time priority (`FIFO`, `RR`).
+    pub sched_priority: i32,
 }
 
 /// What a session resolved its options to (`csflow_session_get_info`). Versioned like
@@ -254,14 +335,17 @@ pub struct CsflowSessionInfo {
     pub arena_size: usize,
 }
 
-/// A borrowed 8-bit frame: `height` rows of `width` pixels, rows `stride` bytes apart (the layout of
-/// an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts become new
-/// pixel formats.
+/// A borrowed 8-bit frame in one buffer: `height` rows of `width` pixels, rows `stride` bytes apart
+/// (the layout of an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts
+/// become new pixel formats. The planar YUV formats (NV12, NV21, I420) have their planes back to
+/// back in it (see `CsflowPixelFormat`; the layout of V4L2's single-planar formats and of OpenCV's
+/// `(height * 3 / 2) x width` YUV Mats); planes in separate buffers, or with their own strides, go in
+/// a `CsflowPlanarImage`.
 #[repr(C)]
 #[derive(Clone, Copy)]
 pub struct CsflowImage {
     /// First pixel of the first row; at least `(height - 1) * stride + width * bytes_per_pixel`
-    /// readable bytes.
+    /// readable bytes (one-plane formats), or every plane's rows (planar formats).
     pub data: *const c_void,
     /// Bytes from one row to the next, at least `width * bytes_per_pixel`.
     pub stride: usize,
@@ -269,6 +353,28 @@ pub struct CsflowImage {
     pub height: u32,
     /// A `CsflowPixelFormat` value.
     pub pixel_format: i32,
+}
+
+/// A borrowed frame whose planes have their own buffers and strides (for `csflow_session_run_planar`).
+/// Versioned: set `struct_size` to `sizeof(CsflowPlanarImage)` (`CsflowPlanarImage f = {0};
+/// f.struct_size = sizeof f;`).
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct CsflowPlanarImage {
+    /// `sizeof(CsflowPlanarImage)` as the caller knows it (at least `CSFLOW_PLANAR_IMAGE_SIZE_V1`).
+    pub struct_size: usize,
+    pub width: u32,
+    pub height: u32,
+    /// A `CsflowPixelFormat` value (any of them).
+    pub pixel_format: i32,
+    /// Must be 0.
+    pub reserved: u32,
+    /// The planes: NV12 Y, UV; NV21 Y, VU; I420 Y, U, V; one-plane formats only `planes[0]`. Unused
+    /// entries must be NULL.
+    pub planes: [*const c_void; 3],
+    /// Bytes from one row of each plane to the next (at least its row: `width` for Y, `width` for the
+    /// NV12/NV21 chroma plane, `width / 2` for I420's); 0 for unused planes.
+    pub strides: [usize; 3],
 }
 
 /// Where `csflow_session_run_ex` writes its results. Versioned: set `struct_size` to
@@ -292,7 +398,8 @@ pub struct CsflowFlowOutput {
 }
 
 const _: () = {
-    assert!(std::mem::size_of::<CsflowSessionOptions>() == CSFLOW_SESSION_OPTIONS_SIZE_V1);
+    assert!(std::mem::size_of::<CsflowSessionOptions>() == CSFLOW_SESSION_OPTIONS_SIZE_V2);
+    assert!(std::mem::size_of::<CsflowPlanarImage>() == CSFLOW_PLANAR_IMAGE_SIZE_V1);
     assert!(std::mem::size_of::<CsflowModelInfo>() == CSFLOW_MODEL_INFO_SIZE_V1);
     assert!(std::mem::size_of::<CsflowSessionInfo>() == CSFLOW_SESSION_INFO_SIZE_V1);
     assert!(std::mem::size_of::<CsflowFlowOutput>() == CSFLOW_FLOW_OUTPUT_SIZE_V1);
@@ -314,10 +421,85 @@ impl CsflowSessionOptions {
             reserved: 0,
             arena: std::ptr::null_mut(),
             arena_size: 0,
+            yuv_matrix: CsflowYuvMatrix::Bt601 as i32,
+            yuv_range: CsflowYuvRange::Limited as i32,
+            cpu_cores: std::ptr::null(),
+            cpu_core_count: 0,
+            sched_policy: CsflowSchedPolicy::Inherit as i32,
+            sched_priority: 0,
         }
     }
 
-    fn to_rust(self) -> Result<SessionOptions, Fail> {
+    fn yuv(&self) -> Result<YuvEncoding, Fail> {
+        let matrix = match self.yuv_matrix {
+            0 => YuvMatrix::Bt601,
+            1 => YuvMatrix::Bt709,
+            v => {
+                return Err(fail::invalid(format!(
+                    "unknown yuv_matrix value {v} (CsflowYuvMatrix is 0..=1)"
+                )))
+            }
+        };
+        let range = match self.yuv_range {
+            0 => YuvRange::Limited,
+            1 => YuvRange::Full,
+            v => {
+                return Err(fail::invalid(format!(
+                    "unknown yuv_range value {v} (CsflowYuvRange is 0..=1)"
+                )))
+            }
+        };
+        Ok(YuvEncoding { matrix, range })
+    }
+
+    unsafe fn affinity(&self) -> Result<Option<CpuSet>, Fail> {
+        if self.cpu_cores.is_null() != (self.cpu_core_count == 0) {
+            return Err(fail::invalid(format!(
+                "options.cpu_cores is {:?} with cpu_core_count {}: give both or neither",
+                self.cpu_cores, self.cpu_core_count
+            )));
+        }
+        if self.cpu_cores.is_null() {
+            return Ok(None);
+        }
+        if self.cpu_core_count > CpuSet::CAPACITY {
+            return Err(fail::invalid(format!(
+                "options.cpu_core_count {} is more than the {} CPUs csflow can name",
+                self.cpu_core_count,
+                CpuSet::CAPACITY
+            )));
+        }
+        // SAFETY: the caller guarantees `cpu_core_count` readable indices at `cpu_cores` (checked
+        // non-NULL) during the call.
+        let cores = unsafe { std::slice::from_raw_parts(self.cpu_cores, self.cpu_core_count) };
+        let mut list = [0usize; CpuSet::CAPACITY];
+        for (dst, &c) in list.iter_mut().zip(cores) {
+            *dst = c as usize;
+        }
+        Ok(Some(CpuSet::from_cores(&list[..cores.len()])?))
+    }
+
+    fn priority(&self) -> Result<Option<WorkerPriority>, Fail> {
+        let p = self.sched_priority;
+        Ok(match self.sched_policy {
+            0 if p == 0 => None,
+            0 => {
+                return Err(fail::invalid(format!(
+                    "options.sched_priority is {p} with CSFLOW_SCHED_POLICY_INHERIT: it must be 0"
+                )))
+            }
+            1 => Some(WorkerPriority::Nice(p)),
+            2 => Some(WorkerPriority::Fifo(p)),
+            3 => Some(WorkerPriority::RoundRobin(p)),
+            v => {
+                return Err(fail::invalid(format!(
+                    "unknown sched_policy value {v} (CsflowSchedPolicy is 0..=3)"
+                )))
+            }
+        })
+    }
+
+    unsafe fn to_rust(self) -> Result<SessionOptions, Fail> {
         let precision = match self.precision {
             0 => Precision::F32,
             1 => Precision::F16,
@@ -369,6 +551,9 @@ impl CsflowSessionOptions {
             pad_mode,
             precision,
             max_isa,
+            yuv: self.yuv()?,
+            affinity: self.affinity()?,
+            priority: self.priority()?,
         })
     }
 }
@@ -388,9 +573,14 @@ fn pixel_format(value: i32, what: &str) -> Result<PixelFormat, Fail> {
         2 => PixelFormat::Rgba8,
         3 => PixelFormat::Bgra8,
         4 => PixelFormat::Gray8,
+        5 => PixelFormat::Nv12,
+        6 => PixelFormat::Nv21,
+        7 => PixelFormat::I420,
+        8 => PixelFormat::Yuyv,
+        9 => PixelFormat::Uyvy,
         v => {
             return Err(fail::invalid(format!(
-                "{what}: unknown pixel_format value {v} (CsflowPixelFormat is 0..=4)"
+                "{what}: unknown pixel_format value {v} (CsflowPixelFormat is 0..=9)"
             )))
         }
     })
@@ -481,10 +671,11 @@ pub unsafe extern "C" fn csflow_last_error(
     util::copy_last_error(buffer, buffer_size, needed)
 }
 
-/// Bytes per pixel of a `CsflowPixelFormat` value.
+/// Bytes per pixel of a `CsflowPixelFormat` value, in its first (or only) plane.
 ///
 /// @param pixel_format A `CsflowPixelFormat` value (checked).
-/// @param bytes_per_pixel Receives 1, 3 or 4.
+/// @param bytes_per_pixel Receives 1 (GRAY8 and the Y plane of NV12, NV21, I420), 2 (YUYV, UYVY), 3
+///        or 4.
 /// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` for an
 ///         unknown value. Thread-safe.
 #[no_mangle]
@@ -873,6 +1064,44 @@ pub unsafe extern "C" fn csflow_session_run_ex(
     frame2: *const CsflowImage,
     output: *const CsflowFlowOutput,
 ) -> CsflowStatus {
+    match read_output("csflow_session_run_ex", output) {
+        Ok(output) => run("csflow_session_run_ex", session, frame1, frame2, &output),
+        Err(status) => status,
+    }
+}
+
+/// `csflow_session_run_ex` for frames whose planes have their own buffers and strides (e.g. NV12
+/// from a decoder or camera driver with separate Y and UV planes). Allocates nothing.
+///
+/// @param session The session; not to be used by another thread during the call.
+/// @param frame1,frame2 The two frames (see `CsflowPlanarImage`): same size, any pixel formats.
+/// @param output Where to write (see `CsflowFlowOutput`); read during the call only.
+/// @return As `csflow_session_run_ex`; also `CSFLOW_STATUS_INVALID_ARGUMENT` for an odd width or
+///         height where the format subsamples chroma, a bad `struct_size`, or a plane given that the
+///         format does not have; `CSFLOW_STATUS_NULL_ARGUMENT` for a missing plane.
+#[no_mangle]
+pub unsafe extern "C" fn csflow_session_run_planar(
+    session: *mut CsflowSession,
+    frame1: *const CsflowPlanarImage,
+    frame2: *const CsflowPlanarImage,
+    output: *const CsflowFlowOutput,
+) -> CsflowStatus {
+    match read_output("csflow_session_run_planar", output) {
+        Ok(output) => run(
+            "csflow_session_run_planar",
+            session,
+            frame1,
+            frame2,
+            &output,
+        ),
+        Err(status) => status,
+    }
+}
+
+unsafe fn read_output(
+    name: &'static str,
+    output: *const CsflowFlowOutput,
+) -> Result<CsflowFlowOutput, CsflowStatus> {
     let empty = CsflowFlowOutput {
         struct_size: 0,
         flow: std::ptr::null_mut(),
@@ -880,17 +1109,9 @@ pub unsafe extern "C" fn csflow_session_run_ex(
         low: std::ptr::null_mut(),
         initial: std::ptr::null_mut(),
     };
-    let output = if output.is_null() {
-        return entry("csflow_session_run_ex", || Err(fail::null("output")));
-    } else {
-        match entry_value("csflow_session_run_ex", || {
-            read_versioned(output, "output", CSFLOW_FLOW_OUTPUT_SIZE_V1, empty)
-        }) {
-            Ok(o) => o,
-            Err(status) => return status,
-        }
-    };
-    run("csflow_session_run_ex", session, frame1, frame2, &output)
+    entry_value(name, || {
+        read_versioned(output, "output", CSFLOW_FLOW_OUTPUT_SIZE_V1, empty)
+    })
 }
 
 fn entry_value<T>(
@@ -905,11 +1126,11 @@ fn entry_value<T>(
     value.ok_or(status)
 }
 
-unsafe fn run(
+unsafe fn run<F: FrameDesc>(
     name: &'static str,
     session: *mut CsflowSession,
-    frame1: *const CsflowImage,
-    frame2: *const CsflowImage,
+    frame1: *const F,
+    frame2: *const F,
     output: &CsflowFlowOutput,
 ) -> CsflowStatus {
     entry(name, || {
@@ -920,8 +1141,8 @@ unsafe fn run(
                 format!("the session is poisoned by a panic in an earlier run ({why}); free it and create a new one"),
             ));
         }
-        let f1 = ImageIn::read(frame1, "frame1")?;
-        let f2 = ImageIn::read(frame2, "frame2")?;
+        let f1 = F::read(frame1, "frame1")?;
+        let f2 = F::read(frame2, "frame2")?;
         if (f1.width, f1.height) != (f2.width, f2.height) {
             return Err(fail::invalid(format!(
                 "frames differ in size: {}x{} and {}x{}",

@@ -1,8 +1,11 @@
 //! Plumbing of the C ABI: the entry-point wrapper (panic catching, thread-local error message),
 //! checked conversions of C pointers and versioned structs.
 
-use super::{CsflowImage, CsflowImageData, CsflowPixelFormat, CsflowStatus};
-use crate::{Error, Image, PixelFormat};
+use super::{
+    CsflowImage, CsflowImageData, CsflowPixelFormat, CsflowPlanarImage, CsflowStatus,
+    CSFLOW_PLANAR_IMAGE_SIZE_V1,
+};
+use crate::{Error, Image, PixelFormat, Plane};
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr};
 use std::path::PathBuf;
@@ -261,30 +264,65 @@ pub unsafe fn cstr_path(ptr: *const c_char, what: &str) -> Result<PathBuf, Fail>
     }
 }
 
-/// A frame descriptor from C, checked enough to build its slice.
-pub struct ImageIn {
+/// One plane of a frame descriptor from C, checked enough to build its slice.
+#[derive(Clone, Copy)]
+struct PlaneIn {
     data: *const u8,
     len: usize,
+    stride: usize,
+}
+
+/// A frame descriptor from C (`CsflowImage` or `CsflowPlanarImage`), checked enough to build its
+/// slices.
+pub struct ImageIn {
+    planes: [PlaneIn; 3],
+    /// A `CsflowImage`: all planes in one buffer (`planes[0]`).
+    contiguous: bool,
     pub width: usize,
     pub height: usize,
-    stride: usize,
     format: PixelFormat,
 }
 
-impl ImageIn {
-    pub unsafe fn read(ptr: *const CsflowImage, what: &str) -> Result<ImageIn, Fail> {
+fn size_checked(what: &str, format: PixelFormat, width: u32, height: u32) -> Result<(), Fail> {
+    if width == 0 || height == 0 {
+        return Err(fail::invalid(format!(
+            "{what} is {width}x{height}: width and height must be positive"
+        )));
+    }
+    crate::yuv::check_size(format, width as usize, height as usize)
+        .map_err(|e| fail::invalid(format!("{what}: {}", e.message())))
+}
+
+/// Bytes of `rows` rows of `row` bytes, `stride` apart, or why they cannot be a buffer.
+fn plane_len(what: &str, row: usize, rows: usize, stride: usize) -> Result<usize, Fail> {
+    if stride < row {
+        return Err(fail::invalid(format!(
+            "{what} stride {stride} is less than a row of {row} bytes"
+        )));
+    }
+    (rows - 1)
+        .checked_mul(stride)
+        .and_then(|n| n.checked_add(row))
+        .filter(|&n| n <= isize::MAX as usize)
+        .ok_or_else(|| fail::invalid(format!("{what}: {rows} rows of stride {stride} overflow")))
+}
+
+/// Implemented by the C frame descriptors `csflow_session_run*` accept.
+pub trait FrameDesc {
+    /// Checks a descriptor (`what` names it in messages).
+    unsafe fn read(ptr: *const Self, what: &str) -> Result<ImageIn, Fail>;
+}
+
+impl FrameDesc for CsflowImage {
+    unsafe fn read(ptr: *const CsflowImage, what: &str) -> Result<ImageIn, Fail> {
         // SAFETY: non-NULL descriptors are readable (caller contract).
         let d = unsafe { ptr.as_ref() }.ok_or_else(|| fail::null(what))?;
         let format = super::pixel_format(d.pixel_format, what)?;
         if d.data.is_null() {
             return Err(fail::null(&format!("{what}->data")));
         }
+        size_checked(what, format, d.width, d.height)?;
         let (width, height) = (d.width as usize, d.height as usize);
-        if width == 0 || height == 0 {
-            return Err(fail::invalid(format!(
-                "{what} is {width}x{height}: width and height must be positive"
-            )));
-        }
         let row = width * format.bytes_per_pixel();
         if d.stride < row {
             return Err(fail::invalid(format!(
@@ -292,37 +330,120 @@ impl ImageIn {
                 d.stride
             )));
         }
-        let len = (height - 1)
-            .checked_mul(d.stride)
-            .and_then(|n| n.checked_add(row))
-            .filter(|&n| n <= isize::MAX as usize)
-            .ok_or_else(|| {
-                fail::invalid(format!(
-                    "{what}: {height} rows of stride {} overflow",
-                    d.stride
-                ))
-            })?;
-        Ok(ImageIn {
+        // Planar formats: the chroma rows follow the luma rows (see `yuv::contiguous_chroma`).
+        let chroma = match format {
+            PixelFormat::Nv12 | PixelFormat::Nv21 => Some((width, height / 2, d.stride)),
+            PixelFormat::I420 => Some((width / 2, height, d.stride / 2)),
+            _ => None,
+        };
+        let len = match chroma {
+            None => plane_len(what, row, height, d.stride)?,
+            Some((chroma_row, chroma_rows, chroma_stride)) => height
+                .checked_mul(d.stride)
+                .and_then(|y| {
+                    y.checked_add(plane_len(what, chroma_row, chroma_rows, chroma_stride).ok()?)
+                })
+                .filter(|&n| n <= isize::MAX as usize)
+                .ok_or_else(|| {
+                    fail::invalid(format!(
+                        "{what}: {height} rows of stride {} and their chroma overflow",
+                        d.stride
+                    ))
+                })?,
+        };
+        let plane = PlaneIn {
             data: d.data.cast(),
             len,
+            stride: d.stride,
+        };
+        Ok(ImageIn {
+            planes: [plane; 3],
+            contiguous: true,
             width,
             height,
-            stride: d.stride,
             format,
         })
     }
+}
 
+impl FrameDesc for CsflowPlanarImage {
+    unsafe fn read(ptr: *const CsflowPlanarImage, what: &str) -> Result<ImageIn, Fail> {
+        let empty = CsflowPlanarImage {
+            struct_size: 0,
+            width: 0,
+            height: 0,
+            pixel_format: 0,
+            reserved: 0,
+            planes: [std::ptr::null(); 3],
+            strides: [0; 3],
+        };
+        let d = unsafe { read_versioned(ptr, what, CSFLOW_PLANAR_IMAGE_SIZE_V1, empty)? };
+        let format = super::pixel_format(d.pixel_format, what)?;
+        if d.reserved != 0 {
+            return Err(fail::invalid(format!(
+                "{what}->reserved is {}, it must be 0",
+                d.reserved
+            )));
+        }
+        size_checked(what, format, d.width, d.height)?;
+        let (width, height) = (d.width as usize, d.height as usize);
+        let shapes = crate::yuv::plane_shapes(format, width, height);
+        let mut planes = [PlaneIn {
+            data: std::ptr::null(),
+            len: 0,
+            stride: 0,
+        }; 3];
+        for (i, (plane, shape)) in planes.iter_mut().zip(shapes).enumerate() {
+            let (data, stride) = (d.planes[i], d.strides[i]);
+            match shape {
+                None if data.is_null() && stride == 0 => {}
+                None => {
+                    return Err(fail::invalid(format!(
+                        "{what}->planes[{i}] is {data:?} with stride {stride}: a {format:?} frame has {} plane(s), unused ones must be NULL with stride 0",
+                        format.planes()
+                    )))
+                }
+                Some(_) if data.is_null() => return Err(fail::null(&format!("{what}->planes[{i}]"))),
+                Some((row, rows)) => {
+                    let len = plane_len(&format!("{what}->strides[{i}]:"), row, rows, stride)?;
+                    *plane = PlaneIn {
+                        data: data.cast(),
+                        len,
+                        stride,
+                    };
+                }
+            }
+        }
+        Ok(ImageIn {
+            planes,
+            contiguous: false,
+            width,
+            height,
+            format,
+        })
+    }
+}
+
+impl ImageIn {
     pub fn image(&self) -> Result<Image<'static>, Fail> {
-        // SAFETY: the caller guarantees the descriptor's bytes readable for the call; the 'static
+        // SAFETY: the caller guarantees each plane's bytes readable for the call; the 'static
         // lifetime does not escape the entry point.
-        let data = unsafe { std::slice::from_raw_parts(self.data, self.len) };
-        Ok(Image::new(
-            data,
-            self.width,
-            self.height,
-            self.stride,
-            self.format,
-        )?)
+        let slice = |p: &PlaneIn| unsafe { std::slice::from_raw_parts(p.data, p.len) };
+        let [p0, p1, p2] = &self.planes;
+        Ok(if self.contiguous {
+            Image::new(slice(p0), self.width, self.height, p0.stride, self.format)?
+        } else {
+            let planes = [p0, p1, p2].map(|p| Plane {
+                data: if p.data.is_null() { &[] } else { slice(p) },
+                stride: p.stride,
+            });
+            Image::from_planes(
+                &planes[..self.format.planes()],
+                self.width,
+                self.height,
+                self.format,
+            )?
+        })
     }
 }
 
@@ -395,6 +516,12 @@ pub fn decode_image(path: &std::path::Path, format: PixelFormat) -> Result<Csflo
         PixelFormat::Rgba8 => (img.to_rgba8().into_raw(), CsflowPixelFormat::Rgba8),
         PixelFormat::Bgra8 => (swap(img.to_rgba8().into_raw(), 4), CsflowPixelFormat::Bgra8),
         PixelFormat::Gray8 => (img.to_luma8().into_raw(), CsflowPixelFormat::Gray8),
+        yuv => {
+            return Err(Fail::new(
+                CsflowStatus::Unsupported,
+                format!("image files decode to RGB8, BGR8, RGBA8, BGRA8 or GRAY8, not {yuv:?}"),
+            ))
+        }
     };
     Ok(CsflowImageData {
         pixels,

@@ -15,6 +15,7 @@ use super::upsample::{convex_upsample, Crop};
 use crate::arena::{footprint, Carver};
 use crate::kernels::ops::{activate, Activation};
 use crate::kernels::{Element, Isa, Layout, Quant};
+use crate::yuv::Coefficients;
 use crate::Image;
 use rayon::prelude::*;
 
@@ -138,6 +139,8 @@ pub struct Job<'a> {
     pub frame1: &'a Image<'a>,
     pub frame2: &'a Image<'a>,
     pub pad: PadMode,
+    /// How YUV frames are converted to RGB.
+    pub yuv: Coefficients,
     pub iters: usize,
     /// Full-resolution flow, interleaved (u, v), rows `flow_stride` floats apart.
     pub flow: &'a mut [f32],
@@ -189,7 +192,7 @@ impl<T: NetElement> Net<T> {
             Carver::new(&mut *scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
         let il =
             Layout::dense(pad.height, pad.width, Encoder::<T>::IMAGE_CHANNELS).with_q(self.image_q);
-        normalise_padded(job.frame1, pad, image, il);
+        normalise_padded(job.frame1, &job.yuv, pad, image, il);
         self.fnet
             .run(ctx, image, il, [&mut *a, &mut *b, &mut *c], f1, grid);
         let hxl = Layout::dense(h, w, HX_CHANNELS);
@@ -211,7 +214,7 @@ impl<T: NetElement> Net<T> {
         let inp = hxl.channels(HIDDEN, HIDDEN);
         activate(hx, inp.with_q(self.context_q), Activation::Relu, uq.inp);
         ctx.observe(INP, hx, inp.with_q(uq.inp));
-        normalise_padded(job.frame2, pad, image, il);
+        normalise_padded(job.frame2, &job.yuv, pad, image, il);
         self.fnet.run(ctx, image, il, [a, b, c], features, grid);
 
         let [ql, kl, pl, ptl, pql] = StripScratch::<T>::lens(h, w);

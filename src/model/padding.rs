@@ -1,7 +1,8 @@
 //! Replicate padding to a multiple of 8 (the reference's `InputPadder`), and input normalisation.
 
 use crate::kernels::{Element, Layout};
-use crate::{Image, PixelFormat};
+use crate::yuv::{rgb_at, Coefficients};
+use crate::Image;
 use rayon::prelude::*;
 
 /// Where the padding rows go; the columns are always split with the extra one on the right.
@@ -52,28 +53,27 @@ impl Padding {
     }
 }
 
-/// Writes `2·(v/255) − 1` of the RGB values of `image`, replicate-padded by `pad`, into the dense
-/// `pad.height × pad.width` view `l` (3 channels, or 4 with a zero fourth where int8 needs it).
-pub fn normalise_padded<T: Element>(image: &Image, pad: Padding, out: &mut [T], l: Layout) {
+/// Writes `2·(v/255) − 1` of the RGB values of `image` (YUV frames converted with `k`), replicate-padded
+/// by `pad`, into the dense `pad.height × pad.width` view `l` (3 channels, or 4 with a zero fourth where
+/// int8 needs it).
+pub fn normalise_padded<T: Element>(
+    image: &Image,
+    k: &Coefficients,
+    pad: Padding,
+    out: &mut [T],
+    l: Layout,
+) {
     assert!(l.is_dense() && (l.h, l.w) == (pad.height, pad.width) && l.c >= 3);
     let zero = T::encode(0.0, l.q);
-    let (channels, order) = match image.format {
-        PixelFormat::Rgb8 => (3, [0, 1, 2]),
-        PixelFormat::Bgr8 => (3, [2, 1, 0]),
-        PixelFormat::Rgba8 => (4, [0, 1, 2]),
-        PixelFormat::Bgra8 => (4, [2, 1, 0]),
-        PixelFormat::Gray8 => (1, [0, 0, 0]),
-    };
     out[..l.span()]
         .par_chunks_mut(pad.width * l.c)
         .enumerate()
         .for_each(|(y, row)| {
             let sy = y.saturating_sub(pad.top).min(image.height - 1);
-            let src = &image.data[sy * image.stride..];
             for (x, px) in row.chunks_exact_mut(l.c).enumerate() {
                 let sx = x.saturating_sub(pad.left).min(image.width - 1);
-                for (v, &c) in px.iter_mut().zip(&order) {
-                    *v = T::encode(2.0 * (src[sx * channels + c] as f32 / 255.0) - 1.0, l.q);
+                for (v, c) in px.iter_mut().zip(rgb_at(image, k, sx, sy)) {
+                    *v = T::encode(2.0 * (c as f32 / 255.0) - 1.0, l.q);
                 }
                 px[3..].fill(zero);
             }
