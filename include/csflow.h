@@ -59,6 +59,17 @@
 #define CSFLOW_SESSION_OPTIONS_SIZE_V1 56
 
 /**
+ * Size of the second version of `CsflowSessionOptions` (YUV encoding, worker affinity and
+ * scheduling appended).
+ */
+#define CSFLOW_SESSION_OPTIONS_SIZE_V2 88
+
+/**
+ * Size of the first version of `CsflowPlanarImage`.
+ */
+#define CSFLOW_PLANAR_IMAGE_SIZE_V1 72
+
+/**
  * Size of the first version of `CsflowModelInfo`.
  */
 #define CSFLOW_MODEL_INFO_SIZE_V1 56
@@ -131,8 +142,11 @@ typedef enum CsflowStatus {
 } CsflowStatus;
 
 /**
- * Pixel layouts of input frames, 8 bits per channel, channels interleaved. Values for
- * `CsflowImage.pixel_format`.
+ * Pixel layouts of input frames, 8 bits per sample. Values for `CsflowImage.pixel_format` and
+ * `CsflowPlanarImage.pixel_format`. The YUV formats (5 and up) are converted to RGB inside the
+ * engine with the session's `yuv_matrix` and `yuv_range` (exact integer formula in the README);
+ * chroma is upsampled by nearest neighbour (each 2x2 block, or 2x1 pair for 4:2:2, shares one
+ * chroma sample, as in OpenCV's cvtColor).
  */
 typedef enum CsflowPixelFormat {
     /**
@@ -155,6 +169,29 @@ typedef enum CsflowPixelFormat {
      * One grey channel (1 byte per pixel), used for all three colour inputs.
      */
     CSFLOW_PIXEL_FORMAT_GRAY8 = 4,
+    /**
+     * 4:2:0: a Y plane, then a plane of interleaved U, V bytes at half width and height. Even width
+     * and height. In a `CsflowImage` the UV rows follow the `height` Y rows, `stride` bytes apart.
+     */
+    CSFLOW_PIXEL_FORMAT_NV12 = 5,
+    /**
+     * NV12 with V before U (Android's camera default).
+     */
+    CSFLOW_PIXEL_FORMAT_NV21 = 6,
+    /**
+     * 4:2:0: planes Y, U, V (YU12 / IYUV), chroma planes at half width and height. Even width and
+     * height. In a `CsflowImage` the U rows, then the V rows, follow the Y rows, `stride / 2` bytes
+     * apart (`stride` must be even).
+     */
+    CSFLOW_PIXEL_FORMAT_I420 = 7,
+    /**
+     * 4:2:2 packed: Y0 U Y1 V for each pair of pixels (YUY2), 2 bytes per pixel. Even width.
+     */
+    CSFLOW_PIXEL_FORMAT_YUYV = 8,
+    /**
+     * 4:2:2 packed: U Y0 V Y1 for each pair of pixels, 2 bytes per pixel. Even width.
+     */
+    CSFLOW_PIXEL_FORMAT_UYVY = 9,
 } CsflowPixelFormat;
 
 /**
@@ -335,6 +372,37 @@ typedef struct CsflowSessionOptions {
      * Size in bytes of `arena`; 0 when `arena` is NULL.
      */
     size_t arena_size;
+    /**
+     * Version 2 (`CSFLOW_SESSION_OPTIONS_SIZE_V2`) from here; a version-1 struct gets the defaults.
+     * A `CsflowYuvMatrix` value for YUV frames. Default `CSFLOW_YUV_MATRIX_BT601`.
+     */
+    int32_t yuv_matrix;
+    /**
+     * A `CsflowYuvRange` value for YUV frames. Default `CSFLOW_YUV_RANGE_LIMITED`.
+     */
+    int32_t yuv_range;
+    /**
+     * Optional CPU indices (0..1023) the worker threads may run on, `cpu_core_count` of them; NULL
+     * (default) inherits the creating thread's affinity. Read during `csflow_session_create` only.
+     * If the OS does not grant exactly this set (a CPU offline or outside the process's cpuset),
+     * session creation fails with `CSFLOW_STATUS_UNSUPPORTED` and a message naming it.
+     */
+    const uint32_t *cpu_cores;
+    /**
+     * Entries at `cpu_cores`; 0 when it is NULL.
+     */
+    size_t cpu_core_count;
+    /**
+     * A `CsflowSchedPolicy` value for the worker threads. Default `CSFLOW_SCHED_POLICY_INHERIT`.
+     * When the OS refuses it (no privilege), session creation fails with
+     * `CSFLOW_STATUS_UNSUPPORTED` naming the error: a real-time caller learns it at start-up, not
+     * from missed deadlines; to accept best effort, retry with `CSFLOW_SCHED_POLICY_INHERIT`.
+     */
+    int32_t sched_policy;
+    /**
+     * The nice value (`CSFLOW_SCHED_POLICY_OTHER`) or real-time priority (`FIFO`, `RR`).
+     */
+    int32_t sched_priority;
 } CsflowSessionOptions;
 
 /**
@@ -374,14 +442,17 @@ typedef struct CsflowSessionInfo {
 } CsflowSessionInfo;
 
 /**
- * A borrowed 8-bit frame: `height` rows of `width` pixels, rows `stride` bytes apart (the layout of
- * an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts become new
- * pixel formats.
+ * A borrowed 8-bit frame in one buffer: `height` rows of `width` pixels, rows `stride` bytes apart
+ * (the layout of an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts
+ * become new pixel formats. The planar YUV formats (NV12, NV21, I420) have their planes back to
+ * back in it (see `CsflowPixelFormat`; the layout of V4L2's single-planar formats and of OpenCV's
+ * `(height * 3 / 2) x width` YUV Mats); planes in separate buffers, or with their own strides, go in
+ * a `CsflowPlanarImage`.
  */
 typedef struct CsflowImage {
     /**
      * First pixel of the first row; at least `(height - 1) * stride + width * bytes_per_pixel`
-     * readable bytes.
+     * readable bytes (one-plane formats), or every plane's rows (planar formats).
      */
     const void *data;
     /**
@@ -425,6 +496,38 @@ typedef struct CsflowFlowOutput {
      */
     float *initial;
 } CsflowFlowOutput;
+
+/**
+ * A borrowed frame whose planes have their own buffers and strides (for `csflow_session_run_planar`).
+ * Versioned: set `struct_size` to `sizeof(CsflowPlanarImage)` (`CsflowPlanarImage f = {0};
+ * f.struct_size = sizeof f;`).
+ */
+typedef struct CsflowPlanarImage {
+    /**
+     * `sizeof(CsflowPlanarImage)` as the caller knows it (at least `CSFLOW_PLANAR_IMAGE_SIZE_V1`).
+     */
+    size_t struct_size;
+    uint32_t width;
+    uint32_t height;
+    /**
+     * A `CsflowPixelFormat` value (any of them).
+     */
+    int32_t pixel_format;
+    /**
+     * Must be 0.
+     */
+    uint32_t reserved;
+    /**
+     * The planes: NV12 Y, UV; NV21 Y, VU; I420 Y, U, V; one-plane formats only `planes[0]`. Unused
+     * entries must be NULL.
+     */
+    const void *planes[3];
+    /**
+     * Bytes from one row of each plane to the next (at least its row: `width` for Y, `width` for the
+     * NV12/NV21 chroma plane, `width / 2` for I420's); 0 for unused planes.
+     */
+    size_t strides[3];
+} CsflowPlanarImage;
 
 #ifdef __cplusplus
 extern "C" {
@@ -477,10 +580,11 @@ const char *csflow_status_str(int32_t status);
 enum CsflowStatus csflow_last_error(char *buffer, size_t buffer_size, size_t *needed);
 
 /**
- * Bytes per pixel of a `CsflowPixelFormat` value.
+ * Bytes per pixel of a `CsflowPixelFormat` value, in its first (or only) plane.
  *
  * @param pixel_format A `CsflowPixelFormat` value (checked).
- * @param bytes_per_pixel Receives 1, 3 or 4.
+ * @param bytes_per_pixel Receives 1 (GRAY8 and the Y plane of NV12, NV21, I420), 2 (YUYV, UYVY), 3
+ *        or 4.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` for an
  *         unknown value. Thread-safe.
  */
@@ -658,6 +762,22 @@ enum CsflowStatus csflow_session_run_ex(struct CsflowSession *session,
                                         const struct CsflowImage *frame1,
                                         const struct CsflowImage *frame2,
                                         const struct CsflowFlowOutput *output);
+
+/**
+ * `csflow_session_run_ex` for frames whose planes have their own buffers and strides (e.g. NV12
+ * from a decoder or camera driver with separate Y and UV planes). Allocates nothing.
+ *
+ * @param session The session; not to be used by another thread during the call.
+ * @param frame1,frame2 The two frames (see `CsflowPlanarImage`): same size, any pixel formats.
+ * @param output Where to write (see `CsflowFlowOutput`); read during the call only.
+ * @return As `csflow_session_run_ex`; also `CSFLOW_STATUS_INVALID_ARGUMENT` for an odd width or
+ *         height where the format subsamples chroma, a bad `struct_size`, or a plane given that the
+ *         format does not have; `CSFLOW_STATUS_NULL_ARGUMENT` for a missing plane.
+ */
+enum CsflowStatus csflow_session_run_planar(struct CsflowSession *session,
+                                            const struct CsflowPlanarImage *frame1,
+                                            const struct CsflowPlanarImage *frame2,
+                                            const struct CsflowFlowOutput *output);
 
 /**
  * Decodes a PNG or JPEG file into packed pixels of the requested format, the same decoding the

@@ -62,7 +62,11 @@ fn frames_allocate_nothing(precision: Precision) {
             low: Some(&mut low),
             initial: None,
         };
-        let (a, b) = if frame % 2 == 0 { (&f1, &f2) } else { (&y1, &y1) };
+        let (a, b) = if frame % 2 == 0 {
+            (&f1, &f2)
+        } else {
+            (&y1, &y1)
+        };
         frame += 1;
         session.run(a, b, &mut out).unwrap();
     };

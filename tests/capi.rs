@@ -405,7 +405,7 @@ fn struct_size_too_small_or_too_large() {
         expect(
             csflow_session_create(model.0, &newer.known, &mut s),
             Unsupported,
-            &["struct_size is 72", "knows 56 bytes", "newer header"],
+            &["struct_size is 104", "knows 88 bytes", "newer header"],
         );
         assert!(s.is_null());
         // Out-structs: too small is rejected, larger gets its unknown tail zeroed.
@@ -473,8 +473,32 @@ fn unknown_enum_values() {
             let mut o = options();
             o.precision = p as i32;
             expect(csflow_session_create(model.0, &o, &mut s), Ok, &[]);
-            unsafe { csflow_session_free(s) };
+            csflow_session_free(s);
             s = std::ptr::null_mut();
+        }
+        for (field, value, needle) in [
+            ("yuv_matrix", 2, "unknown yuv_matrix value 2"),
+            ("yuv_range", -1, "unknown yuv_range value -1"),
+            ("sched_policy", 4, "unknown sched_policy value 4"),
+            (
+                "sched_priority",
+                5,
+                "sched_priority is 5 with CSFLOW_SCHED_POLICY_INHERIT",
+            ),
+        ] {
+            let mut o = options();
+            match field {
+                "yuv_matrix" => o.yuv_matrix = value,
+                "yuv_range" => o.yuv_range = value,
+                "sched_policy" => o.sched_policy = value,
+                _ => o.sched_priority = value,
+            }
+            expect(
+                csflow_session_create(model.0, &o, &mut s),
+                InvalidArgument,
+                &[needle],
+            );
+            assert!(s.is_null());
         }
         let mut o = options();
         o.reserved = 1;
@@ -487,7 +511,7 @@ fn unknown_enum_values() {
         let fr = frames(CsflowPixelFormat::Rgb8);
         let sess = session(&model, &options());
         let mut flow = vec![0f32; (W * H * 2) as usize];
-        for bad in [5, -3, 0x7fff_ffff] {
+        for bad in [10, -3, 0x7fff_ffff] {
             let mut b = fr.b;
             b.pixel_format = bad;
             expect(
@@ -499,9 +523,14 @@ fn unknown_enum_values() {
         let path = CString::new(repo("examples/frame1.png")).unwrap();
         let mut img = ptr::null_mut();
         expect(
-            csflow_image_data_load(path.as_ptr(), 9, &mut img),
+            csflow_image_data_load(path.as_ptr(), 10, &mut img),
             InvalidArgument,
-            &["pixel_format value 9"],
+            &["pixel_format value 10"],
+        );
+        expect(
+            csflow_image_data_load(path.as_ptr(), CsflowPixelFormat::Nv12 as i32, &mut img),
+            Unsupported,
+            &["decode to RGB8", "not Nv12"],
         );
         let mut bpp = 0;
         expect(
@@ -943,4 +972,340 @@ fn a_panicking_run_poisons_the_session() {
     // Other sessions are unaffected.
     let other = session(&model, &options());
     run(&other, &fr.a, &fr.b);
+}
+
+/// Version-2 session options from C: worker affinity and scheduling, and their refusals.
+#[test]
+fn worker_affinity_and_scheduling_options() {
+    use CsflowStatus::*;
+    let model = bundled();
+    let mut s = ptr::null_mut();
+    unsafe {
+        // A version-1 struct (no YUV, affinity or scheduling fields) still works.
+        let mut o = options();
+        o.struct_size = CSFLOW_SESSION_OPTIONS_SIZE_V1;
+        o.cpu_core_count = 99; // beyond struct_size: not read
+        expect(csflow_session_create(model.0, &o, &mut s), Ok, &[]);
+        csflow_session_free(s);
+        let allowed = csflow::CpuSet::of_current_thread().unwrap();
+        let cores: Vec<u32> = allowed.cores().map(|c| c as u32).collect();
+        let mut o = options();
+        o.cpu_cores = cores.as_ptr();
+        o.cpu_core_count = cores.len();
+        o.sched_policy = CsflowSchedPolicy::Other as i32;
+        o.sched_priority = 10;
+        expect(csflow_session_create(model.0, &o, &mut s), Ok, &[]);
+        csflow_session_free(s);
+        let outside = [1023u32];
+        o.cpu_cores = outside.as_ptr();
+        o.cpu_core_count = 1;
+        expect(
+            csflow_session_create(model.0, &o, &mut s),
+            Unsupported,
+            &["cannot pin worker", "{1023}"],
+        );
+        assert!(s.is_null());
+        o.cpu_core_count = 0;
+        expect(
+            csflow_session_create(model.0, &o, &mut s),
+            InvalidArgument,
+            &["cpu_cores", "give both or neither"],
+        );
+        let bad = [1024u32];
+        o.cpu_cores = bad.as_ptr();
+        o.cpu_core_count = 1;
+        expect(
+            csflow_session_create(model.0, &o, &mut s),
+            InvalidArgument,
+            &["CPU 1024 is out of range"],
+        );
+        let mut o = options();
+        o.sched_policy = CsflowSchedPolicy::Fifo as i32;
+        o.sched_priority = 0;
+        expect(
+            csflow_session_create(model.0, &o, &mut s),
+            InvalidArgument,
+            &["SCHED_FIFO priority 0 is out of range 1..=99"],
+        );
+    }
+}
+
+/// Packs `w`x`h` RGB into YUV `format` in one buffer with row stride `stride` (BT.601 limited,
+/// rounded; chroma of each block's top-left pixel). Any encoder will do: the tests compare paths.
+fn to_yuv(rgb: &[u8], w: usize, h: usize, format: CsflowPixelFormat, stride: usize) -> Vec<u8> {
+    let yuv = |x: usize, y: usize| {
+        let p = &rgb[3 * (y * w + x)..];
+        let (r, g, b) = (p[0] as f32, p[1] as f32, p[2] as f32);
+        [
+            (16.0 + 0.257 * r + 0.504 * g + 0.098 * b).round() as u8,
+            (128.0 - 0.148 * r - 0.291 * g + 0.439 * b).round() as u8,
+            (128.0 + 0.439 * r - 0.368 * g - 0.071 * b).round() as u8,
+        ]
+    };
+    let rows = if matches!(format, CsflowPixelFormat::Yuyv | CsflowPixelFormat::Uyvy) {
+        h
+    } else {
+        h * 3 / 2
+    };
+    let mut out = vec![0u8; rows * stride];
+    match format {
+        CsflowPixelFormat::Yuyv | CsflowPixelFormat::Uyvy => {
+            for y in 0..h {
+                for x in (0..w).step_by(2) {
+                    let (a, b) = (yuv(x, y), yuv(x + 1, y));
+                    let q = if format == CsflowPixelFormat::Yuyv {
+                        [a[0], a[1], b[0], a[2]]
+                    } else {
+                        [a[1], a[0], a[2], b[0]]
+                    };
+                    out[y * stride + 2 * x..][..4].copy_from_slice(&q);
+                }
+            }
+        }
+        _ => {
+            for y in 0..h {
+                for x in 0..w {
+                    out[y * stride + x] = yuv(x, y)[0];
+                }
+            }
+            for by in 0..h / 2 {
+                for bx in 0..w / 2 {
+                    let c = yuv(2 * bx, 2 * by);
+                    let base = h * stride;
+                    match format {
+                        CsflowPixelFormat::Nv12 => {
+                            out[base + by * stride + 2 * bx..][..2].copy_from_slice(&[c[1], c[2]])
+                        }
+                        CsflowPixelFormat::Nv21 => {
+                            out[base + by * stride + 2 * bx..][..2].copy_from_slice(&[c[2], c[1]])
+                        }
+                        _ => {
+                            out[base + by * (stride / 2) + bx] = c[1];
+                            out[base + (h / 2 + by) * (stride / 2) + bx] = c[2];
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// YUV frames through `csflow_session_run` (planes in one buffer) and `csflow_session_run_planar`
+/// (planes as separate pointers) give the flow of the safe Rust API, bit for bit, with the session's
+/// YUV encoding; bad planar descriptors are reported.
+#[test]
+fn yuv_frames_in_one_buffer_and_in_planes_match_the_rust_api() {
+    use CsflowStatus::*;
+    let model = bundled();
+    let rmodel = csflow::Model::bundled().unwrap();
+    let fr = frames(CsflowPixelFormat::Rgb8);
+    let packed: Vec<Vec<u8>> = [fr.a, fr.b]
+        .iter()
+        .map(|img| {
+            (0..H as usize)
+                .flat_map(|y| unsafe {
+                    std::slice::from_raw_parts(
+                        img.data.cast::<u8>().add(y * img.stride),
+                        3 * W as usize,
+                    )
+                })
+                .copied()
+                .collect()
+        })
+        .collect();
+    let (w, h) = (W as usize, H as usize);
+    let stride = 2 * w + 16;
+    for (format, matrix, range) in [
+        (
+            CsflowPixelFormat::Nv12,
+            CsflowYuvMatrix::Bt601,
+            CsflowYuvRange::Limited,
+        ),
+        (
+            CsflowPixelFormat::Nv21,
+            CsflowYuvMatrix::Bt709,
+            CsflowYuvRange::Full,
+        ),
+        (
+            CsflowPixelFormat::I420,
+            CsflowYuvMatrix::Bt709,
+            CsflowYuvRange::Limited,
+        ),
+        (
+            CsflowPixelFormat::Yuyv,
+            CsflowYuvMatrix::Bt601,
+            CsflowYuvRange::Full,
+        ),
+        (
+            CsflowPixelFormat::Uyvy,
+            CsflowYuvMatrix::Bt601,
+            CsflowYuvRange::Limited,
+        ),
+    ] {
+        let mut o = options();
+        o.yuv_matrix = matrix as i32;
+        o.yuv_range = range as i32;
+        let sess = session(&model, &o);
+        let bufs: Vec<Vec<u8>> = packed
+            .iter()
+            .map(|p| to_yuv(p, w, h, format, stride))
+            .collect();
+        let one = |b: &Vec<u8>| CsflowImage {
+            data: b.as_ptr().cast(),
+            stride,
+            width: W,
+            height: H,
+            pixel_format: format as i32,
+        };
+        let contiguous = run(&sess, &one(&bufs[0]), &one(&bufs[1]));
+        // The same planes through separate pointers.
+        let planar = |b: &Vec<u8>| {
+            let mut p = CsflowPlanarImage {
+                struct_size: std::mem::size_of::<CsflowPlanarImage>(),
+                width: W,
+                height: H,
+                pixel_format: format as i32,
+                reserved: 0,
+                planes: [ptr::null(); 3],
+                strides: [0; 3],
+            };
+            let base = b.as_ptr();
+            let offsets = match format {
+                CsflowPixelFormat::Nv12 | CsflowPixelFormat::Nv21 => {
+                    vec![(0, stride), (h * stride, stride)]
+                }
+                CsflowPixelFormat::I420 => vec![
+                    (0, stride),
+                    (h * stride, stride / 2),
+                    (h * stride + h / 2 * stride / 2, stride / 2),
+                ],
+                _ => vec![(0, stride)],
+            };
+            for (i, (off, st)) in offsets.into_iter().enumerate() {
+                p.planes[i] = unsafe { base.add(off) }.cast();
+                p.strides[i] = st;
+            }
+            p
+        };
+        let (pa, pb) = (planar(&bufs[0]), planar(&bufs[1]));
+        let mut flow = vec![f32::NAN; w * h * 2];
+        let out = CsflowFlowOutput {
+            struct_size: std::mem::size_of::<CsflowFlowOutput>(),
+            flow: flow.as_mut_ptr(),
+            flow_stride: 8 * w,
+            low: ptr::null_mut(),
+            initial: ptr::null_mut(),
+        };
+        let st = unsafe { csflow_session_run_planar(sess.0, &pa, &pb, &out) };
+        assert_eq!(st, Ok, "{}", last_error());
+        assert_eq!(bits(&flow), bits(&contiguous), "{format:?}");
+        // The safe API.
+        let rformat = match format {
+            CsflowPixelFormat::Nv12 => csflow::PixelFormat::Nv12,
+            CsflowPixelFormat::Nv21 => csflow::PixelFormat::Nv21,
+            CsflowPixelFormat::I420 => csflow::PixelFormat::I420,
+            CsflowPixelFormat::Yuyv => csflow::PixelFormat::Yuyv,
+            _ => csflow::PixelFormat::Uyvy,
+        };
+        let yuv = csflow::YuvEncoding {
+            matrix: if matrix == CsflowYuvMatrix::Bt601 {
+                csflow::YuvMatrix::Bt601
+            } else {
+                csflow::YuvMatrix::Bt709
+            },
+            range: if range == CsflowYuvRange::Limited {
+                csflow::YuvRange::Limited
+            } else {
+                csflow::YuvRange::Full
+            },
+        };
+        let mut rs = csflow::Session::new(
+            &rmodel,
+            csflow::SessionOptions {
+                max_width: w,
+                max_height: h,
+                threads: 2,
+                yuv,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let ia = csflow::Image::new(&bufs[0], w, h, stride, rformat).unwrap();
+        let ib = csflow::Image::new(&bufs[1], w, h, stride, rformat).unwrap();
+        let mut rflow = vec![0f32; w * h * 2];
+        rs.run(&ia, &ib, &mut csflow::FlowOutput::dense(&mut rflow, w))
+            .unwrap();
+        assert_eq!(bits(&rflow), bits(&contiguous), "{format:?}");
+
+        unsafe {
+            let mut odd = pa;
+            odd.width = W - 1;
+            let mut odd_b = pb;
+            odd_b.width = W - 1;
+            expect(
+                csflow_session_run_planar(sess.0, &odd, &odd_b, &out),
+                InvalidArgument,
+                &["frame1", "even width"],
+            );
+            let mut c = one(&bufs[0]);
+            c.width = W - 1;
+            expect(
+                csflow_session_run(sess.0, &c, &c, flow.as_mut_ptr(), 8 * w),
+                InvalidArgument,
+                &["frame1", "even width"],
+            );
+            let short = CsflowImage {
+                stride: if format_planes(format) == 1 {
+                    2 * w - 2
+                } else {
+                    w - 2
+                },
+                ..one(&bufs[0])
+            };
+            expect(
+                csflow_session_run(sess.0, &short, &short, flow.as_mut_ptr(), 8 * w),
+                InvalidArgument,
+                &["frame1->stride"],
+            );
+            let mut extra = pa;
+            extra.planes[format_planes(format)..].fill(bufs[0].as_ptr().cast());
+            if format_planes(format) < 3 {
+                expect(
+                    csflow_session_run_planar(sess.0, &extra, &pb, &out),
+                    InvalidArgument,
+                    &["frame1->planes[", "unused ones must be NULL"],
+                );
+            }
+            let mut missing = pb;
+            missing.planes[format_planes(format) - 1] = ptr::null();
+            expect(
+                csflow_session_run_planar(sess.0, &pa, &missing, &out),
+                NullArgument,
+                &["frame2->planes["],
+            );
+            let mut small = pa;
+            small.struct_size = 8;
+            expect(
+                csflow_session_run_planar(sess.0, &small, &pb, &out),
+                InvalidArgument,
+                &["frame1->struct_size is 8"],
+            );
+            let mut reserved = pa;
+            reserved.reserved = 1;
+            expect(
+                csflow_session_run_planar(sess.0, &reserved, &pb, &out),
+                InvalidArgument,
+                &["frame1->reserved"],
+            );
+        }
+    }
+}
+
+fn format_planes(format: CsflowPixelFormat) -> usize {
+    match format {
+        CsflowPixelFormat::Nv12 | CsflowPixelFormat::Nv21 => 2,
+        CsflowPixelFormat::I420 => 3,
+        _ => 1,
+    }
 }
