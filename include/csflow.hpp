@@ -12,7 +12,13 @@
  *
  * Ownership and threading follow csflow.h: csflow::Model is a shared, thread-safe handle (copies share
  * the same weights); csflow::Session and csflow::ImageData are move-only and owned; a Session is used
- * by one thread at a time.
+ * by one thread at a time. Every handle is default-constructible and empty after being moved from:
+ * `valid()` / `explicit operator bool` tell, and calls on an empty handle return
+ * `CSFLOW_STATUS_NULL_ARGUMENT` (they never crash), so handles can be plain class members.
+ *
+ * cv::Mat-like buffers (anything with `data`, `step`, `cols`, `rows`, `channels()` and `elemSize()`,
+ * e.g. cv::Mat) are taken by csflow::mat_image and csflow::Session::run_into without this header
+ * needing OpenCV.
  *
  * @code
  * auto model = csflow::Model::bundled();
@@ -21,9 +27,9 @@
  * options.max_width = 1024; options.max_height = 436;
  * auto session = csflow::Session::create(*model, options);
  * // cv::Mat bgr1, bgr2 (CV_8UC3); cv::Mat flow(436, 1024, CV_32FC2);
- * auto a = csflow::image_view(bgr1.data, bgr1.cols, bgr1.rows, bgr1.step, CSFLOW_PIXEL_FORMAT_BGR8);
- * auto b = csflow::image_view(bgr2.data, bgr2.cols, bgr2.rows, bgr2.step, CSFLOW_PIXEL_FORMAT_BGR8);
- * csflow::Status st = session->run(a, b, flow.ptr<float>(), flow.step);
+ * auto a = csflow::mat_image(bgr1, CSFLOW_PIXEL_FORMAT_BGR8);   // Result<CsflowImage>: checks the Mat
+ * auto b = csflow::mat_image(bgr2, CSFLOW_PIXEL_FORMAT_BGR8);
+ * csflow::Status st = session->run_into(*a, *b, flow);
  * @endcode
  */
 #ifndef CSFLOW_HPP
@@ -148,9 +154,65 @@ inline CsflowImage image_view(const void* data, uint32_t width, uint32_t height,
     return image;
 }
 
-/** Immutable weights; copies share them. Thread-safe. */
+/** A descriptor for frames whose planes have their own buffers and strides (NV12: Y, UV; NV21: Y,
+ *  VU; I420: Y, U, V; one-plane formats: only the first), for Session::run_planar. */
+inline CsflowPlanarImage planar_view(CsflowPixelFormat format, uint32_t width, uint32_t height,
+                                     const void* plane0, size_t stride0,
+                                     const void* plane1 = nullptr, size_t stride1 = 0,
+                                     const void* plane2 = nullptr, size_t stride2 = 0) noexcept {
+    CsflowPlanarImage image{};
+    image.struct_size = sizeof image;
+    image.width = width;
+    image.height = height;
+    image.pixel_format = format;
+    image.planes[0] = plane0;
+    image.planes[1] = plane1;
+    image.planes[2] = plane2;
+    image.strides[0] = stride0;
+    image.strides[1] = stride1;
+    image.strides[2] = stride2;
+    return image;
+}
+
+/**
+ * A frame descriptor for a cv::Mat-like 8-bit buffer (`data`, `step`, `cols`, `rows`, `channels()`,
+ * `elemSize()`), checked: RGB8/BGR8 need 3 channels, RGBA8/BGRA8 4, GRAY8 1, YUYV/UYVY 2 (a CV_8UC2
+ * Mat); NV12, NV21 and I420 take one channel and `rows = height * 3 / 2` (the layout OpenCV's
+ * cvtColor uses for them: the chroma rows follow the luma rows). A Mat ROI works (its `step`
+ * is kept); the Mat must outlive the run.
+ */
+template <class Mat>
+Result<CsflowImage> mat_image(const Mat& mat, CsflowPixelFormat format) {
+    size_t bytes_per_pixel = 0;
+    Status st = Status::from(csflow_pixel_format_size(format, &bytes_per_pixel));
+    if (!st) return st;
+    const bool planar = format == CSFLOW_PIXEL_FORMAT_NV12 || format == CSFLOW_PIXEL_FORMAT_NV21 ||
+                        format == CSFLOW_PIXEL_FORMAT_I420;
+    const size_t channels = static_cast<size_t>(mat.channels());
+    if (static_cast<size_t>(mat.elemSize()) != channels || channels != bytes_per_pixel) {
+        return Status(CSFLOW_STATUS_INVALID_ARGUMENT,
+                      "csflow::mat_image: the Mat has " + std::to_string(channels) +
+                          " channel(s) of " +
+                          std::to_string(channels ? mat.elemSize() / channels : 0) +
+                          " byte(s), the pixel format needs " + std::to_string(bytes_per_pixel) +
+                          " 8-bit channel(s)");
+    }
+    if (mat.rows < 0 || mat.cols < 0 || (planar && mat.rows % 3 != 0)) {
+        return Status(CSFLOW_STATUS_INVALID_ARGUMENT,
+                      "csflow::mat_image: a " + std::to_string(mat.rows) + "-row Mat is not " +
+                          (planar ? "height * 3 / 2 rows of a planar YUV frame" : "a frame"));
+    }
+    return image_view(mat.data, static_cast<uint32_t>(mat.cols),
+                      static_cast<uint32_t>(planar ? mat.rows / 3 * 2 : mat.rows),
+                      static_cast<size_t>(mat.step), format);
+}
+
+/** Immutable weights; copies share them. Thread-safe. Default-constructed or moved-from: empty. */
 class Model {
 public:
+    /** An empty handle (see valid()). */
+    Model() noexcept = default;
+
     /** The model compiled into the library. */
     static Result<Model> bundled() {
         CsflowModel* raw = nullptr;
@@ -184,15 +246,21 @@ public:
 
     /** The C handle, for calls this wrapper does not cover. */
     const CsflowModel* get() const noexcept { return model_.get(); }
+    /** Holds a model (false when default-constructed or moved from). */
+    bool valid() const noexcept { return model_ != nullptr; }
+    explicit operator bool() const noexcept { return valid(); }
 
 private:
     explicit Model(CsflowModel* raw) : model_(raw, &csflow_model_free) {}
     std::shared_ptr<CsflowModel> model_;
 };
 
-/** Pixels decoded from a PNG/JPEG file by the library (the same decoding as the csflow CLI). */
+/** Pixels decoded from a PNG/JPEG file by the library (the same decoding as the csflow CLI).
+ *  Move-only; default-constructed or moved-from: empty. */
 class ImageData {
 public:
+    ImageData() noexcept = default;
+
     static Result<ImageData> load(const std::string& path,
                                   CsflowPixelFormat format = CSFLOW_PIXEL_FORMAT_RGB8) {
         CsflowImageData* raw = nullptr;
@@ -208,6 +276,8 @@ public:
     }
     uint32_t width() const noexcept { return view().width; }
     uint32_t height() const noexcept { return view().height; }
+    bool valid() const noexcept { return image_ != nullptr; }
+    explicit operator bool() const noexcept { return valid(); }
 
 private:
     struct Free {
@@ -217,9 +287,12 @@ private:
     std::unique_ptr<CsflowImageData, Free> image_;
 };
 
-/** One camera's session. Move-only; one thread at a time. */
+/** One camera's session. Move-only; one thread at a time. Default-constructed or moved-from: empty
+ *  (its calls return CSFLOW_STATUS_NULL_ARGUMENT). */
 class Session {
 public:
+    Session() noexcept = default;
+
     /** Bytes of arena a session with `options` needs (for a caller-owned `options.arena`). */
     static Result<size_t> arena_size(const Model& model, const CsflowSessionOptions& options) {
         size_t size = 0;
@@ -248,6 +321,34 @@ public:
         return run(frame1, frame2, flow.data(), size_t{frame1.width} * 2 * sizeof(float));
     }
 
+    /** Flow into a cv::Mat-like CV_32FC2 buffer of the frames' size (`data`, `step`, `cols`, `rows`,
+     *  `channels()`, `elemSize()`), e.g. `cv::Mat flow(rows, cols, CV_32FC2)`; checked. */
+    template <class Mat>
+    Status run_into(const CsflowImage& frame1, const CsflowImage& frame2, Mat& flow) {
+        if (flow.channels() != 2 || static_cast<size_t>(flow.elemSize()) != 2 * sizeof(float) ||
+            flow.cols != static_cast<int>(frame1.width) ||
+            flow.rows != static_cast<int>(frame1.height)) {
+            return Status(CSFLOW_STATUS_INVALID_ARGUMENT,
+                          "csflow::Session::run_into: the flow Mat must be CV_32FC2 of " +
+                              std::to_string(frame1.width) + "x" + std::to_string(frame1.height) +
+                              ", it is " + std::to_string(flow.cols) + "x" +
+                              std::to_string(flow.rows) + " with " +
+                              std::to_string(flow.elemSize()) + "-byte elements");
+        }
+        return run(frame1, frame2, reinterpret_cast<float*>(flow.data),
+                   static_cast<size_t>(flow.step));
+    }
+
+    /** Flow of frames with separate planes (see csflow::planar_view and ::CsflowFlowOutput). */
+    Status run_planar(const CsflowPlanarImage& frame1, const CsflowPlanarImage& frame2,
+                      float* flow, size_t flow_stride) {
+        CsflowFlowOutput output{};
+        output.struct_size = sizeof output;
+        output.flow = flow;
+        output.flow_stride = flow_stride;
+        return Status::from(csflow_session_run_planar(get(), &frame1, &frame2, &output));
+    }
+
     /** Flow with optional 1/8-resolution outputs (see ::CsflowFlowOutput). */
     Status run(const CsflowImage& frame1, const CsflowImage& frame2,
                const CsflowFlowOutput& output) {
@@ -264,6 +365,8 @@ public:
 
     /** The C handle, for calls this wrapper does not cover. */
     CsflowSession* get() const noexcept { return session_.get(); }
+    bool valid() const noexcept { return session_ != nullptr; }
+    explicit operator bool() const noexcept { return valid(); }
 
 private:
     struct Free {
