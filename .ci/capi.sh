@@ -6,8 +6,11 @@
 #   4. the C11 and C++17 examples build against the moved prefix with find_package(csflow)
 #      (and the C one once more statically), run on examples/frame1.png + frame2.png, and their .flo
 #      files are bit-identical to the CLI's;
-#   5. the C bad-input tests and the C++ wrapper tests (tests/c) pass;
-#   6. valgrind: the C tests and the C example run with no errors and no definite/indirect leaks.
+#   5. the C++ NV12 example streams NV12 frames made from the sample frames, and its flow is within a
+#      stated tolerance of the CLI's flow of the RGB frames;
+#   6. the C bad-input tests and the C++ wrapper tests (tests/c) pass;
+#   7. valgrind: the C tests and the C example run with no errors and no definite/indirect leaks;
+#   8. every C/C++ snippet of the READMEs compiles with -Wall -Wextra -Werror (.ci/snippets.sh).
 # Installs cmake, valgrind, pkg-config and a C++ compiler with apt-get when missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -81,6 +84,8 @@ cmake -S c_examples/c -B "$WORK/ex-c-static" -DCMAKE_PREFIX_PATH="$PREFIX" -DCMA
 cmake --build "$WORK/ex-c-static" -j "$JOBS"
 cmake -S c_examples/cpp -B "$WORK/ex-cpp" -DCMAKE_PREFIX_PATH="$PREFIX" -DCMAKE_BUILD_TYPE=Release >/dev/null
 cmake --build "$WORK/ex-cpp" -j "$JOBS"
+cmake -S c_examples/cpp_nv12 -B "$WORK/ex-nv12" -DCMAKE_PREFIX_PATH="$PREFIX" -DCMAKE_BUILD_TYPE=Release >/dev/null
+cmake --build "$WORK/ex-nv12" -j "$JOBS"
 if readelf -d "$WORK/ex-c-static/csflow_flow_c" | grep -q libcsflow; then
     echo "the static example links libcsflow.so"; exit 1
 fi
@@ -109,6 +114,12 @@ for p in f16 int8; do
 done
 echo "examples' .flo files are bit-identical to the CLI's"
 
+step "NV12 stream example vs the CLI's flow of the RGB frames"
+# NV12 halves the chroma resolution and rounds to 8-bit YUV, so the flows differ a little: measured
+# mean end-point difference 0.46 px on the sample frames (bundled model, 12 iterations).
+"$WORK/ex-nv12/csflow_nv12_stream" "$F1" "$F2" "$WORK/nv12.flo" --frames 3 \
+    --reference "$WORK/cli.flo" --tolerance 0.75
+
 step "C bad-input tests and C++ wrapper tests (tests/c)"
 cmake -S tests/c -B "$WORK/tests-c" -DCMAKE_PREFIX_PATH="$PREFIX" -DCMAKE_BUILD_TYPE=Release >/dev/null
 cmake --build "$WORK/tests-c" -j "$JOBS"
@@ -131,5 +142,8 @@ cargo run --release --locked --quiet -- flow tests/c/data/small1.png tests/c/dat
 cmp "$WORK/vg-cli.flo" "$WORK/vg.flo"
 unset CSFLOW_MAX_ISA
 echo "valgrind: no errors, no definite or indirect leaks"
+
+step "README snippets compile (-Wall -Wextra -Werror)"
+bash .ci/snippets.sh "$PREFIX/include"
 
 step "all C API checks passed"

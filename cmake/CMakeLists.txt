@@ -38,7 +38,10 @@ else()
 endif()
 set(CSFLOW_CARGO_TARGET_DIR "${_csflow_default_target_dir}" CACHE PATH
     "cargo --target-dir (the repository's target/ by default, so earlier cargo builds are reused)")
-set(CSFLOW_CARGO_FLAGS "" CACHE STRING "extra arguments for cargo build (e.g. --no-default-features)")
+set(CSFLOW_CARGO_FLAGS "" CACHE STRING
+    "extra arguments for cargo build (--no-default-features: no bundled model, see cmake/README.md)")
+set(CSFLOW_CARGO_VENDOR_DIR "" CACHE PATH
+    "directory made by `cargo vendor`: build offline from it instead of crates.io")
 
 set(_csflow_out "${CSFLOW_CARGO_TARGET_DIR}/release")
 set(_csflow_so "${_csflow_out}/libcsflow.so")
@@ -46,6 +49,17 @@ set(_csflow_a "${_csflow_out}/libcsflow.a")
 
 # cargo decides itself what is up to date, so it runs on every build.
 separate_arguments(_csflow_cargo_flags UNIX_COMMAND "${CSFLOW_CARGO_FLAGS}")
+if(CSFLOW_CARGO_VENDOR_DIR)
+  get_filename_component(_csflow_vendor "${CSFLOW_CARGO_VENDOR_DIR}" ABSOLUTE)
+  if(NOT EXISTS "${_csflow_vendor}")
+    message(FATAL_ERROR "CSFLOW_CARGO_VENDOR_DIR ${_csflow_vendor} does not exist (make it with `cargo vendor`)")
+  endif()
+  # The source replacement `cargo vendor` prints, given on the command line; --offline makes a
+  # missing crate an error instead of a download attempt.
+  list(APPEND _csflow_cargo_flags --offline
+       --config "source.crates-io.replace-with=\"csflow-vendored\""
+       --config "source.csflow-vendored.directory=\"${_csflow_vendor}\"")
+endif()
 add_custom_target(csflow_cargo ALL
   COMMAND "${CARGO_EXECUTABLE}" build --release --lib --locked
           --manifest-path "${CSFLOW_ROOT}/Cargo.toml"

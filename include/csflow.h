@@ -10,8 +10,9 @@
  * - No panic or exception ever crosses the API. A session whose run failed inside the engine is
  *   poisoned and answers ::CSFLOW_STATUS_SESSION_POISONED until freed.
  * - Ownership: every handle made by a `*_load_*` or `*_create` function is released by the matching
- *   `*_free` function, which accepts NULL. Descriptors (::CsflowImage, ::CsflowFlowOutput, options)
- *   are only read during the call, except a caller arena, which must outlive its session.
+ *   `*_free` function, which accepts NULL. Descriptors (::CsflowImage, ::CsflowPlanarImage,
+ *   ::CsflowFlowOutput, options) are only read during the call, except a caller arena, which must
+ *   outlive its session.
  * - Threading: a ::CsflowModel may be used by any number of threads at once. A ::CsflowSession is
  *   used by one thread at a time (it may move between threads): one session per camera or thread.
  *   Everything else is thread-safe.
@@ -269,6 +270,58 @@ typedef enum CsflowModelMemoryFlags {
      */
     CSFLOW_MODEL_MEMORY_FLAGS_BORROW = 1,
 } CsflowModelMemoryFlags;
+
+/**
+ * YCbCr matrix of YUV frames. Values for `CsflowSessionOptions.yuv_matrix`.
+ */
+typedef enum CsflowYuvMatrix {
+    /**
+     * ITU-R BT.601 (SD video, most cameras, OpenCV's cvtColor). The default.
+     */
+    CSFLOW_YUV_MATRIX_BT601 = 0,
+    /**
+     * ITU-R BT.709 (HD video).
+     */
+    CSFLOW_YUV_MATRIX_BT709 = 1,
+} CsflowYuvMatrix;
+
+/**
+ * Code range of YUV frames. Values for `CsflowSessionOptions.yuv_range`.
+ */
+typedef enum CsflowYuvRange {
+    /**
+     * Limited ("video") range: Y 16..235, U and V 16..240. The default.
+     */
+    CSFLOW_YUV_RANGE_LIMITED = 0,
+    /**
+     * Full ("PC", JPEG) range: 0..255.
+     */
+    CSFLOW_YUV_RANGE_FULL = 1,
+} CsflowYuvRange;
+
+/**
+ * Scheduling of a session's worker threads (Linux). Values for `CsflowSessionOptions.sched_policy`.
+ */
+typedef enum CsflowSchedPolicy {
+    /**
+     * Inherit the creating thread's policy and priority (`sched_priority` must be 0). The default.
+     */
+    CSFLOW_SCHED_POLICY_INHERIT = 0,
+    /**
+     * `SCHED_OTHER` with nice value `sched_priority` (-20..19; below the caller's needs
+     * CAP_SYS_NICE or RLIMIT_NICE).
+     */
+    CSFLOW_SCHED_POLICY_OTHER = 1,
+    /**
+     * `SCHED_FIFO` at real-time priority `sched_priority` (1..99; needs CAP_SYS_NICE or
+     * RLIMIT_RTPRIO).
+     */
+    CSFLOW_SCHED_POLICY_FIFO = 2,
+    /**
+     * `SCHED_RR` at real-time priority `sched_priority` (1..99; same privileges).
+     */
+    CSFLOW_SCHED_POLICY_RR = 3,
+} CsflowSchedPolicy;
 
 /**
  * A decoded image file (see `csflow_image_data_load`). Opaque; owns its pixels.

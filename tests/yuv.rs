@@ -363,3 +363,84 @@ fn sessions_convert_yuv_frames_exactly_as_the_formula() {
         assert_eq!(from_yuv, from_rgb, "{format:?} {e:?}");
     }
 }
+
+/// Against OpenCV's `cvtColor` (BT.601 limited range), on the seeded random 64×32 frame of
+/// `tools/yuv_opencv.py` (every code value, footroom included; the fixture holds its inputs and
+/// OpenCV's RGB): at most 1 apart where Y ≥ 16; below, cvtColor first raises Y to 16, and with that
+/// done to the input the engine is again within 1 everywhere.
+#[test]
+fn every_format_is_within_one_of_opencv() {
+    let (w, h) = (64usize, 32usize);
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/yuv/opencv-bt601-limited.bin"
+    ))
+    .unwrap();
+    let mut parts = Vec::new();
+    let mut rest = &bytes[..];
+    for len in [w * h, w * h / 4, w * h / 4, w * h / 2, w * h / 2] {
+        let (a, b) = rest.split_at(len);
+        parts.push(a.to_vec());
+        rest = b;
+    }
+    let opencv: Vec<&[u8]> = rest.chunks(w * h * 3).collect();
+    assert_eq!(opencv.len(), 5);
+    let (u420, v420, u422, v422) = (&parts[1], &parts[2], &parts[3], &parts[4]);
+    let footroom_raised: Vec<u8> = parts[0].iter().map(|&y| y.max(16)).collect();
+    for luma in [&parts[0], &footroom_raised] {
+        let frames: [(PixelFormat, Vec<u8>); 5] = [
+            (
+                PixelFormat::Nv12,
+                [&luma[..], &interleave(u420, v420)].concat(),
+            ),
+            (
+                PixelFormat::Nv21,
+                [&luma[..], &interleave(v420, u420)].concat(),
+            ),
+            (PixelFormat::I420, [&luma[..], u420, v420].concat()),
+            (PixelFormat::Yuyv, pairs(luma, u422, v422, [0, 1, 2, 3])),
+            (PixelFormat::Uyvy, pairs(luma, u422, v422, [1, 0, 3, 2])),
+        ];
+        for ((format, data), theirs) in frames.iter().zip(&opencv) {
+            let stride = w * format.bytes_per_pixel();
+            let image = Image::new(data, w, h, stride, *format).unwrap();
+            let (mut worst, mut off_by_one) = (0, 0);
+            for y in 0..h {
+                for x in 0..w {
+                    if luma[y * w + x] < 16 {
+                        continue;
+                    }
+                    let ours = image.rgb(x, y, YuvEncoding::default());
+                    for c in 0..3 {
+                        let d = (ours[c] as i32 - theirs[3 * (y * w + x) + c] as i32).abs();
+                        worst = worst.max(d);
+                        off_by_one += (d == 1) as usize;
+                    }
+                }
+            }
+            assert!(worst <= 1, "{format:?}: {worst}");
+            assert!(
+                off_by_one < w * h * 3 / 10,
+                "{format:?}: {off_by_one} values off by one"
+            );
+        }
+    }
+}
+
+fn interleave(a: &[u8], b: &[u8]) -> Vec<u8> {
+    a.iter().zip(b).flat_map(|(&a, &b)| [a, b]).collect()
+}
+
+/// 4:2:2 packed rows from a luma plane and half-width chroma planes; `order` places Y0, U, Y1, V.
+fn pairs(luma: &[u8], u: &[u8], v: &[u8], order: [usize; 4]) -> Vec<u8> {
+    (0..u.len())
+        .flat_map(|i| {
+            let samples = [luma[2 * i], u[i], luma[2 * i + 1], v[i]];
+            let mut out = [0; 4];
+            for (s, &o) in samples.iter().zip(&order) {
+                out[o] = *s;
+            }
+            out
+        })
+        .collect()
+}
