@@ -108,8 +108,9 @@ typedef enum CsflowStatus {
      */
     CSFLOW_STATUS_INVALID_ARGUMENT = 2,
     /**
-     * Well formed, but this build or CPU cannot do it (e.g. INT8 on a model without an int8 calibration, a
-     * `struct_size` from a newer header that sets fields this library does not know).
+     * Well formed, but this build, CPU or OS cannot do it (e.g. INT8 on a model without an int8
+     * calibration, a `struct_size` from a newer header that sets fields this library does not know,
+     * a build without the bundled model, worker affinity or scheduling the OS refuses).
      */
     CSFLOW_STATUS_UNSUPPORTED = 3,
     /**
@@ -522,8 +523,8 @@ typedef struct CsflowImage {
 
 /**
  * Where `csflow_session_run_ex` writes its results. Versioned: set `struct_size` to
- * `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (e.g. `CsflowFlowOutput out = {0};
- * out.struct_size = sizeof out;`).
+ * `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (C: `CsflowFlowOutput out = {0};`,
+ * C++: `CsflowFlowOutput out{};`, then `out.struct_size = sizeof out;`).
  */
 typedef struct CsflowFlowOutput {
     /**
@@ -552,8 +553,8 @@ typedef struct CsflowFlowOutput {
 
 /**
  * A borrowed frame whose planes have their own buffers and strides (for `csflow_session_run_planar`).
- * Versioned: set `struct_size` to `sizeof(CsflowPlanarImage)` (`CsflowPlanarImage f = {0};
- * f.struct_size = sizeof f;`).
+ * Versioned: zero it and set `struct_size` to `sizeof(CsflowPlanarImage)` (C: `CsflowPlanarImage f =
+ * {0};`, C++: `CsflowPlanarImage f{};`, then `f.struct_size = sizeof f;`).
  */
 typedef struct CsflowPlanarImage {
     /**
@@ -703,7 +704,8 @@ enum CsflowStatus csflow_model_get_info(const struct CsflowModel *model,
 
 /**
  * Fills `options` with the defaults of this version (1024x440 maximum, model's iterations, all
- * cores, F32, Sintel padding, no ISA cap, own arena) and sets `struct_size` to
+ * cores, F32, Sintel padding, no ISA cap, own arena, BT.601 limited-range YUV, workers inheriting the
+ * creating thread's affinity and scheduling) and sets `struct_size` to
  * `sizeof(CsflowSessionOptions)`.
  *
  * @param options The caller's struct; every field is overwritten.
@@ -734,10 +736,12 @@ enum CsflowStatus csflow_session_arena_size(const struct CsflowModel *model,
  *        during the call only; but a caller arena it names must outlive the session.
  * @param session Receives the new session (release with `csflow_session_free`); NULL on failure.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
- *         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned),
- *         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown non-zero option fields),
- *         `CSFLOW_STATUS_OUT_OF_MEMORY`, `CSFLOW_STATUS_INTERNAL` (threads could not start).
- *         Thread-safe.
+ *         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned,
+ *         CPU index above 1023, nice value or real-time priority out of range),
+ *         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown
+ *         non-zero option fields, worker affinity or scheduling refused by the OS: the message
+ *         names the worker, the request and the OS error), `CSFLOW_STATUS_OUT_OF_MEMORY`,
+ *         `CSFLOW_STATUS_INTERNAL` (threads could not start). Thread-safe.
  */
 enum CsflowStatus csflow_session_create(const struct CsflowModel *model,
                                         const struct CsflowSessionOptions *options,
@@ -840,7 +844,8 @@ enum CsflowStatus csflow_session_run_planar(struct CsflowSession *session,
  * @param pixel_format The `CsflowPixelFormat` to convert to (checked).
  * @param image Receives the decoded image (release with `csflow_image_data_free`); NULL on failure.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT`
- *         (unknown pixel format), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
+ *         (unknown pixel format), `CSFLOW_STATUS_UNSUPPORTED` (a YUV format: files decode to RGB8,
+ *         BGR8, RGBA8, BGRA8 or GRAY8), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
  */
 enum CsflowStatus csflow_image_data_load(const char *path,
                                          int32_t pixel_format,

@@ -61,8 +61,9 @@ pub enum CsflowStatus {
     /// An argument is out of range or inconsistent: unknown enumeration value, bad `struct_size`,
     /// bad stride, frames of different sizes, frame too small, misaligned buffer.
     InvalidArgument = 2,
-    /// Well formed, but this build or CPU cannot do it (e.g. INT8 on a model without an int8 calibration, a
-    /// `struct_size` from a newer header that sets fields this library does not know).
+    /// Well formed, but this build, CPU or OS cannot do it (e.g. INT8 on a model without an int8
+    /// calibration, a `struct_size` from a newer header that sets fields this library does not know,
+    /// a build without the bundled model, worker affinity or scheduling the OS refuses).
     Unsupported = 3,
     /// The model file or buffer is not a valid csflow model.
     ModelFormat = 4,
@@ -356,8 +357,8 @@ pub struct CsflowImage {
 }
 
 /// A borrowed frame whose planes have their own buffers and strides (for `csflow_session_run_planar`).
-/// Versioned: set `struct_size` to `sizeof(CsflowPlanarImage)` (`CsflowPlanarImage f = {0};
-/// f.struct_size = sizeof f;`).
+/// Versioned: zero it and set `struct_size` to `sizeof(CsflowPlanarImage)` (C: `CsflowPlanarImage f =
+/// {0};`, C++: `CsflowPlanarImage f{};`, then `f.struct_size = sizeof f;`).
 #[repr(C)]
 #[derive(Clone, Copy)]
 pub struct CsflowPlanarImage {
@@ -378,8 +379,8 @@ pub struct CsflowPlanarImage {
 }
 
 /// Where `csflow_session_run_ex` writes its results. Versioned: set `struct_size` to
-/// `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (e.g. `CsflowFlowOutput out = {0};
-/// out.struct_size = sizeof out;`).
+/// `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (C: `CsflowFlowOutput out = {0};`,
+/// C++: `CsflowFlowOutput out{};`, then `out.struct_size = sizeof out;`).
 #[repr(C)]
 #[derive(Clone, Copy)]
 pub struct CsflowFlowOutput {
@@ -830,7 +831,8 @@ pub unsafe extern "C" fn csflow_model_get_info(
 // ---------------------------------------------------------------------------------------------
 
 /// Fills `options` with the defaults of this version (1024x440 maximum, model's iterations, all
-/// cores, F32, Sintel padding, no ISA cap, own arena) and sets `struct_size` to
+/// cores, F32, Sintel padding, no ISA cap, own arena, BT.601 limited-range YUV, workers inheriting the
+/// creating thread's affinity and scheduling) and sets `struct_size` to
 /// `sizeof(CsflowSessionOptions)`.
 ///
 /// @param options The caller's struct; every field is overwritten.
@@ -890,10 +892,12 @@ pub unsafe extern "C" fn csflow_session_arena_size(
 ///        during the call only; but a caller arena it names must outlive the session.
 /// @param session Receives the new session (release with `csflow_session_free`); NULL on failure.
 /// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
-///         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned),
-///         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown non-zero option fields),
-///         `CSFLOW_STATUS_OUT_OF_MEMORY`, `CSFLOW_STATUS_INTERNAL` (threads could not start).
-///         Thread-safe.
+///         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned,
+///         CPU index above 1023, nice value or real-time priority out of range),
+///         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown
+///         non-zero option fields, worker affinity or scheduling refused by the OS: the message
+///         names the worker, the request and the OS error), `CSFLOW_STATUS_OUT_OF_MEMORY`,
+///         `CSFLOW_STATUS_INTERNAL` (threads could not start). Thread-safe.
 #[no_mangle]
 pub unsafe extern "C" fn csflow_session_create(
     model: *const CsflowModel,
@@ -1195,7 +1199,8 @@ unsafe fn run<F: FrameDesc>(
 /// @param pixel_format The `CsflowPixelFormat` to convert to (checked).
 /// @param image Receives the decoded image (release with `csflow_image_data_free`); NULL on failure.
 /// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT`
-///         (unknown pixel format), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
+///         (unknown pixel format), `CSFLOW_STATUS_UNSUPPORTED` (a YUV format: files decode to RGB8,
+///         BGR8, RGBA8, BGRA8 or GRAY8), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
 #[no_mangle]
 pub unsafe extern "C" fn csflow_image_data_load(
     path: *const c_char,
