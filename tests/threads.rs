@@ -56,10 +56,10 @@ fn workers_run_where_and_how_they_were_asked_to() {
         ..Default::default()
     };
     let a: Vec<u8> = (0..128 * 128)
-        .map(|i| ((i % 128) * 2 ^ (i / 128)) as u8)
+        .map(|i| (((i % 128) * 2) ^ (i / 128)) as u8)
         .collect();
     let b: Vec<u8> = (0..128 * 128)
-        .map(|i| ((i % 128 + 1) * 2 ^ (i / 128)) as u8)
+        .map(|i| (((i % 128 + 1) * 2) ^ (i / 128)) as u8)
         .collect();
 
     let allowed = CpuSet::of_current_thread().unwrap();

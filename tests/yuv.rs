@@ -49,7 +49,8 @@ fn coefficients_follow_from_the_matrix_definition() {
 /// G = (4992853 + 25675·38 − 53279·112) >> 16 = 0; B = (4992853 − 132201·38) >> 16 = −1 → 0.
 #[test]
 fn hand_derived_pixels_of_each_matrix() {
-    let cases: [((YuvMatrix, YuvRange), [[u8; 3]; 3]); 4] = [
+    type Case = ((YuvMatrix, YuvRange), [[u8; 3]; 3]);
+    let cases: [Case; 4] = [
         (ENCODINGS[0], [[254, 0, 0], [255, 199, 77], [0, 0, 0]]),
         (ENCODINGS[1], [[238, 14, 14], [255, 186, 80], [10, 10, 10]]),
         (ENCODINGS[2], [[255, 24, 0], [255, 201, 71], [0, 0, 0]]),
