@@ -193,6 +193,49 @@ int main(void) {
     check("frame too small", csflow_session_run(session, &tiny_a, &tiny_b, flow, stride),
           CSFLOW_STATUS_INVALID_ARGUMENT, "too small");
 
+    /* Camera formats: NV12 in one buffer (the RGB buffer is large enough), odd sizes, planar frames. */
+    CsflowImage nv12 = a;
+    nv12.pixel_format = CSFLOW_PIXEL_FORMAT_NV12;
+    nv12.stride = W; /* 1.5 rows of W bytes per pixel row: inside the RGB buffer */
+    check("NV12 in one buffer", csflow_session_run(session, &nv12, &nv12, flow, stride), CSFLOW_STATUS_OK, NULL);
+    CsflowImage nv12_odd = nv12;
+    nv12_odd.width = W - 1;
+    check("NV12 of odd width", csflow_session_run(session, &nv12_odd, &nv12_odd, flow, stride),
+          CSFLOW_STATUS_INVALID_ARGUMENT, "even width and height");
+    CsflowImage yuyv_odd = a;
+    yuyv_odd.pixel_format = CSFLOW_PIXEL_FORMAT_YUYV;
+    yuyv_odd.width = W - 1;
+    check("YUYV of odd width", csflow_session_run(session, &yuyv_odd, &yuyv_odd, flow, stride),
+          CSFLOW_STATUS_INVALID_ARGUMENT, "even width");
+    CsflowPlanarImage planar;
+    memset(&planar, 0, sizeof planar);
+    planar.struct_size = sizeof planar;
+    planar.width = W;
+    planar.height = H;
+    planar.pixel_format = CSFLOW_PIXEL_FORMAT_I420;
+    planar.planes[0] = p1;
+    planar.strides[0] = W;
+    planar.planes[1] = p2;
+    planar.strides[1] = W / 2;
+    CsflowFlowOutput planar_out;
+    memset(&planar_out, 0, sizeof planar_out);
+    planar_out.struct_size = sizeof planar_out;
+    planar_out.flow = flow;
+    planar_out.flow_stride = stride;
+    check("I420 without a V plane", csflow_session_run_planar(session, &planar, &planar, &planar_out),
+          CSFLOW_STATUS_NULL_ARGUMENT, "frame1->planes[2]");
+    planar.planes[2] = p2 + W;
+    planar.strides[2] = W / 2;
+    check("I420 planes", csflow_session_run_planar(session, &planar, &planar, &planar_out), CSFLOW_STATUS_OK, NULL);
+    CsflowSessionOptions refused = options;
+    const uint32_t no_such_cpu[] = {1023};
+    refused.cpu_cores = no_such_cpu;
+    refused.cpu_core_count = 1;
+    CsflowSession *pinned = NULL;
+    check("affinity refused", csflow_session_create(model, &refused, &pinned), CSFLOW_STATUS_UNSUPPORTED,
+          "cannot pin worker");
+    expect_true("no session on refusal", pinned == NULL);
+
     /* A valid run, with the 1/8-resolution outputs. */
     uint32_t lw = 0, lh = 0;
     check("low-res size", csflow_low_res_size(W, H, &lw, &lh), CSFLOW_STATUS_OK, NULL);
