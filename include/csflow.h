@@ -10,8 +10,9 @@
  * - No panic or exception ever crosses the API. A session whose run failed inside the engine is
  *   poisoned and answers ::CSFLOW_STATUS_SESSION_POISONED until freed.
  * - Ownership: every handle made by a `*_load_*` or `*_create` function is released by the matching
- *   `*_free` function, which accepts NULL. Descriptors (::CsflowImage, ::CsflowFlowOutput, options)
- *   are only read during the call, except a caller arena, which must outlive its session.
+ *   `*_free` function, which accepts NULL. Descriptors (::CsflowImage, ::CsflowPlanarImage,
+ *   ::CsflowFlowOutput, options) are only read during the call, except a caller arena, which must
+ *   outlive its session.
  * - Threading: a ::CsflowModel may be used by any number of threads at once. A ::CsflowSession is
  *   used by one thread at a time (it may move between threads): one session per camera or thread.
  *   Everything else is thread-safe.
@@ -59,6 +60,17 @@
 #define CSFLOW_SESSION_OPTIONS_SIZE_V1 56
 
 /**
+ * Size of the second version of `CsflowSessionOptions` (YUV encoding, worker affinity and
+ * scheduling appended).
+ */
+#define CSFLOW_SESSION_OPTIONS_SIZE_V2 88
+
+/**
+ * Size of the first version of `CsflowPlanarImage`.
+ */
+#define CSFLOW_PLANAR_IMAGE_SIZE_V1 72
+
+/**
  * Size of the first version of `CsflowModelInfo`.
  */
 #define CSFLOW_MODEL_INFO_SIZE_V1 56
@@ -96,8 +108,9 @@ typedef enum CsflowStatus {
      */
     CSFLOW_STATUS_INVALID_ARGUMENT = 2,
     /**
-     * Well formed, but this build or CPU cannot do it (e.g. INT8 on a model without an int8 calibration, a
-     * `struct_size` from a newer header that sets fields this library does not know).
+     * Well formed, but this build, CPU or OS cannot do it (e.g. INT8 on a model without an int8
+     * calibration, a `struct_size` from a newer header that sets fields this library does not know,
+     * a build without the bundled model, worker affinity or scheduling the OS refuses).
      */
     CSFLOW_STATUS_UNSUPPORTED = 3,
     /**
@@ -141,8 +154,11 @@ typedef enum CsflowStatus {
 } CsflowStatus;
 
 /**
- * Pixel layouts of input frames, 8 bits per channel, channels interleaved. Values for
- * `CsflowImage.pixel_format`.
+ * Pixel layouts of input frames, 8 bits per sample. Values for `CsflowImage.pixel_format` and
+ * `CsflowPlanarImage.pixel_format`. The YUV formats (5 and up) are converted to RGB inside the
+ * engine with the session's `yuv_matrix` and `yuv_range` (exact integer formula in the README);
+ * chroma is upsampled by nearest neighbour (each 2x2 block, or 2x1 pair for 4:2:2, shares one
+ * chroma sample, as in OpenCV's cvtColor).
  */
 typedef enum CsflowPixelFormat {
     /**
@@ -165,6 +181,29 @@ typedef enum CsflowPixelFormat {
      * One grey channel (1 byte per pixel), used for all three colour inputs.
      */
     CSFLOW_PIXEL_FORMAT_GRAY8 = 4,
+    /**
+     * 4:2:0: a Y plane, then a plane of interleaved U, V bytes at half width and height. Even width
+     * and height. In a `CsflowImage` the UV rows follow the `height` Y rows, `stride` bytes apart.
+     */
+    CSFLOW_PIXEL_FORMAT_NV12 = 5,
+    /**
+     * NV12 with V before U (Android's camera default).
+     */
+    CSFLOW_PIXEL_FORMAT_NV21 = 6,
+    /**
+     * 4:2:0: planes Y, U, V (YU12 / IYUV), chroma planes at half width and height. Even width and
+     * height. In a `CsflowImage` the U rows, then the V rows, follow the Y rows, `stride / 2` bytes
+     * apart (`stride` must be even).
+     */
+    CSFLOW_PIXEL_FORMAT_I420 = 7,
+    /**
+     * 4:2:2 packed: Y0 U Y1 V for each pair of pixels (YUY2), 2 bytes per pixel. Even width.
+     */
+    CSFLOW_PIXEL_FORMAT_YUYV = 8,
+    /**
+     * 4:2:2 packed: U Y0 V Y1 for each pair of pixels, 2 bytes per pixel. Even width.
+     */
+    CSFLOW_PIXEL_FORMAT_UYVY = 9,
 } CsflowPixelFormat;
 
 /**
@@ -242,6 +281,58 @@ typedef enum CsflowModelMemoryFlags {
      */
     CSFLOW_MODEL_MEMORY_FLAGS_BORROW = 1,
 } CsflowModelMemoryFlags;
+
+/**
+ * YCbCr matrix of YUV frames. Values for `CsflowSessionOptions.yuv_matrix`.
+ */
+typedef enum CsflowYuvMatrix {
+    /**
+     * ITU-R BT.601 (SD video, most cameras, OpenCV's cvtColor). The default.
+     */
+    CSFLOW_YUV_MATRIX_BT601 = 0,
+    /**
+     * ITU-R BT.709 (HD video).
+     */
+    CSFLOW_YUV_MATRIX_BT709 = 1,
+} CsflowYuvMatrix;
+
+/**
+ * Code range of YUV frames. Values for `CsflowSessionOptions.yuv_range`.
+ */
+typedef enum CsflowYuvRange {
+    /**
+     * Limited ("video") range: Y 16..235, U and V 16..240. The default.
+     */
+    CSFLOW_YUV_RANGE_LIMITED = 0,
+    /**
+     * Full ("PC", JPEG) range: 0..255.
+     */
+    CSFLOW_YUV_RANGE_FULL = 1,
+} CsflowYuvRange;
+
+/**
+ * Scheduling of a session's worker threads (Linux). Values for `CsflowSessionOptions.sched_policy`.
+ */
+typedef enum CsflowSchedPolicy {
+    /**
+     * Inherit the creating thread's policy and priority (`sched_priority` must be 0). The default.
+     */
+    CSFLOW_SCHED_POLICY_INHERIT = 0,
+    /**
+     * `SCHED_OTHER` with nice value `sched_priority` (-20..19; below the caller's needs
+     * CAP_SYS_NICE or RLIMIT_NICE).
+     */
+    CSFLOW_SCHED_POLICY_OTHER = 1,
+    /**
+     * `SCHED_FIFO` at real-time priority `sched_priority` (1..99; needs CAP_SYS_NICE or
+     * RLIMIT_RTPRIO).
+     */
+    CSFLOW_SCHED_POLICY_FIFO = 2,
+    /**
+     * `SCHED_RR` at real-time priority `sched_priority` (1..99; same privileges).
+     */
+    CSFLOW_SCHED_POLICY_RR = 3,
+} CsflowSchedPolicy;
 
 /**
  * A decoded image file (see `csflow_image_data_load`). Opaque; owns its pixels.
@@ -348,6 +439,37 @@ typedef struct CsflowSessionOptions {
      * Size in bytes of `arena`; 0 when `arena` is NULL.
      */
     size_t arena_size;
+    /**
+     * Version 2 (`CSFLOW_SESSION_OPTIONS_SIZE_V2`) from here; a version-1 struct gets the defaults.
+     * A `CsflowYuvMatrix` value for YUV frames. Default `CSFLOW_YUV_MATRIX_BT601`.
+     */
+    int32_t yuv_matrix;
+    /**
+     * A `CsflowYuvRange` value for YUV frames. Default `CSFLOW_YUV_RANGE_LIMITED`.
+     */
+    int32_t yuv_range;
+    /**
+     * Optional CPU indices (0..1023) the worker threads may run on, `cpu_core_count` of them; NULL
+     * (default) inherits the creating thread's affinity. Read during `csflow_session_create` only.
+     * If the OS does not grant exactly this set (a CPU offline or outside the process's cpuset),
+     * session creation fails with `CSFLOW_STATUS_UNSUPPORTED` and a message naming it.
+     */
+    const uint32_t *cpu_cores;
+    /**
+     * Entries at `cpu_cores`; 0 when it is NULL.
+     */
+    size_t cpu_core_count;
+    /**
+     * A `CsflowSchedPolicy` value for the worker threads. Default `CSFLOW_SCHED_POLICY_INHERIT`.
+     * When the OS refuses it (no privilege), session creation fails with
+     * `CSFLOW_STATUS_UNSUPPORTED` naming the error: a real-time caller learns it at start-up, not
+     * from missed deadlines; to accept best effort, retry with `CSFLOW_SCHED_POLICY_INHERIT`.
+     */
+    int32_t sched_policy;
+    /**
+     * The nice value (`CSFLOW_SCHED_POLICY_OTHER`) or real-time priority (`FIFO`, `RR`).
+     */
+    int32_t sched_priority;
 } CsflowSessionOptions;
 
 /**
@@ -387,14 +509,17 @@ typedef struct CsflowSessionInfo {
 } CsflowSessionInfo;
 
 /**
- * A borrowed 8-bit frame: `height` rows of `width` pixels, rows `stride` bytes apart (the layout of
- * an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts become new
- * pixel formats.
+ * A borrowed 8-bit frame in one buffer: `height` rows of `width` pixels, rows `stride` bytes apart
+ * (the layout of an OpenCV `cv::Mat`: `data`, `step`, `cols`, `rows`). Not versioned: new layouts
+ * become new pixel formats. The planar YUV formats (NV12, NV21, I420) have their planes back to
+ * back in it (see `CsflowPixelFormat`; the layout of V4L2's single-planar formats and of OpenCV's
+ * `(height * 3 / 2) x width` YUV Mats); planes in separate buffers, or with their own strides, go in
+ * a `CsflowPlanarImage`.
  */
 typedef struct CsflowImage {
     /**
      * First pixel of the first row; at least `(height - 1) * stride + width * bytes_per_pixel`
-     * readable bytes.
+     * readable bytes (one-plane formats), or every plane's rows (planar formats).
      */
     const void *data;
     /**
@@ -411,8 +536,8 @@ typedef struct CsflowImage {
 
 /**
  * Where `csflow_session_run_ex` writes its results. Versioned: set `struct_size` to
- * `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (e.g. `CsflowFlowOutput out = {0};
- * out.struct_size = sizeof out;`).
+ * `sizeof(CsflowFlowOutput)` and every unused pointer to NULL (C: `CsflowFlowOutput out = {0};`,
+ * C++: `CsflowFlowOutput out{};`, then `out.struct_size = sizeof out;`).
  */
 typedef struct CsflowFlowOutput {
     /**
@@ -438,6 +563,38 @@ typedef struct CsflowFlowOutput {
      */
     float *initial;
 } CsflowFlowOutput;
+
+/**
+ * A borrowed frame whose planes have their own buffers and strides (for `csflow_session_run_planar`).
+ * Versioned: zero it and set `struct_size` to `sizeof(CsflowPlanarImage)` (C: `CsflowPlanarImage f =
+ * {0};`, C++: `CsflowPlanarImage f{};`, then `f.struct_size = sizeof f;`).
+ */
+typedef struct CsflowPlanarImage {
+    /**
+     * `sizeof(CsflowPlanarImage)` as the caller knows it (at least `CSFLOW_PLANAR_IMAGE_SIZE_V1`).
+     */
+    size_t struct_size;
+    uint32_t width;
+    uint32_t height;
+    /**
+     * A `CsflowPixelFormat` value (any of them).
+     */
+    int32_t pixel_format;
+    /**
+     * Must be 0.
+     */
+    uint32_t reserved;
+    /**
+     * The planes: NV12 Y, UV; NV21 Y, VU; I420 Y, U, V; one-plane formats only `planes[0]`. Unused
+     * entries must be NULL.
+     */
+    const void *planes[3];
+    /**
+     * Bytes from one row of each plane to the next (at least its row: `width` for Y, `width` for the
+     * NV12/NV21 chroma plane, `width / 2` for I420's); 0 for unused planes.
+     */
+    size_t strides[3];
+} CsflowPlanarImage;
 
 #ifdef __cplusplus
 extern "C" {
@@ -490,10 +647,11 @@ const char *csflow_status_str(int32_t status);
 enum CsflowStatus csflow_last_error(char *buffer, size_t buffer_size, size_t *needed);
 
 /**
- * Bytes per pixel of a `CsflowPixelFormat` value.
+ * Bytes per pixel of a `CsflowPixelFormat` value, in its first (or only) plane.
  *
  * @param pixel_format A `CsflowPixelFormat` value (checked).
- * @param bytes_per_pixel Receives 1, 3 or 4.
+ * @param bytes_per_pixel Receives 1 (GRAY8 and the Y plane of NV12, NV21, I420), 2 (YUYV, UYVY), 3
+ *        or 4.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` for an
  *         unknown value. Thread-safe.
  */
@@ -559,7 +717,8 @@ enum CsflowStatus csflow_model_get_info(const struct CsflowModel *model,
 
 /**
  * Fills `options` with the defaults of this version (1024x440 maximum, model's iterations, all
- * cores, F32, Sintel padding, no ISA cap, own arena) and sets `struct_size` to
+ * cores, F32, Sintel padding, no ISA cap, own arena, BT.601 limited-range YUV, workers inheriting the
+ * creating thread's affinity and scheduling) and sets `struct_size` to
  * `sizeof(CsflowSessionOptions)`.
  *
  * @param options The caller's struct; every field is overwritten.
@@ -590,10 +749,12 @@ enum CsflowStatus csflow_session_arena_size(const struct CsflowModel *model,
  *        during the call only; but a caller arena it names must outlive the session.
  * @param session Receives the new session (release with `csflow_session_free`); NULL on failure.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
- *         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned),
- *         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown non-zero option fields),
- *         `CSFLOW_STATUS_OUT_OF_MEMORY`, `CSFLOW_STATUS_INTERNAL` (threads could not start).
- *         Thread-safe.
+ *         `struct_size`, unknown enumeration value, zero max size, arena too small or misaligned,
+ *         CPU index above 1023, nice value or real-time priority out of range),
+ *         `CSFLOW_STATUS_UNSUPPORTED` (INT8 without an int8 calibration in the model, unknown
+ *         non-zero option fields, worker affinity or scheduling refused by the OS: the message
+ *         names the worker, the request and the OS error), `CSFLOW_STATUS_OUT_OF_MEMORY`,
+ *         `CSFLOW_STATUS_INTERNAL` (threads could not start). Thread-safe.
  */
 enum CsflowStatus csflow_session_create(const struct CsflowModel *model,
                                         const struct CsflowSessionOptions *options,
@@ -685,6 +846,22 @@ enum CsflowStatus csflow_session_run_ex(struct CsflowSession *session,
                                         const struct CsflowFlowOutput *output);
 
 /**
+ * `csflow_session_run_ex` for frames whose planes have their own buffers and strides (e.g. NV12
+ * from a decoder or camera driver with separate Y and UV planes). Allocates nothing.
+ *
+ * @param session The session; not to be used by another thread during the call.
+ * @param frame1,frame2 The two frames (see `CsflowPlanarImage`): same size, any pixel formats.
+ * @param output Where to write (see `CsflowFlowOutput`); read during the call only.
+ * @return As `csflow_session_run_ex`; also `CSFLOW_STATUS_INVALID_ARGUMENT` for an odd width or
+ *         height where the format subsamples chroma, a bad `struct_size`, or a plane given that the
+ *         format does not have; `CSFLOW_STATUS_NULL_ARGUMENT` for a missing plane.
+ */
+enum CsflowStatus csflow_session_run_planar(struct CsflowSession *session,
+                                            const struct CsflowPlanarImage *frame1,
+                                            const struct CsflowPlanarImage *frame2,
+                                            const struct CsflowFlowOutput *output);
+
+/**
  * Decodes a PNG or JPEG file into packed pixels of the requested format, the same decoding the
  * `csflow` command line uses (so results are bit-identical to it for `CSFLOW_PIXEL_FORMAT_RGB8`).
  *
@@ -692,7 +869,8 @@ enum CsflowStatus csflow_session_run_ex(struct CsflowSession *session,
  * @param pixel_format The `CsflowPixelFormat` to convert to (checked).
  * @param image Receives the decoded image (release with `csflow_image_data_free`); NULL on failure.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT`
- *         (unknown pixel format), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
+ *         (unknown pixel format), `CSFLOW_STATUS_UNSUPPORTED` (a YUV format: files decode to RGB8,
+ *         BGR8, RGBA8, BGRA8 or GRAY8), `CSFLOW_STATUS_IO` (cannot read or decode). Thread-safe.
  */
 enum CsflowStatus csflow_image_data_load(const char *path,
                                          int32_t pixel_format,

@@ -75,6 +75,7 @@ pub fn session(
         pad_mode: common.pad,
         precision: run.precision,
         max_isa: common.max_isa,
+        ..Default::default()
     };
     Session::new(model, options).map_err(|e| e.to_string())
 }
