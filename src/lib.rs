@@ -216,9 +216,11 @@ pub struct ModelInfo {
 }
 
 struct ModelInner {
-    f32: Net<f32>,
-    f16: Net<half::f16>,
+    f32: Option<Net<f32>>,
+    f16: Option<Net<half::f16>>,
     int8: Option<Net<u8>>,
+    /// Whether the file has an int8 section (built or not).
+    had_int8: bool,
     info: ModelInfo,
 }
 
@@ -256,7 +258,19 @@ impl Model {
         Model::from_weights(weights::WeightFile::parse(bytes)?)
     }
 
+    /// `from_bytes`, building only the networks of `precisions` (each costs memory: about 21 MB for
+    /// f32, 11 MB for f16, 6 MB for int8). Sessions of another precision get `Unsupported`. The whole
+    /// file is still validated; an int8 section is checked against the network only when `Int8` is
+    /// asked for.
+    pub fn from_bytes_for(bytes: &[u8], precisions: &[Precision]) -> Result<Model> {
+        Model::from_weights_for(weights::WeightFile::parse(bytes)?, precisions)
+    }
+
     pub(crate) fn from_weights(file: weights::WeightFile) -> Result<Model> {
+        Model::from_weights_for(file, &[Precision::F32, Precision::F16, Precision::Int8])
+    }
+
+    fn from_weights_for(file: weights::WeightFile, wanted: &[Precision]) -> Result<Model> {
         let default_iters = match file.metadata.get("default_iters") {
             Some(v) => v
                 .trim()
@@ -273,18 +287,27 @@ impl Model {
         };
         let float = |file| Builder::new(file, QuantSource::Float);
         let int8 = match &file.int8 {
-            Some(section) => {
+            Some(section) if wanted.contains(&Precision::Int8) => {
                 let b = Builder::new(&file, QuantSource::Load(section));
                 let net = Net::load(&b);
                 section.check_all_used(&b.finish()?)?;
                 Some(net)
             }
-            None => None,
+            _ => None,
         };
-        let mut precisions = vec![Precision::F32, Precision::F16];
-        if int8.is_some() {
-            precisions.push(Precision::Int8);
-        }
+        let float = |p: Precision| wanted.contains(&p).then(|| float(&file));
+        let (f32, f16) = (
+            float(Precision::F32).map(|b| Net::load(&b)),
+            float(Precision::F16).map(|b| Net::load(&b)),
+        );
+        let precisions = [
+            (Precision::F32, f32.is_some()),
+            (Precision::F16, f16.is_some()),
+            (Precision::Int8, int8.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(p, built)| built.then_some(p))
+        .collect();
         let info = ModelInfo {
             format_version: FORMAT_VERSION,
             architecture: ARCHITECTURE.to_string(),
@@ -294,9 +317,10 @@ impl Model {
         };
         Ok(Model {
             inner: Arc::new(ModelInner {
-                f32: Net::load(&float(&file)),
-                f16: Net::load(&float(&file)),
+                f32,
+                f16,
                 int8,
+                had_int8: file.int8.is_some(),
                 info,
             }),
         })
@@ -305,6 +329,14 @@ impl Model {
     /// Loads a model file. The file is read no further than its header says it extends, and not at all
     /// when it is larger than [`limits::MAX_MODEL_BYTES`].
     pub fn from_file(path: impl AsRef<std::path::Path>) -> Result<Model> {
+        Model::from_file_for(path, &[Precision::F32, Precision::F16, Precision::Int8])
+    }
+
+    /// `from_file`, building only the networks of `precisions` (see `from_bytes_for`).
+    pub fn from_file_for(
+        path: impl AsRef<std::path::Path>,
+        precisions: &[Precision],
+    ) -> Result<Model> {
         let path = path.as_ref();
         let io =
             |e: std::io::Error| Error::Io(format!("cannot read model {}: {e}", path.display()));
@@ -316,7 +348,7 @@ impl Model {
                 Error::ModelFormat(m) => Error::ModelFormat(format!("{}: {m}", path.display())),
                 other => other,
             })?;
-        Model::from_bytes(&bytes)
+        Model::from_bytes_for(&bytes, precisions)
     }
 
     /// The weights compiled into the library (feature `bundled-model`): see the README for what they are.
@@ -325,8 +357,19 @@ impl Model {
         Model::from_bytes(BUNDLED)
     }
 
+    /// `bundled`, building only the networks of `precisions` (see `from_bytes_for`).
+    #[cfg(feature = "bundled-model")]
+    pub fn bundled_for(precisions: &[Precision]) -> Result<Model> {
+        Model::from_bytes_for(BUNDLED, precisions)
+    }
+
     #[cfg(not(feature = "bundled-model"))]
     pub fn bundled() -> Result<Model> {
+        Model::bundled_for(&[])
+    }
+
+    #[cfg(not(feature = "bundled-model"))]
+    pub fn bundled_for(_: &[Precision]) -> Result<Model> {
         Err(Error::Unsupported(
             "this build has no bundled model (feature `bundled-model` is off)".into(),
         ))
@@ -339,14 +382,22 @@ impl Model {
     /// The network of `precision`, or why this model has none.
     pub(crate) fn net(&self, precision: Precision) -> Result<NetRef<'_>> {
         let inner = &*self.inner;
+        let not_loaded = || {
+            Error::Unsupported(format!(
+                "this model was loaded without its {precision:?} network (Model::from_bytes_for)"
+            ))
+        };
         Ok(match precision {
-            Precision::F32 => NetRef::F32(&inner.f32),
-            Precision::F16 => NetRef::F16(&inner.f16),
-            Precision::Int8 => NetRef::Int8(inner.int8.as_ref().ok_or_else(|| {
-                Error::Unsupported(
+            Precision::F32 => NetRef::F32(inner.f32.as_ref().ok_or_else(not_loaded)?),
+            Precision::F16 => NetRef::F16(inner.f16.as_ref().ok_or_else(not_loaded)?),
+            Precision::Int8 if inner.had_int8 => {
+                NetRef::Int8(inner.int8.as_ref().ok_or_else(not_loaded)?)
+            }
+            Precision::Int8 => {
+                return Err(Error::Unsupported(
                     "this model has no int8 quantization: make one with `csflow quantize`".into(),
-                )
-            })?),
+                ))
+            }
         })
     }
 }

@@ -391,3 +391,25 @@ fn extreme_int8_scales_are_rejected_by_name_or_harmless() {
     assert!(rejected > 0);
     let _ = repo("");
 }
+
+#[test]
+fn a_model_built_for_some_precisions_refuses_the_others_by_name() {
+    let bytes = csflow::bundled_model_bytes().unwrap();
+    let model = Model::from_bytes_for(bytes, &[Precision::Int8]).unwrap();
+    assert_eq!(model.info().precisions, vec![Precision::Int8]);
+    let options = SessionOptions {
+        max_width: 128,
+        max_height: 128,
+        threads: 1,
+        ..Default::default()
+    };
+    match Session::new(&model, options) {
+        Err(Error::Unsupported(m)) => assert!(m.contains("loaded without its F32 network"), "{m}"),
+        other => panic!("expected unsupported, got {:?}", other.err()),
+    }
+    let int8 = SessionOptions {
+        precision: Precision::Int8,
+        ..options
+    };
+    Session::new(&model, int8).unwrap();
+}

@@ -50,7 +50,7 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
         .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
         .collect();
     let bytes = safetensors::serialize(views, metadata).unwrap();
-    if let Ok(model) = csflow::Model::from_bytes(&bytes) {
+    if let Ok(model) = csflow::Model::from_bytes_for(&bytes, &[csflow::Precision::Int8]) {
         let (w, h) = (128, 128);
         let options = csflow::SessionOptions {
             max_width: w,
