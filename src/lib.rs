@@ -15,6 +15,7 @@
 //! ```
 
 mod arena;
+mod budget;
 pub mod capi;
 mod error;
 pub mod flo;
@@ -25,11 +26,15 @@ mod session;
 pub mod visualize;
 mod weights;
 
+pub use budget::{Budget, RunReport, StopReason};
 pub use error::{Error, Result};
 pub use kernels::Isa;
+pub use model::consistency::{Consistency, Plane, VALID};
 pub use model::padding::PadMode;
+pub use model::stream::PairReport;
+pub use model::warm_start::WarmStart;
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
-pub use session::{FlowOutput, Session, SessionOptions};
+pub use session::{FlowOutput, Session, SessionOptions, Stream, StreamOptions, StreamOutput};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
 
 use error::invalid;

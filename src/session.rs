@@ -1,5 +1,6 @@
 //! A session: one camera's worth of planned memory, a thread pool and the options it was made with.
 
+use crate::budget::{Budget, RunReport};
 use crate::error::{invalid, Error, Result};
 use crate::model::csflow::{Ctx, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
@@ -11,6 +12,9 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
+
+mod stream;
+pub use stream::{Stream, StreamOptions, StreamOutput};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SessionOptions {
@@ -107,6 +111,9 @@ pub struct Session<'a> {
     plan: Plan,
     driver: Driver,
     memory: Memory<'a>,
+    /// The network's part of the arena (a stream keeps its own buffers after it).
+    net_words: usize,
+    budget: Budget,
 }
 
 /// How long the worker waits on its empty inbox at start-up (see `Driver::start`).
@@ -199,8 +206,17 @@ impl Driver {
 impl Session<'static> {
     /// A session owning its arena (allocated here, once).
     pub fn new(model: &Model, options: SessionOptions) -> Result<Session<'static>> {
+        Session::new_with_extra(model, options, 0)
+    }
+
+    /// A session owning an arena with `extra` words after the network's.
+    pub(crate) fn new_with_extra(
+        model: &Model,
+        options: SessionOptions,
+        extra: usize,
+    ) -> Result<Session<'static>> {
         model.net(options.precision)?;
-        let len = options.arena_words()?;
+        let len = options.arena_words()? + extra;
         let mut arena = Vec::new();
         arena.try_reserve_exact(len).map_err(|_| {
             Error::OutOfMemory(format!("cannot allocate a {} MiB arena", len * 4 >> 20))
@@ -210,6 +226,18 @@ impl Session<'static> {
     }
 }
 
+/// What the stream module needs of a session: its memory beyond the network's, and a way to run
+/// work on its worker with everything a frame uses.
+pub(crate) struct Run<'r> {
+    pub net: NetRef<'r>,
+    pub ctx: Ctx<'r>,
+    pub plan: &'r Plan,
+    pub iters: usize,
+    pub budget: Budget,
+    pub arena: &'r mut [f32],
+    pub extra: &'r mut [f32],
+}
+
 impl<'a> Session<'a> {
     /// A session working in caller-owned memory of at least `options.arena_bytes()` bytes.
     pub fn with_arena(
@@ -217,7 +245,17 @@ impl<'a> Session<'a> {
         options: SessionOptions,
         arena: &'a mut [f32],
     ) -> Result<Session<'a>> {
-        let needed = options.arena_words()?;
+        Session::with_arena_extra(model, options, arena, 0)
+    }
+
+    /// `with_arena` for an arena with `extra` words after the network's.
+    pub(crate) fn with_arena_extra(
+        model: &Model,
+        options: SessionOptions,
+        arena: &'a mut [f32],
+        extra: usize,
+    ) -> Result<Session<'a>> {
+        let needed = options.arena_words()? + extra;
         if arena.len() < needed {
             return Err(invalid(format!(
                 "arena holds {} bytes, the session needs {}",
@@ -250,6 +288,8 @@ impl<'a> Session<'a> {
             plan: options.plan()?,
             driver,
             memory,
+            net_words: options.arena_words()?,
+            budget: Budget::default(),
         })
     }
 
@@ -272,10 +312,83 @@ impl<'a> Session<'a> {
             .expect("options were validated at creation")
     }
 
-    /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size). Allocates
-    /// nothing.
+    /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size), within the
+    /// session's budget (none by default). Allocates nothing.
     pub fn run(&mut self, frame1: &Image, frame2: &Image, out: &mut FlowOutput) -> Result<()> {
+        self.run_observed(frame1, frame2, out, None).map(|_| ())
+    }
+
+    /// `run`, saying how many iterations ran and why they stopped.
+    pub fn run_reported(
+        &mut self,
+        frame1: &Image,
+        frame2: &Image,
+        out: &mut FlowOutput,
+    ) -> Result<RunReport> {
         self.run_observed(frame1, frame2, out, None)
+    }
+
+    /// Limits every later frame's iterations (`Budget::default()` lifts them).
+    pub fn set_budget(&mut self, budget: Budget) -> Result<()> {
+        if let Some(t) = budget.converge_below {
+            if !(t.is_finite() && t >= 0.0) {
+                return Err(invalid(format!(
+                    "convergence threshold {t} must be a finite non-negative number"
+                )));
+            }
+        }
+        self.budget = budget;
+        Ok(())
+    }
+
+    pub fn budget(&self) -> Budget {
+        self.budget
+    }
+
+    /// Runs `work` on the session's worker with the frame's network, memory and limits.
+    pub(crate) fn execute<R: Send>(
+        &mut self,
+        observer: Option<&dyn Observer>,
+        work: impl FnOnce(Run) -> R + Send,
+    ) -> Result<R> {
+        let arena = match &mut self.memory {
+            Memory::Owned(v) => v.as_mut_slice(),
+            Memory::Borrowed(s) => &mut **s,
+        };
+        let (arena, extra) = arena.split_at_mut(self.net_words);
+        let net = self.model.net(self.options.precision)?;
+        let ctx = Ctx {
+            isa: self.isa,
+            observer,
+        };
+        let (plan, iters, budget) = (&self.plan, self.iters, self.budget);
+        let mut work = Some(work);
+        let mut result = None;
+        let mut task = || {
+            if let Some(work) = work.take() {
+                result = Some(work(Run {
+                    net,
+                    ctx: Ctx {
+                        isa: ctx.isa,
+                        observer: ctx.observer,
+                    },
+                    plan,
+                    iters,
+                    budget,
+                    arena,
+                    extra,
+                }));
+            }
+        };
+        self.driver.run(&mut task).map_err(|panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .copied()
+                .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
+                .unwrap_or("unknown panic");
+            Error::Internal(format!("the network panicked: {what}"))
+        })?;
+        result.ok_or_else(|| Error::Internal("the session's worker skipped a frame".into()))
     }
 
     /// `run`, showing the tensor at every quantization point to `observer`.
@@ -285,45 +398,26 @@ impl<'a> Session<'a> {
         frame2: &Image,
         out: &mut FlowOutput,
         observer: Option<&dyn Observer>,
-    ) -> Result<()> {
+    ) -> Result<RunReport> {
         self.check(frame1, frame2, out)?;
-        let arena = match &mut self.memory {
-            Memory::Owned(v) => v.as_mut_slice(),
-            Memory::Borrowed(s) => &mut **s,
-        };
-        let job = Job {
-            frame1,
-            frame2,
-            pad: self.options.pad_mode,
-            iters: self.iters,
-            flow: &mut *out.flow,
-            flow_stride: out.stride,
-            low: out.low.as_deref_mut(),
-            initial: out.initial.as_deref_mut(),
-        };
-        let net = self.model.net(self.options.precision)?;
-        let ctx = Ctx {
-            isa: self.isa,
-            observer,
-        };
-        let plan = &self.plan;
-        let mut job = Some(job);
-        let mut work = || {
-            if let Some(job) = job.take() {
-                match net {
-                    NetRef::F32(net) => net.run(&ctx, plan, &mut *arena, job),
-                    NetRef::F16(net) => net.run(&ctx, plan, &mut *arena, job),
-                    NetRef::Int8(net) => net.run(&ctx, plan, &mut *arena, job),
-                }
+        let pad = self.options.pad_mode;
+        self.execute(observer, |run| {
+            let job = Job {
+                frame1,
+                frame2,
+                pad,
+                iters: run.iters,
+                flow: &mut *out.flow,
+                flow_stride: out.stride,
+                low: out.low.as_deref_mut(),
+                initial: out.initial.as_deref_mut(),
+                budget: run.budget,
+            };
+            match run.net {
+                NetRef::F32(net) => net.run(&run.ctx, run.plan, run.arena, job),
+                NetRef::F16(net) => net.run(&run.ctx, run.plan, run.arena, job),
+                NetRef::Int8(net) => net.run(&run.ctx, run.plan, run.arena, job),
             }
-        };
-        self.driver.run(&mut work).map_err(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .copied()
-                .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
-                .unwrap_or("unknown panic");
-            Error::Internal(format!("the network panicked: {what}"))
         })
     }
 
@@ -337,6 +431,12 @@ impl<'a> Session<'a> {
                 w, h, frame2.width, frame2.height
             )));
         }
+        self.check_size(w, h)?;
+        self.check_output(w, h, out)
+    }
+
+    /// A frame of `w × h` fits the plan and the network.
+    fn check_size(&self, w: usize, h: usize) -> Result<()> {
         if w > self.options.max_width || h > self.options.max_height {
             return Err(Error::SizeExceedsPlan(format!(
                 "frame {w}x{h} is larger than the session's planned {}x{}",
@@ -349,6 +449,12 @@ impl<'a> Session<'a> {
                 "frame {w}x{h} is too small: CSFlow's 4-level pyramid needs at least {MIN_PADDED_SIDE}x{MIN_PADDED_SIDE} after padding to a multiple of 8 (121x121 or larger)"
             )));
         }
+        Ok(())
+    }
+
+    /// `out` holds the results of a `w × h` frame.
+    fn check_output(&self, w: usize, h: usize, out: &FlowOutput) -> Result<()> {
+        let pad = Padding::new(h, w, self.options.pad_mode);
         if out.stride < 2 * w {
             return Err(invalid(format!(
                 "flow stride {} is less than 2 x width = {}",

@@ -2,7 +2,10 @@
 
 mod common;
 use common::*;
-use csflow::{Precision, Session, SessionOptions};
+use csflow::{
+    Budget, FlowOutput, Plane, Precision, Session, SessionOptions, Stream, StreamOptions,
+    StreamOutput, WarmStart,
+};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -27,11 +30,15 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The counter is global: the tests take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Counted from the very first frame: worker start-up and the first blocking waits happen when the
 /// session is created. Thirty frames, because a job queue that allocates a block every few dozen
 /// entries would show up only then. Every precision profile.
 #[test]
 fn running_frames_allocates_nothing() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     for precision in [Precision::F32, Precision::F16, Precision::Int8] {
         frames_allocate_nothing(precision);
     }
@@ -71,4 +78,65 @@ fn frames_allocate_nothing(precision: Precision) {
     let probe = ALLOCATIONS.load(Ordering::SeqCst);
     drop(Session::new(&fx.model(), fx.options()).unwrap());
     assert!(ALLOCATIONS.load(Ordering::SeqCst) > probe);
+}
+
+/// A stream's pushes allocate nothing either: warm start, both directions, the validity map and a
+/// budget with a deadline and a threshold (clock readings) included.
+#[test]
+fn pushing_frames_allocates_nothing() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    for precision in [Precision::F32, Precision::Int8] {
+        pushes_allocate_nothing(precision);
+    }
+}
+
+fn pushes_allocate_nothing(precision: Precision) {
+    let fx = Fixture::load("bundled-kitti-1");
+    let options = SessionOptions {
+        precision,
+        ..fx.options()
+    };
+    let stream_options = StreamOptions {
+        warm_start: WarmStart::AddToInitial,
+        bidirectional: true,
+        ..Default::default()
+    };
+    let mut stream = Stream::new(&fx.model(), options, stream_options).unwrap();
+    stream
+        .session_mut()
+        .set_budget(Budget {
+            deadline: Some(std::time::Duration::from_secs(60)),
+            converge_below: Some(1e-6),
+            ..Default::default()
+        })
+        .unwrap();
+    let frames = [&fx.image1, &fx.image2];
+    let (w, h) = (fx.width, fx.height);
+    let (mut flow, mut back, mut valid) = (
+        vec![0f32; 2 * w * h],
+        vec![0f32; 2 * w * h],
+        vec![0u8; w * h],
+    );
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    for k in 0..30 {
+        let frame = csflow::Image::packed(frames[k % 2], w, h, csflow::PixelFormat::Rgb8).unwrap();
+        let mut out = StreamOutput {
+            flow: FlowOutput::dense(&mut flow, w),
+            backward: Some(Plane {
+                data: &mut back,
+                stride: 2 * w,
+            }),
+            validity: Some(Plane {
+                data: &mut valid,
+                stride: w,
+            }),
+        };
+        let report = stream.push(&frame, &mut out).unwrap();
+        assert_eq!(report.is_some(), k > 0);
+    }
+    let during = ALLOCATIONS.load(Ordering::SeqCst) - before;
+    assert_eq!(
+        during, 0,
+        "{precision:?}: {during} allocations during thirty pushes"
+    );
 }

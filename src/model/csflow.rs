@@ -12,13 +12,15 @@ use super::update::{
     hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
 };
 use super::upsample::{convex_upsample, Crop};
+use super::warm_start::{self, WarmStart};
 use crate::arena::{footprint, Carver};
+use crate::budget::{Budget, Governor, RunReport};
 use crate::kernels::ops::{activate, Activation};
 use crate::kernels::{Element, Isa, Layout, Quant};
 use crate::Image;
 use rayon::prelude::*;
 
-const FEATURES: usize = 256;
+pub(super) const FEATURES: usize = 256;
 const FEATURES_POINT: &str = "fnet.conv2";
 const CONTEXT_POINT: &str = "cnet.conv2";
 
@@ -131,6 +133,28 @@ impl Plan {
             + footprint::<i32>(&[self.feature_sums::<T>()])
             + scratch
     }
+
+    pub(super) fn carve<'a, T: NetElement>(&self, arena: &'a mut [f32]) -> Buffers<'a, T> {
+        let mut carver = Carver::new(arena);
+        let [f1, features, hx] = carver.take_array::<T, 3>(self.persistent());
+        let [columns, rows, coords, v0, flow, delta, hidden] =
+            carver.take_array::<f32, 7>(self.reals());
+        let sums = carver.take::<i32>(self.feature_sums::<T>());
+        Buffers {
+            f1,
+            features,
+            hx,
+            columns,
+            rows,
+            coords,
+            v0,
+            flow,
+            delta,
+            hidden,
+            sums,
+            scratch: carver.rest(),
+        }
+    }
 }
 
 /// What one frame pair asks for and where its results go.
@@ -145,6 +169,34 @@ pub struct Job<'a> {
     /// Optional `h/8 × w/8 × 2` outputs on the padded grid: final low-resolution flow and CRI's V0.
     pub low: Option<&'a mut [f32]>,
     pub initial: Option<&'a mut [f32]>,
+    pub budget: Budget,
+}
+
+/// Where `refine` writes: the full-resolution flow of a `height × width` frame and the optional
+/// 1/8-resolution outputs (see `Job`).
+pub struct Target<'a> {
+    pub height: usize,
+    pub width: usize,
+    pub flow: &'a mut [f32],
+    pub flow_stride: usize,
+    pub low: Option<&'a mut [f32]>,
+    pub initial: Option<&'a mut [f32]>,
+}
+
+/// A frame's buffers, carved from the arena in the same order on every frame.
+pub struct Buffers<'a, T> {
+    pub f1: &'a mut [T],
+    pub features: &'a mut [T],
+    pub hx: &'a mut [T],
+    pub columns: &'a mut [f32],
+    pub rows: &'a mut [f32],
+    pub coords: &'a mut [f32],
+    pub v0: &'a mut [f32],
+    pub flow: &'a mut [f32],
+    pub delta: &'a mut [f32],
+    pub hidden: &'a mut [f32],
+    pub sums: &'a mut [i32],
+    pub scratch: &'a mut [f32],
 }
 
 impl<T: NetElement> Net<T> {
@@ -172,50 +224,108 @@ impl<T: NetElement> Net<T> {
     }
 
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
-    pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) {
-        let (height, width) = (job.frame1.height, job.frame1.width);
-        let pad = Padding::new(height, width, job.pad);
-        let (h, w) = (pad.height / 8, pad.width / 8);
-        let n = h * w;
-        let grid = Layout::dense(h, w, FEATURES).with_q(self.pyramid_q.features);
-        let mut carver = Carver::new(arena);
-        let [f1, features, hx] = carver.take_array::<T, 3>(plan.persistent());
-        let [columns, rows, coords, v0, flow, delta, hidden] =
-            carver.take_array::<f32, 7>(plan.reals());
-        let sums = carver.take::<i32>(plan.feature_sums::<T>());
-        let scratch = carver.rest();
+    pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) -> RunReport {
+        let pad = Padding::new(job.frame1.height, job.frame1.width, job.pad);
+        let mut b = plan.carve::<T>(arena);
+        let hxl = Self::hx_layout(pad);
+        self.encode(
+            ctx,
+            plan,
+            job.frame1,
+            pad,
+            b.scratch,
+            Some(&mut *b.f1),
+            Some((&mut *b.hx, hxl.channels(0, 2 * HIDDEN))),
+        );
+        self.start_hidden(ctx, pad, &mut b);
+        self.encode(
+            ctx,
+            plan,
+            job.frame2,
+            pad,
+            b.scratch,
+            Some(&mut *b.features),
+            None,
+        );
+        let target = Target {
+            height: job.frame1.height,
+            width: job.frame1.width,
+            flow: job.flow,
+            flow_stride: job.flow_stride,
+            low: job.low,
+            initial: job.initial,
+        };
+        let mut governor = Governor::new(job.budget, job.iters);
+        self.refine(ctx, plan, pad, &mut b, None, &mut governor, target)
+    }
 
-        let [image, a, b, c] =
-            Carver::new(&mut *scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
+    /// The stored context layout: `[h | inp | motion | flow]` per cell of the 1/8 grid.
+    pub(super) fn hx_layout(pad: Padding) -> Layout {
+        Layout::dense(pad.height / 8, pad.width / 8, HX_CHANNELS)
+    }
+
+    /// Normalises and pads `frame` into the scratch image, then runs the feature encoder into
+    /// `features` (the dense 1/8 grid) and the context encoder into `context`, each when given.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn encode(
+        &self,
+        ctx: &Ctx,
+        plan: &Plan,
+        frame: &Image,
+        pad: Padding,
+        scratch: &mut [f32],
+        features: Option<&mut [T]>,
+        context: Option<(&mut [T], Layout)>,
+    ) {
+        let [image, a, b, c] = Carver::new(scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
         let il =
             Layout::dense(pad.height, pad.width, Encoder::<T>::IMAGE_CHANNELS).with_q(self.image_q);
-        normalise_padded(job.frame1, pad, image, il);
-        self.fnet
-            .run(ctx, image, il, [&mut *a, &mut *b, &mut *c], f1, grid);
-        let hxl = Layout::dense(h, w, HX_CHANNELS);
-        self.cnet.run(
-            ctx,
-            image,
-            il,
-            [&mut *a, &mut *b, &mut *c],
-            hx,
-            hxl.channels(0, 2 * HIDDEN),
-        );
+        normalise_padded(frame, pad, image, il);
+        if let Some(features) = features {
+            let grid = Layout::dense(pad.height / 8, pad.width / 8, FEATURES)
+                .with_q(self.pyramid_q.features);
+            self.fnet
+                .run(ctx, image, il, [&mut *a, &mut *b, &mut *c], features, grid);
+        }
+        if let Some((out, l)) = context {
+            self.cnet.run(ctx, image, il, [a, b, c], out, l);
+        }
+    }
+
+    /// The GRU's initial state and input from the context in `hx`: `h = tanh`, `inp = relu`.
+    pub(super) fn start_hidden(&self, ctx: &Ctx, pad: Padding, b: &mut Buffers<T>) {
+        let hxl = Self::hx_layout(pad);
         let uq = self.update.q;
         init_hidden(
-            hx,
+            b.hx,
             hxl.channels(0, HIDDEN).with_q(self.context_q),
-            hidden,
+            b.hidden,
             uq.hidden,
         );
         let inp = hxl.channels(HIDDEN, HIDDEN);
-        activate(hx, inp.with_q(self.context_q), Activation::Relu, uq.inp);
-        ctx.observe(INP, hx, inp.with_q(uq.inp));
-        normalise_padded(job.frame2, pad, image, il);
-        self.fnet.run(ctx, image, il, [a, b, c], features, grid);
+        activate(b.hx, inp.with_q(self.context_q), Activation::Relu, uq.inp);
+        ctx.observe(INP, b.hx, inp.with_q(uq.inp));
+    }
 
+    /// From the encoded pair in `b` (`f1`, `features`, the GRU state) to the flow: strip correlation,
+    /// V0, the pyramid, the refinement iterations the governor allows, the mask and the upsampling.
+    /// `warm` is a 1/8-resolution flow the iterations start from (see `WarmStart`).
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn refine(
+        &self,
+        ctx: &Ctx,
+        plan: &Plan,
+        pad: Padding,
+        b: &mut Buffers<T>,
+        warm: Option<(&[f32], WarmStart)>,
+        governor: &mut Governor,
+        out: Target,
+    ) -> RunReport {
+        let (h, w) = (pad.height / 8, pad.width / 8);
+        let n = h * w;
+        let grid = Layout::dense(h, w, FEATURES).with_q(self.pyramid_q.features);
         let [ql, kl, pl, ptl, pql] = StripScratch::<T>::lens(h, w);
-        let mut carver = Carver::new(&mut *scratch);
+        let mut carver = Carver::new(&mut *b.scratch);
         let strip_scratch = StripScratch {
             queries: carver.take(ql),
             keys: carver.take(kl),
@@ -225,21 +335,24 @@ impl<T: NetElement> Net<T> {
         };
         self.strip.run(
             ctx,
-            f1,
-            features,
+            b.f1,
+            b.features,
             grid,
             strip_scratch,
-            &mut columns[..n * w],
-            &mut rows[..n * h],
+            &mut b.columns[..n * w],
+            &mut b.rows[..n * h],
         );
         let pq = self.pyramid_q;
-        initial_flow(columns, rows, h, w, v0);
-        let pyramid = corr::build(h, w, features, columns, rows, sums, pq);
+        initial_flow(b.columns, b.rows, h, w, b.v0);
+        let pyramid = corr::build(h, w, b.features, b.columns, b.rows, b.sums, pq);
 
-        let coords = &mut coords[..2 * n];
-        offset_grid(coords, w, v0);
+        let coords = &mut b.coords[..2 * n];
+        match warm {
+            None => offset_grid(coords, w, b.v0),
+            Some((previous, mode)) => warm_start::start(coords, w, previous, b.v0, mode),
+        }
         let [corr_buf, wide, motion_in, flow_features, flow_in, rhx] =
-            Carver::new(scratch).take_array::<T, 6>(plan.update_scratch::<T>());
+            Carver::new(&mut *b.scratch).take_array::<T, 6>(plan.update_scratch::<T>());
         let mut s = UpdateScratch {
             corr: corr_buf,
             wide,
@@ -248,10 +361,15 @@ impl<T: NetElement> Net<T> {
             flow: flow_in,
             rhx,
         };
+        let uq = self.update.q;
         let corr_l = Layout::dense(h, w, LOOKUP_CHANNELS);
         let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[4]).with_q(uq.flow);
-        for iter in 0..job.iters {
-            pyramid.lookup(ctx.isa, f1, coords, s.corr);
+        let (flow, delta) = (&mut *b.flow, &mut *b.delta);
+        let stop = loop {
+            if let Some(stop) = governor.before() {
+                break stop;
+            }
+            pyramid.lookup(ctx.isa, b.f1, coords, s.corr);
             for (l, names) in LOOKUP_POINTS.iter().enumerate() {
                 for (ch, name) in names.iter().enumerate() {
                     ctx.observe(
@@ -264,20 +382,23 @@ impl<T: NetElement> Net<T> {
             flow_from_coords(coords, w, flow);
             encode_flow(flow, s.flow, flow_l);
             ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
-            let last = iter + 1 == job.iters;
             self.update
-                .step(ctx, (h, w), hidden, hx, &mut s, corr_l, delta, last);
+                .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, delta);
             coords
                 .par_iter_mut()
                 .zip(&delta[..2 * n])
                 .for_each(|(c, d)| *c += d);
-        }
+            if let Some(stop) = governor.after(&delta[..2 * n]) {
+                break stop;
+            }
+        };
+        self.update.mask(ctx, (h, w), b.hx, &mut s);
         flow_from_coords(coords, w, flow);
         let crop = Crop {
             top: pad.top,
             left: pad.left,
-            height,
-            width,
+            height: out.height,
+            width: out.width,
         };
         convex_upsample(
             flow,
@@ -285,15 +406,16 @@ impl<T: NetElement> Net<T> {
             self.update.mask_q(),
             (h, w),
             crop,
-            job.flow,
-            job.flow_stride,
+            out.flow,
+            out.flow_stride,
         );
-        if let Some(low) = job.low {
+        if let Some(low) = out.low {
             low[..2 * n].copy_from_slice(&flow[..2 * n]);
         }
-        if let Some(initial) = job.initial {
-            initial[..2 * n].copy_from_slice(&v0[..2 * n]);
+        if let Some(initial) = out.initial {
+            initial[..2 * n].copy_from_slice(&b.v0[..2 * n]);
         }
+        governor.report(stop)
     }
 }
 

@@ -6,12 +6,15 @@
 //! and `quant` holds the int8 profile's quantization points, calibration and file section.
 
 pub mod build;
+pub mod consistency;
 pub mod corr;
 pub mod cri;
 pub mod csflow;
 pub mod encoder;
 pub mod padding;
 pub mod quant;
+pub mod stream;
 pub mod strip_corr;
 pub mod update;
 pub mod upsample;
+pub mod warm_start;

@@ -191,7 +191,7 @@ impl<T: NetElement> UpdateBlock<T> {
 
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
-    /// `delta`, and, when `mask` is set, the upsampling mask to `s.corr`.
+    /// `delta`.
     pub fn step(
         &self,
         ctx: &Ctx,
@@ -201,7 +201,6 @@ impl<T: NetElement> UpdateBlock<T> {
         s: &mut UpdateScratch<T>,
         corr: Layout,
         delta: &mut [f32],
-        mask: bool,
     ) {
         let (h, w) = grid;
         let dense = |c| Layout::dense(h, w, c);
@@ -298,27 +297,27 @@ impl<T: NetElement> UpdateBlock<T> {
             dense(2),
         );
         ctx.observe("update_block.flow_head.conv2", delta, dense(2));
-        if mask {
-            let wide = dense(256).with_q(self.mask1.out_q);
-            conv(
-                &self.mask1,
-                hx,
-                hl,
-                s.wide,
-                wide,
-                true,
-                "update_block.mask.0",
-            );
-            conv(
-                &self.mask2,
-                s.wide,
-                wide,
-                s.corr,
-                dense(MASK_CHANNELS),
-                false,
-                "update_block.mask.2",
-            );
-        }
+    }
+
+    /// The upsampling mask of the hidden state in `hx`, to `s.corr` (after the last step).
+    pub fn mask(&self, ctx: &Ctx, grid: (usize, usize), hx: &[T], s: &mut UpdateScratch<T>) {
+        let (h, w) = grid;
+        let dense = |c| Layout::dense(h, w, c);
+        let hl = dense(HX_CHANNELS).channels(0, HIDDEN).with_q(self.q.hidden);
+        let wide = dense(256).with_q(self.mask1.out_q);
+        conv2d(ctx.isa, self.mask1.weights(), hx, hl, s.wide, wide, true);
+        ctx.observe("update_block.mask.0", s.wide, wide);
+        let ml = dense(MASK_CHANNELS).with_q(self.mask2.out_q);
+        conv2d(
+            ctx.isa,
+            self.mask2.weights(),
+            s.wide,
+            wide,
+            s.corr,
+            ml,
+            false,
+        );
+        ctx.observe("update_block.mask.2", s.corr, ml);
     }
 
     /// `z = σ(convz[h, x])`, `r = σ(convr[h, x])`, `q = tanh(convq[r⊙h, x])`, `h ← (1 − z)⊙h + z⊙q`.
