@@ -79,6 +79,41 @@
 #define CSFLOW_ARENA_ALIGNMENT 64
 
 /**
+ * `CsflowBudget.deadline_us` value for "no deadline".
+ */
+#define CSFLOW_NO_DEADLINE -1
+
+/**
+ * Size of the first version of `CsflowBudget`.
+ */
+#define CSFLOW_BUDGET_SIZE_V1 32
+
+/**
+ * Size of the first version of `CsflowRunReport`.
+ */
+#define CSFLOW_RUN_REPORT_SIZE_V1 24
+
+/**
+ * Size of the first version of `CsflowStreamOptions`.
+ */
+#define CSFLOW_STREAM_OPTIONS_SIZE_V1 24
+
+/**
+ * Size of the first version of `CsflowStreamOutput`.
+ */
+#define CSFLOW_STREAM_OUTPUT_SIZE_V1 72
+
+/**
+ * Size of the first version of `CsflowStreamReport`.
+ */
+#define CSFLOW_STREAM_REPORT_SIZE_V1 48
+
+/**
+ * `CsflowStreamOutput.validity` value of a pixel whose forward and backward flows agree; others are 0.
+ */
+#define CSFLOW_VALID 255
+
+/**
  * Result of every csflow function that can fail. The values are fixed and never reused.
  */
 typedef enum CsflowStatus {
@@ -234,6 +269,47 @@ typedef enum CsflowModelMemoryFlags {
 } CsflowModelMemoryFlags;
 
 /**
+ * How a stream starts each pair's iterations. Values for `CsflowStreamOptions.warm_start`.
+ */
+typedef enum CsflowWarmStart {
+    /**
+     * Every pair starts from the cross-strip initial flow, like `csflow_session_run`.
+     */
+    CSFLOW_WARM_START_OFF = 0,
+    /**
+     * The previous pair's 1/8-resolution flow, projected forward, is added to the initial flow
+     * (the official CSFlow code's scheme).
+     */
+    CSFLOW_WARM_START_ADD_TO_INITIAL = 1,
+    /**
+     * The projected previous flow replaces the initial flow.
+     */
+    CSFLOW_WARM_START_REPLACE_INITIAL = 2,
+} CsflowWarmStart;
+
+/**
+ * Why a frame's refinement iterations stopped. Values of `CsflowRunReport.stop_reason`.
+ */
+typedef enum CsflowStopReason {
+    /**
+     * All of the session's iterations ran.
+     */
+    CSFLOW_STOP_REASON_COMPLETED = 0,
+    /**
+     * `CsflowBudget.max_iterations` (below the session's count) was reached.
+     */
+    CSFLOW_STOP_REASON_MAX_ITERATIONS = 1,
+    /**
+     * Another iteration would have overrun `CsflowBudget.deadline_us`.
+     */
+    CSFLOW_STOP_REASON_DEADLINE = 2,
+    /**
+     * The mean update fell below `CsflowBudget.converge_below`.
+     */
+    CSFLOW_STOP_REASON_CONVERGED = 3,
+} CsflowStopReason;
+
+/**
  * A decoded image file (see `csflow_image_data_load`). Opaque; owns its pixels.
  */
 typedef struct CsflowImageData CsflowImageData;
@@ -250,6 +326,12 @@ typedef struct CsflowModel CsflowModel;
  * from one thread at a time (it may move between threads); create one session per camera/thread.
  */
 typedef struct CsflowSession CsflowSession;
+
+/**
+ * A session taking frames one at a time (see `csflow_stream_create`). Opaque. Not thread-safe:
+ * one thread at a time, like a session.
+ */
+typedef struct CsflowStream CsflowStream;
 
 /**
  * What a model file says about itself (`csflow_model_get_info`). Versioned: set `struct_size` to
@@ -425,6 +507,155 @@ typedef struct CsflowFlowOutput {
      */
     float *initial;
 } CsflowFlowOutput;
+
+/**
+ * Limits on a frame's refinement iterations. Versioned: fill with `csflow_budget_default` (no
+ * limits), then change fields. With no limits, results are deterministic and identical to a run
+ * without a budget.
+ */
+typedef struct CsflowBudget {
+    /**
+     * `sizeof(CsflowBudget)`; set by `csflow_budget_default`.
+     */
+    size_t struct_size;
+    /**
+     * At most this many iterations; 0 (default) = the session's count. Never more than it.
+     */
+    uint32_t max_iterations;
+    /**
+     * Must be 0.
+     */
+    uint32_t reserved;
+    /**
+     * Wall-clock microseconds for the iterations, from the start of the first. An iteration starts
+     * only if the slowest so far would still end in time; the first always runs, so 0 gives exactly
+     * one. `CSFLOW_NO_DEADLINE` (-1, default) = none.
+     */
+    int64_t deadline_us;
+    /**
+     * Stop once the mean length of an iteration's update of the 1/8-resolution flow (1/8-scale
+     * pixels) is below this; 0 (default) = never.
+     */
+    float converge_below;
+    /**
+     * Must be 0.
+     */
+    uint32_t reserved2;
+} CsflowBudget;
+
+/**
+ * What a frame's iterations did. Versioned: set `struct_size` before the call.
+ */
+typedef struct CsflowRunReport {
+    /**
+     * In: `sizeof(CsflowRunReport)` as the caller knows it.
+     */
+    size_t struct_size;
+    /**
+     * Iterations that ran (at least 1).
+     */
+    uint32_t iterations;
+    /**
+     * A `CsflowStopReason` value.
+     */
+    int32_t stop_reason;
+    /**
+     * Wall-clock nanoseconds the iterations took.
+     */
+    uint64_t iteration_time_ns;
+} CsflowRunReport;
+
+/**
+ * Options of a stream, fixed at creation. Versioned: fill with `csflow_stream_options_default`.
+ */
+typedef struct CsflowStreamOptions {
+    /**
+     * `sizeof(CsflowStreamOptions)`; set by `csflow_stream_options_default`.
+     */
+    size_t struct_size;
+    /**
+     * A `CsflowWarmStart` value. Default `CSFLOW_WARM_START_OFF`.
+     */
+    int32_t warm_start;
+    /**
+     * Non-zero: plan memory for, and compute, each pair's backward flow and the forward-backward
+     * validity map. Default 0.
+     */
+    uint32_t bidirectional;
+    /**
+     * Validity test `|f + b(x+f)|^2 < alpha (|f|^2 + |b(x+f)|^2) + beta`: alpha (default 0.01) and
+     * beta in squared pixels (default 0.5); finite, non-negative.
+     */
+    float consistency_alpha;
+    float consistency_beta;
+} CsflowStreamOptions;
+
+/**
+ * Where `csflow_stream_push` writes a pair's results. Versioned: set `struct_size` and every unused
+ * pointer to NULL.
+ */
+typedef struct CsflowStreamOutput {
+    /**
+     * `sizeof(CsflowStreamOutput)` as the caller knows it.
+     */
+    size_t struct_size;
+    /**
+     * Required: the forward flow (previous frame to new frame), as `CsflowFlowOutput.flow`.
+     */
+    float *flow;
+    /**
+     * Bytes between rows of `flow`: a multiple of 4, at least `8 * width`.
+     */
+    size_t flow_stride;
+    /**
+     * Optional (NULL): as `CsflowFlowOutput.low` and `.initial`.
+     */
+    float *low;
+    float *initial;
+    /**
+     * Optional (NULL), bidirectional streams only: the backward flow (new frame to previous), laid
+     * out like `flow` with its own `backward_stride` bytes per row.
+     */
+    float *backward;
+    size_t backward_stride;
+    /**
+     * Optional (NULL), bidirectional streams only: one byte per pixel, `CSFLOW_VALID` where the
+     * forward-backward test passes, 0 where it fails or the forward vector leaves the frame;
+     * `validity_stride` bytes per row (at least `width`).
+     */
+    uint8_t *validity;
+    size_t validity_stride;
+} CsflowStreamOutput;
+
+/**
+ * What a push did. Versioned: set `struct_size` before the call.
+ */
+typedef struct CsflowStreamReport {
+    /**
+     * In: `sizeof(CsflowStreamReport)` as the caller knows it.
+     */
+    size_t struct_size;
+    /**
+     * 1 if a flow was written (the stream held a previous frame), 0 for a stream's first frame.
+     */
+    uint32_t has_flow;
+    /**
+     * 1 if the backward flow was computed.
+     */
+    uint32_t has_backward;
+    /**
+     * The forward pair's iterations, as `CsflowRunReport`.
+     */
+    uint32_t iterations;
+    int32_t stop_reason;
+    uint64_t iteration_time_ns;
+    /**
+     * The backward pair's (when `has_backward`).
+     */
+    uint32_t backward_iterations;
+    int32_t backward_stop_reason;
+    uint64_t backward_iteration_time_ns;
+} CsflowStreamReport;
 
 #ifdef __cplusplus
 extern "C" {
@@ -689,6 +920,133 @@ enum CsflowStatus csflow_image_data_view(const struct CsflowImageData *image,
  * @param image From `csflow_image_data_load`, or NULL (nothing happens). Views of it become invalid.
  */
 void csflow_image_data_free(struct CsflowImageData *image);
+
+/**
+ * Fills `budget` with no limits and sets `struct_size`.
+ *
+ * @param budget The caller's struct; every field is overwritten.
+ * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`. Thread-safe.
+ */
+enum CsflowStatus csflow_budget_default(struct CsflowBudget *budget);
+
+/**
+ * Sets the budget of every later run of `session` (`csflow_session_run`, `_run_ex`, `_run_budgeted`
+ * without its own).
+ *
+ * @param session The session (not during a run on another thread).
+ * @param budget The limits, read during the call; NULL lifts all limits.
+ * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT` (bad
+ *         `struct_size`, negative deadline other than -1, negative or NaN threshold, non-zero
+ *         reserved fields), `CSFLOW_STATUS_UNSUPPORTED` (unknown non-zero fields).
+ */
+enum CsflowStatus csflow_session_set_budget(struct CsflowSession *session,
+                                            const struct CsflowBudget *budget);
+
+/**
+ * `csflow_session_run_ex` with a budget for this call and a report of the iterations.
+ *
+ * @param session,frame1,frame2,output As for `csflow_session_run_ex`.
+ * @param budget This call's limits (NULL: the session's, see `csflow_session_set_budget`).
+ * @param report Optional (NULL): receives what the iterations did; `struct_size` set by the caller.
+ * @return As `csflow_session_run_ex`, and `CSFLOW_STATUS_INVALID_ARGUMENT` for a bad budget or
+ *         report `struct_size`.
+ */
+enum CsflowStatus csflow_session_run_budgeted(struct CsflowSession *session,
+                                              const struct CsflowImage *frame1,
+                                              const struct CsflowImage *frame2,
+                                              const struct CsflowFlowOutput *output,
+                                              const struct CsflowBudget *budget,
+                                              struct CsflowRunReport *report);
+
+/**
+ * Fills `options` with the stream defaults (no warm start, forward only, alpha 0.01, beta 0.5) and
+ * sets `struct_size`.
+ *
+ * @param options The caller's struct; every field is overwritten.
+ * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`. Thread-safe.
+ */
+enum CsflowStatus csflow_stream_options_default(struct CsflowStreamOptions *options);
+
+/**
+ * Bytes of arena a stream needs (for `CsflowSessionOptions.arena` of `csflow_stream_create`): the
+ * session's plus the kept frame's encodings, the previous flow and, bidirectional, the backward flow.
+ *
+ * @param model The model the stream will use.
+ * @param session_options,stream_options The options, or NULL for the defaults (arena fields ignored).
+ * @param arena_size Receives the size in bytes.
+ * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_INVALID_ARGUMENT`,
+ *         `CSFLOW_STATUS_UNSUPPORTED`, as `csflow_session_arena_size`. Thread-safe.
+ */
+enum CsflowStatus csflow_stream_arena_size(const struct CsflowModel *model,
+                                           const struct CsflowSessionOptions *session_options,
+                                           const struct CsflowStreamOptions *stream_options,
+                                           size_t *arena_size);
+
+/**
+ * Creates a stream: a session (as `csflow_session_create`) whose memory also holds the last pushed
+ * frame's encodings. Pushing frames allocates nothing.
+ *
+ * @param model The model; the stream keeps its own reference.
+ * @param session_options Session options, or NULL for the defaults; a caller arena must hold
+ *        `csflow_stream_arena_size` bytes and outlive the stream.
+ * @param stream_options Stream options, or NULL for the defaults. Both read during the call only.
+ * @param stream Receives the stream (release with `csflow_stream_free`); NULL on failure.
+ * @return The statuses of `csflow_session_create`, and `CSFLOW_STATUS_INVALID_ARGUMENT` for bad
+ *         stream options (unknown warm start, bidirectional not 0/1, negative or non-finite alpha,
+ *         beta). Thread-safe.
+ */
+enum CsflowStatus csflow_stream_create(const struct CsflowModel *model,
+                                       const struct CsflowSessionOptions *session_options,
+                                       const struct CsflowStreamOptions *stream_options,
+                                       struct CsflowStream **stream);
+
+/**
+ * Releases a stream, its session and threads.
+ *
+ * @param stream From `csflow_stream_create`, or NULL (nothing happens). Not to be used afterwards.
+ */
+void csflow_stream_free(struct CsflowStream *stream);
+
+/**
+ * Sets the budget of every later push (each direction of a pair gets the whole budget).
+ *
+ * @param stream The stream. @param budget The limits; NULL lifts them.
+ * @return As `csflow_session_set_budget`.
+ */
+enum CsflowStatus csflow_stream_set_budget(struct CsflowStream *stream,
+                                           const struct CsflowBudget *budget);
+
+/**
+ * Forgets the kept frame (scene cut, camera switch, new frame size): the next push starts anew.
+ *
+ * @param stream The stream.
+ * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`.
+ */
+enum CsflowStatus csflow_stream_reset(struct CsflowStream *stream);
+
+/**
+ * Pushes the next frame. If the stream holds a previous frame, writes the flow from it to `frame`
+ * (and, bidirectional, the backward flow and validity) and keeps `frame` for the next push; the
+ * first frame after creation or reset is only kept. Without warm start the flow is bit-identical
+ * to `csflow_session_run(previous, frame)` with the same options. Allocates nothing.
+ *
+ * @param stream The stream (one thread at a time).
+ * @param frame The new frame: at most the session's maximum size, at least 121x121, the size of the
+ *        kept frame (reset the stream to change it). Read during the call only.
+ * @param output Where to write (see `CsflowStreamOutput`); may be NULL only when the stream holds
+ *        no frame. Read during the call only.
+ * @param report Optional (NULL): receives what the push did; `struct_size` set by the caller.
+ * @return `CSFLOW_STATUS_OK`; `CSFLOW_STATUS_NULL_ARGUMENT` (NULL stream, frame, its data, output
+ *         when a flow is due, or `flow`); `CSFLOW_STATUS_INVALID_ARGUMENT` (frame size differs from
+ *         the kept frame's — the message names both, the stream is unchanged —, bad strides or
+ *         `struct_size`, backward or validity on a forward-only stream); `CSFLOW_STATUS_SIZE_EXCEEDS_PLAN`;
+ *         `CSFLOW_STATUS_UNSUPPORTED` (unknown non-zero output fields); `CSFLOW_STATUS_INTERNAL`
+ *         (caught panic: the stream is then poisoned); `CSFLOW_STATUS_SESSION_POISONED`.
+ */
+enum CsflowStatus csflow_stream_push(struct CsflowStream *stream,
+                                     const struct CsflowImage *frame,
+                                     const struct CsflowStreamOutput *output,
+                                     struct CsflowStreamReport *report);
 
 #ifdef __cplusplus
 }  // extern "C"

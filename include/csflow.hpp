@@ -11,8 +11,8 @@
  * build handles it).
  *
  * Ownership and threading follow csflow.h: csflow::Model is a shared, thread-safe handle (copies share
- * the same weights); csflow::Session and csflow::ImageData are move-only and owned; a Session is used
- * by one thread at a time.
+ * the same weights); csflow::Session, csflow::Stream and csflow::ImageData are move-only and owned; a
+ * Session or Stream is used by one thread at a time.
  *
  * @code
  * auto model = csflow::Model::bundled();
@@ -254,6 +254,22 @@ public:
         return Status::from(csflow_session_run_ex(get(), &frame1, &frame2, &output));
     }
 
+    /** `run` within `budget` for this call only, reporting what the iterations did. */
+    Result<CsflowRunReport> run(const CsflowImage& frame1, const CsflowImage& frame2,
+                                const CsflowFlowOutput& output, const CsflowBudget& budget) {
+        CsflowRunReport report{};
+        report.struct_size = sizeof report;
+        Status st = Status::from(
+            csflow_session_run_budgeted(get(), &frame1, &frame2, &output, &budget, &report));
+        if (!st) return st;
+        return report;
+    }
+
+    /** Limits every later run (see ::CsflowBudget); `default_budget()` lifts them. */
+    Status set_budget(const CsflowBudget& budget) {
+        return Status::from(csflow_session_set_budget(get(), &budget));
+    }
+
     Result<CsflowSessionInfo> info() const {
         CsflowSessionInfo info{};
         info.struct_size = sizeof info;
@@ -271,6 +287,86 @@ private:
     };
     explicit Session(CsflowSession* raw) : session_(raw) {}
     std::unique_ptr<CsflowSession, Free> session_;
+};
+
+/** No limits (filled by ::csflow_budget_default). */
+inline CsflowBudget default_budget() noexcept {
+    CsflowBudget budget{};
+    (void)csflow_budget_default(&budget);
+    return budget;
+}
+
+/** Stream options of this version, filled by ::csflow_stream_options_default. */
+inline CsflowStreamOptions default_stream_options() noexcept {
+    CsflowStreamOptions options{};
+    (void)csflow_stream_options_default(&options);
+    return options;
+}
+
+/** An empty ::CsflowStreamOutput with `struct_size` set: fill in the buffers you want. */
+inline CsflowStreamOutput stream_output(float* flow, size_t flow_stride) noexcept {
+    CsflowStreamOutput output{};
+    output.struct_size = sizeof output;
+    output.flow = flow;
+    output.flow_stride = flow_stride;
+    return output;
+}
+
+/**
+ * A video stream: frames pushed one at a time, each frame's encodings computed once (see
+ * ::csflow_stream_create). Move-only; one thread at a time.
+ */
+class Stream {
+public:
+    static Result<size_t> arena_size(const Model& model, const CsflowSessionOptions& options,
+                                     const CsflowStreamOptions& stream_options) {
+        size_t size = 0;
+        Status st = Status::from(
+            csflow_stream_arena_size(model.get(), &options, &stream_options, &size));
+        if (!st) return st;
+        return size;
+    }
+
+    static Result<Stream> create(const Model& model,
+                                 const CsflowSessionOptions& options = default_options(),
+                                 const CsflowStreamOptions& stream_options =
+                                     default_stream_options()) {
+        CsflowStream* raw = nullptr;
+        Status st =
+            Status::from(csflow_stream_create(model.get(), &options, &stream_options, &raw));
+        if (!st) return st;
+        return Stream(raw);
+    }
+
+    /**
+     * Pushes the next frame; from the second frame on, writes the flow from the previous one into
+     * `output`. The report's `has_flow` says whether it did.
+     */
+    Result<CsflowStreamReport> push(const CsflowImage& frame, const CsflowStreamOutput& output) {
+        CsflowStreamReport report{};
+        report.struct_size = sizeof report;
+        Status st = Status::from(csflow_stream_push(get(), &frame, &output, &report));
+        if (!st) return st;
+        return report;
+    }
+
+    /** Forgets the kept frame: the next push starts a new stream (e.g. at another size). */
+    Status reset() { return Status::from(csflow_stream_reset(get())); }
+
+    /** Limits every later push (see ::CsflowBudget). */
+    Status set_budget(const CsflowBudget& budget) {
+        return Status::from(csflow_stream_set_budget(get(), &budget));
+    }
+
+    /** The C handle, for calls this wrapper does not cover. */
+    CsflowStream* get() const noexcept { return stream_.get(); }
+
+private:
+    struct Free {
+        void operator()(CsflowStream* p) const noexcept { csflow_stream_free(p); }
+    };
+    explicit Stream(CsflowStream* raw) : stream_(raw) {}
+    std::unique_ptr<CsflowStream, Free> stream_;
 };
 
 }  // namespace csflow

@@ -11,7 +11,10 @@
 
 #![allow(clippy::missing_safety_doc)]
 
+mod stream;
 mod util;
+
+pub use stream::*;
 
 use crate::{FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions};
 use std::ffi::{c_char, c_void};
@@ -714,27 +717,9 @@ pub unsafe extern "C" fn csflow_session_create(
         let model = util::as_ref(model, "model")?;
         let o = read_options(options)?;
         let rust = o.to_rust()?;
-        let inner = if o.arena.is_null() {
-            Session::new(&model.model, rust)?
-        } else {
-            if o.arena as usize % CSFLOW_ARENA_ALIGNMENT != 0 {
-                return Err(fail::invalid(format!(
-                    "options.arena {:?} is not aligned to {CSFLOW_ARENA_ALIGNMENT} bytes",
-                    o.arena
-                )));
-            }
-            if o.arena_size > isize::MAX as usize {
-                return Err(fail::invalid(format!(
-                    "options.arena_size {} is larger than any buffer",
-                    o.arena_size
-                )));
-            }
-            // SAFETY: the caller guarantees `arena_size` bytes at `arena`, aligned (checked), unused
-            // by anyone else and alive until csflow_session_free, which drops the session (and this
-            // slice) before returning. The 'static lifetime is that contract.
-            let arena: &'static mut [f32] =
-                unsafe { std::slice::from_raw_parts_mut(o.arena.cast::<f32>(), o.arena_size / 4) };
-            Session::with_arena(&model.model, rust, arena)?
+        let inner = match unsafe { caller_arena(&o)? } {
+            None => Session::new(&model.model, rust)?,
+            Some(arena) => Session::with_arena(&model.model, rust, arena)?,
         };
         out.write(Box::into_raw(Box::new(CsflowSession {
             session: inner,
@@ -743,6 +728,34 @@ pub unsafe extern "C" fn csflow_session_create(
         })));
         Ok(())
     })
+}
+
+/// The caller arena `o` names, checked, or `None` for an arena of the library's own.
+///
+/// # Safety
+/// The caller guarantees `arena_size` bytes at `arena`, unused by anyone else and alive until the
+/// handle made with it is freed, which drops the slice before returning.
+unsafe fn caller_arena(o: &CsflowSessionOptions) -> Result<Option<&'static mut [f32]>, Fail> {
+    if o.arena.is_null() {
+        return Ok(None);
+    }
+    if o.arena as usize % CSFLOW_ARENA_ALIGNMENT != 0 {
+        return Err(fail::invalid(format!(
+            "options.arena {:?} is not aligned to {CSFLOW_ARENA_ALIGNMENT} bytes",
+            o.arena
+        )));
+    }
+    if o.arena_size > isize::MAX as usize {
+        return Err(fail::invalid(format!(
+            "options.arena_size {} is larger than any buffer",
+            o.arena_size
+        )));
+    }
+    // SAFETY: see the function's contract; the alignment is checked above. The 'static lifetime is
+    // that contract.
+    Ok(Some(unsafe {
+        std::slice::from_raw_parts_mut(o.arena.cast::<f32>(), o.arena_size / 4)
+    }))
 }
 
 /// Releases a session and its threads (and stops using a caller arena, which may then be freed).
@@ -849,7 +862,7 @@ pub unsafe extern "C" fn csflow_session_run(
         low: std::ptr::null_mut(),
         initial: std::ptr::null_mut(),
     };
-    run("csflow_session_run", session, frame1, frame2, &output)
+    run("csflow_session_run", session, frame1, frame2, &output, None)
 }
 
 /// Computes the optical flow from `frame1` to `frame2`, optionally with the 1/8-resolution results.
@@ -890,7 +903,14 @@ pub unsafe extern "C" fn csflow_session_run_ex(
             Err(status) => return status,
         }
     };
-    run("csflow_session_run_ex", session, frame1, frame2, &output)
+    run(
+        "csflow_session_run_ex",
+        session,
+        frame1,
+        frame2,
+        &output,
+        None,
+    )
 }
 
 fn entry_value<T>(
@@ -905,12 +925,19 @@ fn entry_value<T>(
     value.ok_or(status)
 }
 
+/// A run's per-call budget (replacing the session's for the call) and where its report goes.
+struct Reporting {
+    budget: Option<crate::Budget>,
+    report: *mut stream::CsflowRunReport,
+}
+
 unsafe fn run(
     name: &'static str,
     session: *mut CsflowSession,
     frame1: *const CsflowImage,
     frame2: *const CsflowImage,
     output: &CsflowFlowOutput,
+    reporting: Option<Reporting>,
 ) -> CsflowStatus {
     entry(name, || {
         let s = util::as_mut(session, "session")?;
@@ -941,16 +968,29 @@ unsafe fn run(
             low,
             initial,
         };
+        let report = match &reporting {
+            Some(r) => stream::ReportOut::new(r.report)?,
+            None => None,
+        };
         let panic_now = std::mem::take(&mut s.panic_next_run);
         let inner = &mut s.session;
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             if panic_now {
                 panic!("test-induced panic (csflow::capi::testing::panic_on_next_run)");
             }
-            inner.run(&image1, &image2, &mut out)
+            let budget = reporting.as_ref().and_then(|r| r.budget);
+            stream::run_with_budget(inner, budget, |inner| {
+                inner.run_reported(&image1, &image2, &mut out)
+            })
         }));
         match result {
-            Ok(r) => r.map_err(Fail::from),
+            Ok(r) => {
+                let r = r?;
+                if let Some(out) = report {
+                    out.write(r)?;
+                }
+                Ok(())
+            }
             Err(payload) => {
                 let why = util::panic_message(&*payload);
                 s.poisoned = Some(why.clone());
