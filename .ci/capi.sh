@@ -5,7 +5,7 @@
 #   3. the SONAME, the symlink and the pkg-config file of the moved prefix work;
 #   4. the C11 and C++17 examples build against the moved prefix with find_package(csflow)
 #      (and the C one once more statically), run on examples/frame1.png + frame2.png, and their .flo
-#      files are bit-identical to the CLI's;
+#      files are bit-identical to the CLI's; the C streaming example's pairs equal the CLI's pairs;
 #   5. the C bad-input tests and the C++ wrapper tests (tests/c) pass;
 #   6. valgrind: the C tests and the C example run with no errors and no definite/indirect leaks.
 # Installs cmake, valgrind, pkg-config and a C++ compiler with apt-get when missing.
@@ -107,6 +107,18 @@ for p in f16 int8; do
     "$WORK/ex-c/csflow_flow_c" "$F1" "$F2" "$WORK/c-$p.flo" --precision "$p" --iters 3
     cmp "$WORK/cli-$p.flo" "$WORK/c-$p.flo"
 done
+# The streaming example on a directory of three frames: its first pair's flow equals the pair run's.
+mkdir -p "$WORK/frames" "$WORK/stream-out"
+cp tests/c/data/small1.png "$WORK/frames/f0.png"
+cp tests/c/data/small2.png "$WORK/frames/f1.png"
+cp tests/c/data/small1.png "$WORK/frames/f2.png"
+"$WORK/ex-c/csflow_stream_c" "$WORK/frames" -o "$WORK/stream-out" --iters 3
+cargo run --release --locked --quiet -- flow tests/c/data/small1.png tests/c/data/small2.png \
+    -o "$WORK/pair-small.flo" --iters 3
+cmp "$WORK/pair-small.flo" "$WORK/stream-out/pair_00000.flo"
+cargo run --release --locked --quiet -- flow tests/c/data/small2.png tests/c/data/small1.png \
+    -o "$WORK/pair-small-back.flo" --iters 3
+cmp "$WORK/pair-small-back.flo" "$WORK/stream-out/pair_00001.flo"
 echo "examples' .flo files are bit-identical to the CLI's"
 
 step "C bad-input tests and C++ wrapper tests (tests/c)"
@@ -129,6 +141,7 @@ tail -n 1 "$WORK/vg-tests.log"
 cargo run --release --locked --quiet -- flow tests/c/data/small1.png tests/c/data/small2.png \
     -o "$WORK/vg-cli.flo" --iters 2 --threads 1
 cmp "$WORK/vg-cli.flo" "$WORK/vg.flo"
+"${vg[@]}" "$WORK/ex-c/csflow_stream_c" "$WORK/frames" --iters 1 --threads 1 --bidirectional >/dev/null
 unset CSFLOW_MAX_ISA
 echo "valgrind: no errors, no definite or indirect leaks"
 

@@ -16,3 +16,11 @@ if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(csflow_flow_c PRIVATE -Wall -Wextra -Werror)
 endif()
 target_link_libraries(csflow_flow_c PRIVATE csflow::csflow)
+
+# Streaming example: csflow_stream_c DIR [-o OUTDIR] [--iters N] [--deadline-ms MS] [--warm-start] ...
+add_executable(csflow_stream_c stream.c)
+set_target_properties(csflow_stream_c PROPERTIES C_STANDARD 11 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(csflow_stream_c PRIVATE -Wall -Wextra -Werror)
+endif()
+target_link_libraries(csflow_stream_c PRIVATE csflow::csflow)

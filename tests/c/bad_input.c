@@ -213,6 +213,71 @@ int main(void) {
     csflow_last_error(message, sizeof message, &needed);
     expect_true("message cleared after success", needed == 1 && message[0] == '\0');
 
+    /* Streams and budgets. */
+    CsflowStream *stream = NULL;
+    CsflowStreamOutput sout;
+    memset(&sout, 0, sizeof sout);
+    sout.struct_size = sizeof sout;
+    sout.flow = flow;
+    sout.flow_stride = stride;
+    CsflowStreamReport report;
+    memset(&report, 0, sizeof report);
+    report.struct_size = sizeof report;
+    check("push before create", csflow_stream_push(stream, &a, &sout, &report), CSFLOW_STATUS_NULL_ARGUMENT,
+          "`stream`");
+    CsflowStreamOptions sopts;
+    check("stream options default", csflow_stream_options_default(&sopts), CSFLOW_STATUS_OK, NULL);
+    CsflowStreamOptions small_sopts = sopts;
+    small_sopts.struct_size = 4;
+    check("stream options struct_size too small", csflow_stream_create(model, &options, &small_sopts, &stream),
+          CSFLOW_STATUS_INVALID_ARGUMENT, "struct_size is 4");
+    expect_true("failed create leaves NULL", stream == NULL);
+    sopts.bidirectional = 1;
+    CsflowSessionOptions three = options;
+    three.iterations = 3;
+    check("stream", csflow_stream_create(model, &three, &sopts, &stream), CSFLOW_STATUS_OK, NULL);
+    check("push NULL frame", csflow_stream_push(stream, NULL, &sout, &report), CSFLOW_STATUS_NULL_ARGUMENT,
+          "`frame`");
+    check("first push without output", csflow_stream_push(stream, &a, NULL, &report), CSFLOW_STATUS_OK, NULL);
+    expect_true("first push has no flow", report.has_flow == 0);
+    check("second push without output", csflow_stream_push(stream, &b, NULL, &report),
+          CSFLOW_STATUS_NULL_ARGUMENT, "`output`");
+    CsflowStreamOutput bad_out = sout;
+    bad_out.struct_size = 16;
+    check("stream output struct_size too small", csflow_stream_push(stream, &b, &bad_out, &report),
+          CSFLOW_STATUS_INVALID_ARGUMENT, "struct_size is 16");
+    CsflowStreamReport bad_report = report;
+    bad_report.struct_size = 0;
+    check("stream report struct_size zero", csflow_stream_push(stream, &b, &sout, &bad_report),
+          CSFLOW_STATUS_INVALID_ARGUMENT, "report->struct_size is 0");
+    check("size change", csflow_stream_push(stream, &shorter, &sout, &report), CSFLOW_STATUS_INVALID_ARGUMENT,
+          "128x126");
+    CsflowBudget budget;
+    check("budget default", csflow_budget_default(&budget), CSFLOW_STATUS_OK, NULL);
+    CsflowBudget bad_budget = budget;
+    bad_budget.struct_size = 1;
+    check("budget struct_size too small", csflow_stream_set_budget(stream, &bad_budget),
+          CSFLOW_STATUS_INVALID_ARGUMENT, "budget->struct_size is 1");
+    budget.deadline_us = 0;
+    check("zero deadline", csflow_stream_set_budget(stream, &budget), CSFLOW_STATUS_OK, NULL);
+    uint8_t *validity = malloc((size_t)W * H);
+    float *backward = malloc((size_t)W * H * 2 * sizeof(float));
+    sout.backward = backward;
+    sout.backward_stride = stride;
+    sout.validity = validity;
+    sout.validity_stride = W;
+    check("bidirectional push", csflow_stream_push(stream, &b, &sout, &report), CSFLOW_STATUS_OK, NULL);
+    expect_true("one iteration each way, stopped by the deadline",
+                report.has_flow == 1 && report.has_backward == 1 && report.iterations == 1 &&
+                    report.backward_iterations == 1 && report.stop_reason == CSFLOW_STOP_REASON_DEADLINE);
+    check("reset", csflow_stream_reset(stream), CSFLOW_STATUS_OK, NULL);
+    check("NULL budget session", csflow_session_set_budget(NULL, &budget), CSFLOW_STATUS_NULL_ARGUMENT,
+          "`session`");
+    csflow_stream_free(stream);
+    csflow_stream_free(NULL);
+    free(validity);
+    free(backward);
+
     free(low);
     free(flow);
     free(p1);

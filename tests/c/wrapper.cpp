@@ -75,6 +75,25 @@ int main() {
     expect("size exceeds plan", st.code() == CSFLOW_STATUS_SIZE_EXCEEDS_PLAN && st.message().find("130") != std::string::npos,
            st.message());
     expect("status name", std::strcmp(st.name(), "size exceeds plan") == 0);
+
+    auto stream = csflow::Stream::create(shared, options);
+    expect("stream", stream.ok(), stream.status().message());
+    if (stream) {
+        flow.assign(128 * 128 * 2, 0.0f);
+        auto out = csflow::stream_output(flow.data(), 128 * 2 * sizeof(float));
+        auto first = stream->push(va, out);
+        expect("first push keeps the frame", first && first->has_flow == 0, first.status().message());
+        auto second = stream->push(vb, out);
+        expect("second push gives the flow", second && second->has_flow == 1 && second->iterations == 1,
+               second.status().message());
+        std::vector<float> pair;
+        st = moved.run(va, vb, pair);
+        expect("streamed flow equals the pair's", st.ok() && pair == flow);
+        auto budget = csflow::default_budget();
+        budget.max_iterations = 1;
+        expect("stream budget", stream->set_budget(budget).ok());
+        expect("reset", stream->reset().ok());
+    }
     std::printf("%d passed, %d failed\n", passed, failed);
     return failed == 0 ? 0 : 1;
 }
