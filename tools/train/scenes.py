@@ -303,7 +303,24 @@ def make_scene(seed, cfg: SceneConfig | None = None, motion_scale: float | None 
     layer_ids=True also returns (ids1, ids2): the front-most layer (alpha > 0.5) per pixel of each frame,
     0 = background (for checks: a frame-1 pixel is visible in frame 2 when ids2 at its target equals ids1).
     """
-    cfg = cfg or SceneConfig()
+    frames, flows, ids = _compose(seed, cfg or SceneConfig(), motion_scale, 2)
+    valid = np.ones(flows[0].shape[:2], np.float32)
+    if layer_ids:
+        return frames[0], frames[1], flows[0], valid, ids[0], ids[1]
+    return frames[0], frames[1], flows[0], valid
+
+
+def make_sequence(seed, n_frames: int, cfg: SceneConfig | None = None, motion_scale: float | None = None):
+    """A consistent video of `n_frames` frames: every layer keeps its affine motion from frame to frame
+    (frame k shows each layer moved by its motion applied k times), so occlusions develop over time.
+    Returns (frames, flows): the images, and for each consecutive pair the exact flow at the earlier
+    frame's pixels (the motion of the front-most layer there). make_scene(seed) is this with 2 frames."""
+    frames, flows, _ = _compose(seed, cfg or SceneConfig(), motion_scale, n_frames)
+    return frames, flows
+
+
+def _compose(seed, cfg: SceneConfig, motion_scale: float | None, n_frames: int):
+    """Renders `n_frames` frames of the scene of `seed`; returns (frames, flows, layer ids per frame)."""
     rng = np.random.default_rng(seed)
     H, W = cfg.height, cfg.width
     if motion_scale is None:
@@ -328,19 +345,22 @@ def make_scene(seed, cfg: SceneConfig | None = None, motion_scale: float | None 
         tx, ty = _sample_translation(rng, maxd * cfg.background_motion, False, cfg.motion_power)
         M = _motion_about(rng.uniform(0, W), rng.uniform(0, H), rng.uniform(-0.08, 0.08),
                           math.exp(rng.uniform(-0.08, 0.08)), tx, ty)
-    frames = [_warp(tex, P1, W, H, cv2.BORDER_REFLECT_101), _warp(tex, M @ P1, W, H, cv2.BORDER_REFLECT_101)]
+    # The motion applied k times moves frame 1 to frame k + 1 (M^0 = I and M^1 = M exactly).
+    steps = lambda M: [np.linalg.matrix_power(M, k) for k in range(n_frames)]  # noqa: E731
+    frames = [_warp(tex, Mk @ P1, W, H, cv2.BORDER_REFLECT_101) for Mk in steps(M)]
     frames = [f if f.ndim == 3 else np.repeat(f[..., None], 3, axis=2) for f in frames]
-    flow = np.empty((H, W, 2), np.float32)
+    flows = [np.empty((H, W, 2), np.float32) for _ in range(n_frames - 1)]
     D = M - ident
-    flow[..., 0] = D[0, 0] * xs + D[0, 1] * ys + D[0, 2]
-    flow[..., 1] = D[1, 0] * xs + D[1, 1] * ys + D[1, 2]
+    for flow in flows:
+        flow[..., 0] = D[0, 0] * xs + D[0, 1] * ys + D[0, 2]
+        flow[..., 1] = D[1, 0] * xs + D[1, 1] * ys + D[1, 2]
 
     # ---- foreground layers, back to front ---------------------------------------------------------------------
     margin = int(0.25 * max(H, W))
     ch, cw = H + 2 * margin, W + 2 * margin
     C2I = _T(-margin, -margin)  # canvas -> frame-1 image coordinates
     n_layers = int(rng.integers(cfg.min_layers, cfg.max_layers + 1))
-    ids = [np.zeros((H, W), np.int16), np.zeros((H, W), np.int16)]
+    ids = [np.zeros((H, W), np.int16) for _ in range(n_frames)]
     for li in range(n_layers):
         radius = min(H, W) * rng.uniform(0.06, 0.45)
         cx = rng.uniform(-0.1 * W, 1.1 * W) + margin
@@ -359,27 +379,25 @@ def make_scene(seed, cfg: SceneConfig | None = None, motion_scale: float | None 
                               math.exp(rng.uniform(-0.2, 0.2) * (rng.random() < 0.7)), tx, ty)
         brightness_change = rng.uniform(0.93, 1.07) if rng.random() < 0.3 else 1.0
         alphas = []
-        for k, Pk in enumerate((C2I, M @ C2I)):
+        for k, Mk in enumerate(steps(M)):
+            Pk = Mk @ C2I
             a = _warp(mask, Pk, W, H, cv2.BORDER_CONSTANT)
             t = _warp(tex, Pk @ Ttex, W, H, cv2.BORDER_REFLECT_101)
             if t.ndim == 2:
                 t = np.repeat(t[..., None], 3, axis=2)
-            if k == 1 and brightness_change != 1.0:
-                t = t * brightness_change
+            if k >= 1 and brightness_change != 1.0:
+                t = t * brightness_change ** k
             frames[k] = frames[k] * (1 - a[..., None]) + t * a[..., None]
             alphas.append(a)
             ids[k][a > 0.5] = li + 1
-        sel = alphas[0] > 0.5
-        if sel.any():
-            D = M - ident
-            flow[..., 0] = np.where(sel, D[0, 0] * xs + D[0, 1] * ys + D[0, 2], flow[..., 0])
-            flow[..., 1] = np.where(sel, D[1, 0] * xs + D[1, 1] * ys + D[1, 2], flow[..., 1])
+        D = M - ident
+        for k, flow in enumerate(flows):
+            sel = alphas[k] > 0.5
+            if sel.any():
+                flow[..., 0] = np.where(sel, D[0, 0] * xs + D[0, 1] * ys + D[0, 2], flow[..., 0])
+                flow[..., 1] = np.where(sel, D[1, 0] * xs + D[1, 1] * ys + D[1, 2], flow[..., 1])
 
-    img1, img2 = _photometric(rng, frames, cfg.noise_max)
-    valid = np.ones((H, W), np.float32)
-    if layer_ids:
-        return img1, img2, flow, valid, ids[0], ids[1]
-    return img1, img2, flow, valid
+    return _photometric(rng, frames, cfg.noise_max), flows, ids
 
 
 def make_batch(seeds, cfg: SceneConfig | None = None):
