@@ -154,3 +154,85 @@ fn quantize_writes_a_model_and_rejects_bad_calibration() {
         assert!(!ok && stderr.contains(needle), "--calib {calib}: {stderr}");
     }
 }
+
+#[test]
+fn video_writes_one_flo_per_pair_equal_to_flow() {
+    let dir = temp("video-frames");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (k, name) in ["small_1", "small_2", "small_1"].iter().enumerate() {
+        std::fs::copy(
+            format!("tests/fixtures/pairs/{name}.png"),
+            dir.join(format!("f{k}.png")),
+        )
+        .unwrap();
+    }
+    let out = temp("video-out");
+    let (ok, stderr) = csflow(&[
+        "video",
+        dir.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--iters",
+        "2",
+        "--precision",
+        "int8",
+        "--confidence",
+        "--png",
+    ]);
+    assert!(ok, "{stderr}");
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "pair_00000.flo",
+            "pair_00000.png",
+            "pair_00000_backward.flo",
+            "pair_00000_valid.png",
+            "pair_00001.flo",
+            "pair_00001.png",
+            "pair_00001_backward.flo",
+            "pair_00001_valid.png"
+        ]
+    );
+    let pair = temp("video-pair.flo");
+    let (ok, stderr) = csflow(&[
+        "flow",
+        "tests/fixtures/pairs/small_2.png",
+        "tests/fixtures/pairs/small_1.png",
+        "-o",
+        pair.to_str().unwrap(),
+        "--iters",
+        "2",
+        "--precision",
+        "int8",
+    ]);
+    assert!(ok, "{stderr}");
+    let read = |p: &Path| std::fs::read(p).unwrap();
+    assert_eq!(read(&out.join("pair_00001.flo")), read(&pair));
+    assert_eq!(read(&out.join("pair_00000_backward.flo")), read(&pair));
+
+    let (big, one) = (temp("video-big.png"), temp("video-one"));
+    save_rgb(&big, 168, 128);
+    let (ok, stderr) = csflow(&[
+        "video",
+        "tests/fixtures/pairs/small_1.png",
+        big.to_str().unwrap(),
+        "-o",
+        one.to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && stderr.contains("168x128") && stderr.contains("160x128"),
+        "{stderr}"
+    );
+    let (ok, stderr) = csflow(&[
+        "video",
+        "tests/fixtures/pairs/small_1.png",
+        "-o",
+        one.to_str().unwrap(),
+    ]);
+    assert!(!ok && stderr.contains("at least two frames"), "{stderr}");
+}

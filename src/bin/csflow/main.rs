@@ -2,10 +2,12 @@
 //! (model and session options, frame and model loading, opening a session).
 
 mod bench;
+mod bench_stream;
 mod common;
 mod flow;
 mod quant_report;
 mod quantize;
+mod video;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -24,6 +26,13 @@ enum Command {
     /// Per precision profile: median time per frame, arena, peak RSS, speed and flow error against f32
     /// (frames are resized copies of FRAME1/FRAME2; each profile runs in its own process).
     Bench(bench::Args),
+    /// Per precision profile: median time per frame of a stream against pairs, and of bidirectional
+    /// streams (frames are resized copies of FRAME1/FRAME2, alternating).
+    BenchStream(bench_stream::Args),
+    /// Flow of every consecutive pair of a frame sequence (a directory or a list of files) through a
+    /// stream: each frame's encoders run once; optional warm start, latency budget, backward flow and
+    /// forward-backward validity.
+    Video(video::Args),
     /// Per quantization point, the relative RMS error of a profile's tensors against f32 on one pair.
     QuantReport(quant_report::Args),
     /// Calibrate the int8 profile on frame pairs and write a model file with its int8 quantization
@@ -35,6 +44,8 @@ fn main() -> ExitCode {
     let result = match &Cli::parse().command {
         Command::Flow(args) => flow::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::BenchStream(args) => bench_stream::run(args),
+        Command::Video(args) => video::run(args),
         Command::QuantReport(args) => quant_report::run(args),
         Command::Quantize(args) => quantize::run(args),
     };
