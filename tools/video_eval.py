@@ -64,7 +64,7 @@ def epe(csflow: str, seq: str, iters: int, warm: str, precision: str) -> list[fl
     cmd = [csflow, "video", os.path.join(seq, "frames"), "-o", out, "--iters", str(iters), "--quiet",
            "--precision", precision]
     if warm != "off":
-        cmd += ["--warm-start", warm]
+        cmd += ["--warm-start-mode", warm]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     names = sorted(n for n in os.listdir(out) if n.endswith(".flo"))
     errors = []

@@ -35,10 +35,13 @@ pub struct Args {
     /// The test's beta (squared pixels).
     #[arg(long, default_value_t = Consistency::default().beta)]
     beta: f32,
-    /// Start each pair from the previous pair's flow: add (to the initial flow V0, the official
-    /// scheme; the default when given without a value) or replace (V0).
-    #[arg(long, num_args = 0..=1, default_missing_value = "add", value_parser = parse_warm)]
-    warm_start: Option<WarmStart>,
+    /// Start each pair from the previous pair's flow, added to the initial flow V0 (the official
+    /// scheme).
+    #[arg(long)]
+    warm_start: bool,
+    /// How the previous flow combines with V0: add or replace (implies --warm-start).
+    #[arg(long, value_parser = parse_warm)]
+    warm_start_mode: Option<WarmStart>,
     /// Wall-clock budget for each pair's refinement iterations, in milliseconds (at least one runs).
     #[arg(long)]
     deadline_ms: Option<f64>,
@@ -62,8 +65,7 @@ fn parse_warm(s: &str) -> Result<WarmStart, String> {
     match s {
         "add" => Ok(WarmStart::AddToInitial),
         "replace" => Ok(WarmStart::ReplaceInitial),
-        "off" => Ok(WarmStart::Off),
-        _ => Err(format!("{s:?} is not add, replace or off")),
+        _ => Err(format!("{s:?} is not add or replace")),
     }
 }
 
@@ -141,7 +143,11 @@ pub fn run(args: &Args) -> CliResult<()> {
         max_isa: args.common.max_isa,
     };
     let options = StreamOptions {
-        warm_start: args.warm_start.unwrap_or_default(),
+        warm_start: match (args.warm_start_mode, args.warm_start) {
+            (Some(mode), _) => mode,
+            (None, true) => WarmStart::AddToInitial,
+            (None, false) => WarmStart::Off,
+        },
         bidirectional,
         consistency: Consistency {
             alpha: args.alpha,
