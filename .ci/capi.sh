@@ -141,7 +141,10 @@ tail -n 1 "$WORK/vg-tests.log"
 cargo run --release --locked --quiet -- flow tests/c/data/small1.png tests/c/data/small2.png \
     -o "$WORK/vg-cli.flo" --iters 2 --threads 1
 cmp "$WORK/vg-cli.flo" "$WORK/vg.flo"
-"${vg[@]}" "$WORK/ex-c/csflow_stream_c" "$WORK/frames" --iters 1 --threads 1 --bidirectional >/dev/null
+# The streaming example on two frames (one pair, both directions) keeps valgrind's run short too.
+mkdir -p "$WORK/vg-frames"
+cp "$WORK/frames/f0.png" "$WORK/frames/f1.png" "$WORK/vg-frames/"
+"${vg[@]}" "$WORK/ex-c/csflow_stream_c" "$WORK/vg-frames" --iters 1 --threads 1 --bidirectional >/dev/null
 unset CSFLOW_MAX_ISA
 echo "valgrind: no errors, no definite or indirect leaks"
 
