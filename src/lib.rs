@@ -17,6 +17,7 @@
 #![warn(clippy::undocumented_unsafe_blocks)]
 
 mod arena;
+mod budget;
 pub mod capi;
 mod error;
 pub mod formats;
@@ -33,13 +34,19 @@ pub mod visualize;
 mod weights;
 pub mod yuv;
 
+pub use budget::{Budget, RunReport, StopReason};
 pub use error::{Error, Result};
 /// Middlebury `.flo` files (also `formats::flo`).
 pub use formats::flo;
 pub use kernels::Isa;
+pub use model::consistency::{Consistency, PlaneMut, VALID};
 pub use model::padding::PadMode;
+pub use model::stream::PairReport;
+pub use model::warm_start::WarmStart;
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
-pub use session::{CancelHandle, FlowOutput, Session, SessionOptions};
+pub use session::{
+    CancelHandle, FlowOutput, Session, SessionOptions, Stream, StreamOptions, StreamOutput,
+};
 pub use threads::{CpuSet, WorkerPriority};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};
 pub use yuv::{Plane, YuvEncoding, YuvMatrix, YuvRange};

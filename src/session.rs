@@ -1,8 +1,9 @@
 //! A session: one camera's worth of planned memory, a thread pool and the options it was made with.
 
+use crate::budget::{Budget, RunReport};
 use crate::error::{invalid, Error, Result};
 use crate::limits::{MAX_ITERS, MAX_SIDE, MAX_THREADS};
-use crate::model::csflow::{Ctx, Finish, Job, Plan};
+use crate::model::csflow::{Ctx, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
 use crate::model::quant::Observer;
 use crate::threads::{self, CpuSet, WorkerPriority};
@@ -16,6 +17,9 @@ use std::sync::Arc;
 
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
+
+mod stream;
+pub use stream::{Stream, StreamOptions, StreamOutput};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SessionOptions {
@@ -145,6 +149,9 @@ pub struct Session<'a> {
     plan: Plan,
     driver: Driver,
     memory: Memory<'a>,
+    /// The network's part of the arena (a stream keeps its own buffers after it).
+    net_words: usize,
+    budget: Budget,
     control: Arc<RunControl>,
     /// The message of the engine panic that poisoned the session, if one did.
     poisoned: Option<String>,
@@ -277,8 +284,22 @@ impl Driver {
 impl Session<'static> {
     /// A session owning its arena (allocated here, once).
     pub fn new(model: &Model, options: SessionOptions) -> Result<Session<'static>> {
+        Session::new_with_extra(model, options, 0)
+    }
+
+    /// A session owning an arena with `extra` words after the network's.
+    pub(crate) fn new_with_extra(
+        model: &Model,
+        options: SessionOptions,
+        extra: usize,
+    ) -> Result<Session<'static>> {
         model.net(options.precision)?;
-        let bytes = options.arena_bytes()?;
+        let bytes = options
+            .arena_words()?
+            .checked_add(extra)
+            .and_then(|w| w.checked_mul(4))
+            .filter(|&b| b <= isize::MAX as usize)
+            .ok_or_else(|| Error::OutOfMemory("the arena would exceed the address space".into()))?;
         let len = bytes / 4;
         let mut arena = Vec::new();
         arena.try_reserve_exact(len).map_err(|_| {
@@ -289,6 +310,18 @@ impl Session<'static> {
     }
 }
 
+/// What the stream module needs of a session: its memory beyond the network's, and a way to run
+/// work on its worker with everything a frame uses.
+pub(crate) struct Run<'r> {
+    pub net: NetRef<'r>,
+    pub ctx: Ctx<'r>,
+    pub plan: &'r Plan,
+    pub iters: usize,
+    pub budget: Budget,
+    pub arena: &'r mut [f32],
+    pub extra: &'r mut [f32],
+}
+
 impl<'a> Session<'a> {
     /// A session working in caller-owned memory of at least `options.arena_bytes()` bytes.
     pub fn with_arena(
@@ -296,7 +329,17 @@ impl<'a> Session<'a> {
         options: SessionOptions,
         arena: &'a mut [f32],
     ) -> Result<Session<'a>> {
-        let needed = options.arena_words()?;
+        Session::with_arena_extra(model, options, arena, 0)
+    }
+
+    /// `with_arena` for an arena with `extra` words after the network's.
+    pub(crate) fn with_arena_extra(
+        model: &Model,
+        options: SessionOptions,
+        arena: &'a mut [f32],
+        extra: usize,
+    ) -> Result<Session<'a>> {
+        let needed = options.arena_words()? + extra;
         if arena.len() < needed {
             return Err(invalid(format!(
                 "arena holds {} bytes, the session needs {}",
@@ -336,6 +379,8 @@ impl<'a> Session<'a> {
             plan: options.plan()?,
             driver,
             memory,
+            net_words: options.arena_words()?,
+            budget: Budget::default(),
             control: Arc::new(RunControl(AtomicU8::new(IDLE))),
             poisoned: None,
             panic_next_run: false,
@@ -366,10 +411,105 @@ impl<'a> Session<'a> {
             .expect("options were validated at creation")
     }
 
-    /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size). Allocates
-    /// nothing.
+    /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size), within the
+    /// session's budget (none by default). Allocates nothing.
     pub fn run(&mut self, frame1: &Image, frame2: &Image, out: &mut FlowOutput) -> Result<()> {
+        self.run_observed(frame1, frame2, out, None).map(|_| ())
+    }
+
+    /// `run`, saying how many iterations ran and why they stopped.
+    pub fn run_reported(
+        &mut self,
+        frame1: &Image,
+        frame2: &Image,
+        out: &mut FlowOutput,
+    ) -> Result<RunReport> {
         self.run_observed(frame1, frame2, out, None)
+    }
+
+    /// Limits every later frame's iterations (`Budget::default()` lifts them).
+    pub fn set_budget(&mut self, budget: Budget) -> Result<()> {
+        if let Some(t) = budget.converge_below {
+            if !(t.is_finite() && t >= 0.0) {
+                return Err(invalid(format!(
+                    "convergence threshold {t} must be a finite non-negative number"
+                )));
+            }
+        }
+        self.budget = budget;
+        Ok(())
+    }
+
+    pub fn budget(&self) -> Budget {
+        self.budget
+    }
+
+    /// Runs `work` on the session's worker with the frame's network, memory and limits.
+    pub(crate) fn execute<R: Send>(
+        &mut self,
+        observer: Option<&dyn Observer>,
+        work: impl FnOnce(Run) -> R + Send,
+    ) -> Result<R> {
+        let arena = match &mut self.memory {
+            Memory::Owned(v) => v.as_mut_slice(),
+            Memory::Borrowed(s) => &mut **s,
+        };
+        if let Some(why) = &self.poisoned {
+            return Err(Error::SessionPoisoned(format!(
+                "the session is poisoned by a panic in an earlier run ({why}); drop it and create a new one"
+            )));
+        }
+        let (arena, extra) = arena.split_at_mut(self.net_words);
+        let net = self.model.net(self.options.precision)?;
+        let control = &*self.control;
+        let cancelled = || control.cancelled();
+        let (isa, yuv) = (self.isa, Coefficients::of(self.options.yuv));
+        let (plan, iters, budget) = (&self.plan, self.iters, self.budget);
+        let panic_now = std::mem::take(&mut self.panic_next_run);
+        let mut work = Some(work);
+        let mut result = None;
+        let mut task = || {
+            if panic_now {
+                panic!("test-induced panic (csflow::testing::panic_on_next_run)");
+            }
+            if let Some(work) = work.take() {
+                result = Some(work(Run {
+                    net,
+                    ctx: Ctx {
+                        isa,
+                        yuv,
+                        cancelled: &cancelled,
+                        observer,
+                    },
+                    plan,
+                    iters,
+                    budget,
+                    arena,
+                    extra,
+                }));
+            }
+        };
+        control.0.store(RUNNING, Ordering::Relaxed);
+        let ran = self.driver.run(&mut task);
+        // A run asked to stop is reported as cancelled, whether or not its loop had ended.
+        let was_cancelled = control.0.swap(IDLE, Ordering::Relaxed) == CANCELLING;
+        if let Err(panic) = ran {
+            let what = panic
+                .downcast_ref::<&str>()
+                .copied()
+                .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
+                .unwrap_or("unknown panic");
+            self.poisoned = Some(what.to_string());
+            return Err(Error::Internal(format!(
+                "panic in the engine: {what}; the session is now poisoned"
+            )));
+        }
+        if was_cancelled {
+            return Err(Error::Cancelled(
+                "the run was cancelled; its outputs are unspecified".into(),
+            ));
+        }
+        result.ok_or_else(|| Error::Internal("the session's worker skipped a frame".into()))
     }
 
     /// `run`, showing the tensor at every quantization point to `observer`.
@@ -379,71 +519,27 @@ impl<'a> Session<'a> {
         frame2: &Image,
         out: &mut FlowOutput,
         observer: Option<&dyn Observer>,
-    ) -> Result<()> {
-        if let Some(why) = &self.poisoned {
-            return Err(Error::SessionPoisoned(format!(
-                "the session is poisoned by a panic in an earlier run ({why}); drop it and create a new one"
-            )));
-        }
+    ) -> Result<RunReport> {
         self.check(frame1, frame2, out)?;
-        let control = &*self.control;
-        let arena = match &mut self.memory {
-            Memory::Owned(v) => v.as_mut_slice(),
-            Memory::Borrowed(s) => &mut **s,
-        };
-        let job = Job {
-            frame1,
-            frame2,
-            pad: self.options.pad_mode,
-            yuv: Coefficients::of(self.options.yuv),
-            iters: self.iters,
-            flow: &mut *out.flow,
-            flow_stride: out.stride,
-            low: out.low.as_deref_mut(),
-            initial: out.initial.as_deref_mut(),
-            cancelled: &|| control.cancelled(),
-        };
-        let net = self.model.net(self.options.precision)?;
-        let ctx = Ctx {
-            isa: self.isa,
-            observer,
-        };
-        let plan = &self.plan;
-        let panic_now = std::mem::take(&mut self.panic_next_run);
-        let mut job = Some(job);
-        let mut finish = Finish::Cancelled;
-        let mut work = || {
-            if panic_now {
-                panic!("test-induced panic (csflow::testing::panic_on_next_run)");
+        let pad = self.options.pad_mode;
+        self.execute(observer, |run| {
+            let job = Job {
+                frame1,
+                frame2,
+                pad,
+                iters: run.iters,
+                flow: &mut *out.flow,
+                flow_stride: out.stride,
+                low: out.low.as_deref_mut(),
+                initial: out.initial.as_deref_mut(),
+                budget: run.budget,
+            };
+            match run.net {
+                NetRef::F32(net) => net.run(&run.ctx, run.plan, run.arena, job),
+                NetRef::F16(net) => net.run(&run.ctx, run.plan, run.arena, job),
+                NetRef::Int8(net) => net.run(&run.ctx, run.plan, run.arena, job),
             }
-            if let Some(job) = job.take() {
-                finish = match net {
-                    NetRef::F32(net) => net.run(&ctx, plan, &mut *arena, job),
-                    NetRef::F16(net) => net.run(&ctx, plan, &mut *arena, job),
-                    NetRef::Int8(net) => net.run(&ctx, plan, &mut *arena, job),
-                }
-            }
-        };
-        control.0.store(RUNNING, Ordering::Relaxed);
-        let result = self.driver.run(&mut work);
-        control.0.store(IDLE, Ordering::Relaxed);
-        match result {
-            Ok(()) if finish == Finish::Done => Ok(()),
-            Ok(()) => Err(Error::Cancelled(
-                "the run was cancelled; its outputs are unspecified".into(),
-            )),
-            Err(panic) => {
-                let what = panic
-                    .downcast_ref::<&str>()
-                    .copied()
-                    .or_else(|| panic.downcast_ref::<String>().map(String::as_str))
-                    .unwrap_or("unknown panic");
-                self.poisoned = Some(what.to_string());
-                Err(Error::Internal(format!(
-                    "panic in the engine: {what}; the session is now poisoned"
-                )))
-            }
-        }
+        })
     }
 
     fn check(&self, frame1: &Image, frame2: &Image, out: &FlowOutput) -> Result<()> {
@@ -456,6 +552,12 @@ impl<'a> Session<'a> {
                 w, h, frame2.width, frame2.height
             )));
         }
+        self.check_size(w, h)?;
+        self.check_output(w, h, out)
+    }
+
+    /// A frame of `w × h` fits the plan and the network.
+    fn check_size(&self, w: usize, h: usize) -> Result<()> {
         if w > self.options.max_width || h > self.options.max_height {
             return Err(Error::SizeExceedsPlan(format!(
                 "frame {w}x{h} is larger than the session's planned {}x{}",
@@ -468,6 +570,12 @@ impl<'a> Session<'a> {
                 "frame {w}x{h} is too small: CSFlow's 4-level pyramid needs at least {MIN_PADDED_SIDE}x{MIN_PADDED_SIDE} after padding to a multiple of 8 (121x121 or larger)"
             )));
         }
+        Ok(())
+    }
+
+    /// `out` holds the results of a `w × h` frame.
+    fn check_output(&self, w: usize, h: usize, out: &FlowOutput) -> Result<()> {
+        let pad = Padding::new(h, w, self.options.pad_mode);
         if out.stride < 2 * w {
             return Err(invalid(format!(
                 "flow stride {} is less than 2 x width = {}",

@@ -12,19 +12,21 @@
 #![allow(clippy::missing_safety_doc)]
 
 pub(crate) mod os;
+mod stream;
 mod util;
+
+pub use stream::*;
 
 use crate::{
     CancelHandle, CpuSet, FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session,
     SessionOptions, WorkerPriority, YuvEncoding, YuvMatrix, YuvRange,
 };
-use std::cell::UnsafeCell;
 use std::ffi::{c_char, c_void};
-use std::sync::atomic::{AtomicBool, Ordering};
 use util::{
     cstr_path, entry, fail, read_versioned, write_versioned, Fail, FrameDesc, OutPtr,
     MAX_STRUCT_SIZE,
 };
+use util::{Entered, Guarded};
 
 /// Major version of the library this header belongs to.
 pub const CSFLOW_VERSION_MAJOR: u32 = 0;
@@ -239,12 +241,10 @@ pub struct CsflowModel {
 /// `csflow_session_cancel`, which any thread may call at any time, and `csflow_session_free`, which
 /// must not race with any other call on the session.
 pub struct CsflowSession {
-    /// Set while a call works in `state`: the one way into it (see `CsflowSession::enter`).
-    busy: AtomicBool,
     cancel: CancelHandle,
     /// What `csflow_session_get_info` reports, fixed at creation (it reads nothing a run writes).
     info: CsflowSessionInfo,
-    state: UnsafeCell<SessionState>,
+    state: Guarded<SessionState>,
 }
 
 struct SessionState {
@@ -254,46 +254,9 @@ struct SessionState {
     poisoned: Option<String>,
 }
 
-// SAFETY: `state` is only reached through `enter`, whose atomic flag admits one thread at a time; the
-// other fields are immutable after creation or atomic. `SessionState` is `Send` (a `Session` may move
-// between threads), which is what handing it from one thread to the next needs.
-unsafe impl Sync for CsflowSession {}
-
-/// Exclusive access to a session's state for the duration of one call.
-struct Entered<'a>(&'a CsflowSession);
-
 impl CsflowSession {
-    fn enter(&self) -> Result<Entered<'_>, Fail> {
-        self.busy
-            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
-            .map(|_| Entered(self))
-            .map_err(|_| {
-                Fail::new(
-                    CsflowStatus::Busy,
-                    "another thread is using this session (a session is one thread at a time)",
-                )
-            })
-    }
-}
-
-impl std::ops::Deref for Entered<'_> {
-    type Target = SessionState;
-    fn deref(&self) -> &SessionState {
-        // SAFETY: the busy flag this guard holds admits no other access to `state`.
-        unsafe { &*self.0.state.get() }
-    }
-}
-
-impl std::ops::DerefMut for Entered<'_> {
-    fn deref_mut(&mut self) -> &mut SessionState {
-        // SAFETY: as in `deref`; `&mut self` makes this the only reference made through the guard.
-        unsafe { &mut *self.0.state.get() }
-    }
-}
-
-impl Drop for Entered<'_> {
-    fn drop(&mut self) {
-        self.0.busy.store(false, Ordering::Release);
+    fn enter(&self) -> Result<Entered<'_, SessionState>, Fail> {
+        self.state.enter("session")
     }
 }
 
@@ -975,39 +938,50 @@ pub unsafe extern "C" fn csflow_session_create(
         let model = util::as_ref(model, "model")?;
         let o = read_options(options)?;
         let rust = o.to_rust()?;
-        let inner = if o.arena.is_null() {
-            Session::new(&model.model, rust)?
-        } else {
-            if !(o.arena as usize).is_multiple_of(CSFLOW_ARENA_ALIGNMENT) {
-                return Err(fail::invalid(format!(
-                    "options.arena {:?} is not aligned to {CSFLOW_ARENA_ALIGNMENT} bytes",
-                    o.arena
-                )));
-            }
-            if o.arena_size > isize::MAX as usize {
-                return Err(fail::invalid(format!(
-                    "options.arena_size {} is larger than any buffer",
-                    o.arena_size
-                )));
-            }
-            // SAFETY: the caller guarantees `arena_size` bytes at `arena`, aligned (checked), unused
-            // by anyone else and alive until csflow_session_free, which drops the session (and this
-            // slice) before returning. The 'static lifetime is that contract.
-            let arena: &'static mut [f32] =
-                unsafe { std::slice::from_raw_parts_mut(o.arena.cast::<f32>(), o.arena_size / 4) };
-            Session::with_arena(&model.model, rust, arena)?
+        // SAFETY: `caller_arena`'s contract is this entry point's: the caller's arena outlives the
+        // session and is used by nothing else.
+        let inner = match unsafe { caller_arena(&o)? } {
+            None => Session::new(&model.model, rust)?,
+            Some(arena) => Session::with_arena(&model.model, rust, arena)?,
         };
         out.write(Box::into_raw(Box::new(CsflowSession {
-            busy: AtomicBool::new(false),
             cancel: inner.cancel_handle(),
             info: session_info(&inner),
-            state: UnsafeCell::new(SessionState {
+            state: Guarded::new(SessionState {
                 session: inner,
                 poisoned: None,
             }),
         })));
         Ok(())
     })
+}
+
+/// The caller arena `o` names, checked, or `None` for an arena of the library's own.
+///
+/// # Safety
+/// The caller guarantees `arena_size` bytes at `arena`, unused by anyone else and alive until the
+/// handle made with it is freed, which drops the slice before returning.
+unsafe fn caller_arena(o: &CsflowSessionOptions) -> Result<Option<&'static mut [f32]>, Fail> {
+    if o.arena.is_null() {
+        return Ok(None);
+    }
+    if !(o.arena as usize).is_multiple_of(CSFLOW_ARENA_ALIGNMENT) {
+        return Err(fail::invalid(format!(
+            "options.arena {:?} is not aligned to {CSFLOW_ARENA_ALIGNMENT} bytes",
+            o.arena
+        )));
+    }
+    if o.arena_size > isize::MAX as usize {
+        return Err(fail::invalid(format!(
+            "options.arena_size {} is larger than any buffer",
+            o.arena_size
+        )));
+    }
+    // SAFETY: see the function's contract; the alignment is checked above. The 'static lifetime is
+    // that contract.
+    Ok(Some(unsafe {
+        std::slice::from_raw_parts_mut(o.arena.cast::<f32>(), o.arena_size / 4)
+    }))
 }
 
 /// Releases a session and its threads (and stops using a caller arena, which may then be freed).
@@ -1138,7 +1112,7 @@ pub unsafe extern "C" fn csflow_session_run(
         low: std::ptr::null_mut(),
         initial: std::ptr::null_mut(),
     };
-    run("csflow_session_run", session, frame1, frame2, &output)
+    run("csflow_session_run", session, frame1, frame2, &output, None)
 }
 
 /// Computes the optical flow from `frame1` to `frame2`, optionally with the 1/8-resolution results.
@@ -1163,7 +1137,14 @@ pub unsafe extern "C" fn csflow_session_run_ex(
     output: *const CsflowFlowOutput,
 ) -> CsflowStatus {
     match read_output("csflow_session_run_ex", output) {
-        Ok(output) => run("csflow_session_run_ex", session, frame1, frame2, &output),
+        Ok(output) => run(
+            "csflow_session_run_ex",
+            session,
+            frame1,
+            frame2,
+            &output,
+            None,
+        ),
         Err(status) => status,
     }
 }
@@ -1191,6 +1172,7 @@ pub unsafe extern "C" fn csflow_session_run_planar(
             frame1,
             frame2,
             &output,
+            None,
         ),
         Err(status) => status,
     }
@@ -1224,12 +1206,19 @@ fn entry_value<T>(
     value.ok_or(status)
 }
 
+/// A run's per-call budget (replacing the session's for the call) and where its report goes.
+struct Reporting {
+    budget: Option<crate::Budget>,
+    report: *mut stream::CsflowRunReport,
+}
+
 unsafe fn run<F: FrameDesc>(
     name: &'static str,
     session: *mut CsflowSession,
     frame1: *const F,
     frame2: *const F,
     output: &CsflowFlowOutput,
+    reporting: Option<Reporting>,
 ) -> CsflowStatus {
     entry(name, || {
         // SAFETY: a live session (caller contract); its state is reached only through `enter`.
@@ -1266,12 +1255,25 @@ unsafe fn run<F: FrameDesc>(
             low,
             initial,
         };
+        let report = match &reporting {
+            Some(r) => stream::ReportOut::new(r.report)?,
+            None => None,
+        };
         let inner = &mut s.session;
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            inner.run(&image1, &image2, &mut out)
+            let budget = reporting.as_ref().and_then(|r| r.budget);
+            stream::run_with_budget(inner, budget, |inner| {
+                inner.run_reported(&image1, &image2, &mut out)
+            })
         }));
         match result {
-            Ok(r) => r.map_err(Fail::from),
+            Ok(r) => {
+                let r = r?;
+                if let Some(out) = report {
+                    out.write(r)?;
+                }
+                Ok(())
+            }
             Err(payload) => {
                 let why = util::panic_message(&*payload);
                 s.poisoned = Some(why.clone());

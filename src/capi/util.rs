@@ -6,9 +6,69 @@ use super::{
     CSFLOW_PLANAR_IMAGE_SIZE_V1,
 };
 use crate::{Error, Image, PixelFormat, Plane};
-use std::cell::RefCell;
+use std::cell::{RefCell, UnsafeCell};
 use std::ffi::{c_char, CStr};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// A handle's state that one thread at a time may use: a call that finds another thread inside gets
+/// `CSFLOW_STATUS_BUSY` instead of a second `&mut` to the state (which would be undefined behaviour).
+pub struct Guarded<T> {
+    busy: AtomicBool,
+    state: UnsafeCell<T>,
+}
+
+// SAFETY: `state` is only reached through `enter`, whose atomic flag admits one thread at a time;
+// `T: Send` is what handing the state from one thread to the next needs.
+unsafe impl<T: Send> Sync for Guarded<T> {}
+
+/// Exclusive access to a guarded state for the duration of one call.
+pub struct Entered<'a, T>(&'a Guarded<T>);
+
+impl<T> Guarded<T> {
+    pub fn new(state: T) -> Guarded<T> {
+        Guarded {
+            busy: AtomicBool::new(false),
+            state: UnsafeCell::new(state),
+        }
+    }
+
+    /// The state, or BUSY naming the handle (`what`) when another thread is inside.
+    pub fn enter(&self, what: &str) -> Result<Entered<'_, T>, Fail> {
+        self.busy
+            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+            .map(|_| Entered(self))
+            .map_err(|_| {
+                Fail::new(
+                    CsflowStatus::Busy,
+                    format!(
+                        "another thread is using this {what} (a {what} is one thread at a time)"
+                    ),
+                )
+            })
+    }
+}
+
+impl<T> std::ops::Deref for Entered<'_, T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        // SAFETY: the busy flag this guard holds admits no other access to `state`.
+        unsafe { &*self.0.state.get() }
+    }
+}
+
+impl<T> std::ops::DerefMut for Entered<'_, T> {
+    fn deref_mut(&mut self) -> &mut T {
+        // SAFETY: as in `deref`; `&mut self` makes this the only reference made through the guard.
+        unsafe { &mut *self.0.state.get() }
+    }
+}
+
+impl<T> Drop for Entered<'_, T> {
+    fn drop(&mut self) {
+        self.0.busy.store(false, Ordering::Release);
+    }
+}
 
 /// Largest `struct_size` accepted from a caller: anything above is taken for garbage.
 pub(crate) const MAX_STRUCT_SIZE: usize = 4096;
