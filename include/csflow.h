@@ -480,19 +480,20 @@ typedef struct CsflowSessionOptions {
      */
     size_t struct_size;
     /**
-     * Largest frame width the session accepts; its memory is planned for it. Default 1024.
+     * Largest frame width the session accepts (1..=16384); its memory is planned for it. Default 1024.
      */
     uint32_t max_width;
     /**
-     * Largest frame height the session accepts. Default 440.
+     * Largest frame height the session accepts (1..=16384). Default 440.
      */
     uint32_t max_height;
     /**
-     * Refinement iterations per frame; 0 (default) takes the model's `default_iterations`.
+     * Refinement iterations per frame (at most 100); 0 (default) takes the model's
+     * `default_iterations` (which a model file may set to at most 100).
      */
     uint32_t iterations;
     /**
-     * Worker threads of the session; 0 (default) uses every core.
+     * Worker threads of the session (at most 256); 0 (default) uses every core.
      */
     uint32_t threads;
     /**
@@ -896,7 +897,9 @@ enum CsflowStatus csflow_pixel_format_size(int32_t pixel_format,
  * @param model Receives the new model, to be released with `csflow_model_free`; set to NULL on
  *        failure.
  * @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_IO` (cannot read the file),
- *         `CSFLOW_STATUS_MODEL_FORMAT` (not a valid model). Thread-safe.
+ *         `CSFLOW_STATUS_MODEL_FORMAT` (not a valid model; a file over 256 MiB, or whose header
+ *         announces more, is refused before it is read, so a device or endless stream is safe).
+ *         Thread-safe.
  */
 enum CsflowStatus csflow_model_load_file(const char *path,
                                          struct CsflowModel **model);

@@ -296,13 +296,14 @@ pub struct CsflowModelInfo {
 pub struct CsflowSessionOptions {
     /// `sizeof(CsflowSessionOptions)`; set by `csflow_session_options_default`.
     pub struct_size: usize,
-    /// Largest frame width the session accepts; its memory is planned for it. Default 1024.
+    /// Largest frame width the session accepts (1..=16384); its memory is planned for it. Default 1024.
     pub max_width: u32,
-    /// Largest frame height the session accepts. Default 440.
+    /// Largest frame height the session accepts (1..=16384). Default 440.
     pub max_height: u32,
-    /// Refinement iterations per frame; 0 (default) takes the model's `default_iterations`.
+    /// Refinement iterations per frame (at most 100); 0 (default) takes the model's
+    /// `default_iterations` (which a model file may set to at most 100).
     pub iterations: u32,
-    /// Worker threads of the session; 0 (default) uses every core.
+    /// Worker threads of the session (at most 256); 0 (default) uses every core.
     pub threads: u32,
     /// A `CsflowPrecision` value. Default `CSFLOW_PRECISION_F32`.
     pub precision: i32,
@@ -739,7 +740,9 @@ fn new_model(model: crate::Result<Model>, out: OutPtr<*mut CsflowModel>) -> Resu
 /// @param model Receives the new model, to be released with `csflow_model_free`; set to NULL on
 ///        failure.
 /// @return `CSFLOW_STATUS_OK`, `CSFLOW_STATUS_NULL_ARGUMENT`, `CSFLOW_STATUS_IO` (cannot read the file),
-///         `CSFLOW_STATUS_MODEL_FORMAT` (not a valid model). Thread-safe.
+///         `CSFLOW_STATUS_MODEL_FORMAT` (not a valid model; a file over 256 MiB, or whose header
+///         announces more, is refused before it is read, so a device or endless stream is safe).
+///         Thread-safe.
 #[no_mangle]
 pub unsafe extern "C" fn csflow_model_load_file(
     path: *const c_char,
