@@ -144,8 +144,10 @@ step "valgrind: C tests and C example"
 export CSFLOW_MAX_ISA=scalar
 vg=(valgrind --quiet --fair-sched=yes --error-exitcode=99 --leak-check=full --show-leak-kinds=definite,indirect
     --errors-for-leak-kinds=definite,indirect)
-"${vg[@]}" "$WORK/tests-c/capi_bad_input" >"$WORK/vg-tests.log" || { cat "$WORK/vg-tests.log"; exit 1; }
-tail -n 1 "$WORK/vg-tests.log"
+# The C tests run on one core while the examples run on the other: valgrind is single-threaded, and
+# these steps are most of this script's time.
+"${vg[@]}" "$WORK/tests-c/capi_bad_input" >"$WORK/vg-tests.log" 2>&1 &
+vg_tests=$!
 # Small frames (192x144 crops of the sample frames) and 2 iterations keep valgrind's run short.
 "${vg[@]}" "$WORK/ex-c/csflow_flow_c" tests/c/data/small1.png tests/c/data/small2.png \
     "$WORK/vg.flo" --iters 2 --threads 1
@@ -156,6 +158,8 @@ cmp "$WORK/vg-cli.flo" "$WORK/vg.flo"
 mkdir -p "$WORK/vg-frames"
 cp "$WORK/frames/f0.png" "$WORK/frames/f1.png" "$WORK/vg-frames/"
 "${vg[@]}" "$WORK/ex-c/csflow_stream_c" "$WORK/vg-frames" --iters 1 --threads 1 --bidirectional >/dev/null
+wait "$vg_tests" || { cat "$WORK/vg-tests.log"; exit 1; }
+tail -n 1 "$WORK/vg-tests.log"
 unset CSFLOW_MAX_ISA
 echo "valgrind: no errors, no definite or indirect leaks"
 
