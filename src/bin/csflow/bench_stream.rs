@@ -3,8 +3,7 @@
 
 use crate::common::{self, CliResult, Common};
 use csflow::{
-    FlowOutput, Image, PixelFormat, Precision, Session, SessionOptions, Stream, StreamOptions,
-    StreamOutput,
+    FlowOutput, Image, PixelFormat, Precision, Session, Stream, StreamOptions, StreamOutput,
 };
 use std::path::PathBuf;
 use std::time::Instant;
@@ -61,16 +60,11 @@ pub fn run(args: &Args) -> CliResult<()> {
         "profile", "pair s/frame", "stream s/fr", "saved", "bidir s/frame", "bidir/strm"
     );
     for &precision in &args.precision {
-        let options = SessionOptions {
-            max_width: w,
-            max_height: h,
-            iters: args.common.iters.unwrap_or(0),
+        let run = common::Run {
             threads: args.threads,
-            pad_mode: args.common.pad,
             precision,
-            max_isa: args.common.max_isa,
-            ..Default::default()
         };
+        let options = common::session_options(&args.common, run, w, h);
         let mut flow = vec![0f32; 2 * w * h];
         let mut session = Session::new(&model, options).map_err(|e| e.to_string())?;
         let mut pairs = Vec::new();

@@ -59,6 +59,20 @@ pub fn check_iters(common: &Common) -> CliResult<()> {
     Ok(())
 }
 
+/// The session options the command line asks for, planned for `width × height` frames.
+pub fn session_options(common: &Common, run: Run, width: usize, height: usize) -> SessionOptions {
+    SessionOptions {
+        max_width: width,
+        max_height: height,
+        iters: common.iters.unwrap_or(0),
+        threads: run.threads,
+        pad_mode: common.pad,
+        precision: run.precision,
+        max_isa: common.max_isa,
+        ..Default::default()
+    }
+}
+
 pub fn session(
     common: &Common,
     run: Run,
@@ -67,16 +81,7 @@ pub fn session(
     height: u32,
 ) -> CliResult<Session<'static>> {
     check_iters(common)?;
-    let options = SessionOptions {
-        max_width: width as usize,
-        max_height: height as usize,
-        iters: common.iters.unwrap_or(0),
-        threads: run.threads,
-        pad_mode: common.pad,
-        precision: run.precision,
-        max_isa: common.max_isa,
-        ..Default::default()
-    };
+    let options = session_options(common, run, width as usize, height as usize);
     Session::new(model, options).map_err(|e| e.to_string())
 }
 

@@ -3,8 +3,8 @@
 
 use crate::common::{self, CliResult, Common};
 use csflow::{
-    Budget, Consistency, FlowOutput, PlaneMut, Precision, SessionOptions, StopReason, Stream,
-    StreamOptions, StreamOutput, WarmStart,
+    Budget, Consistency, FlowOutput, PlaneMut, Precision, StopReason, Stream, StreamOptions,
+    StreamOutput, WarmStart,
 };
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
@@ -133,16 +133,11 @@ pub fn run(args: &Args) -> CliResult<()> {
     let (w, h) = (first.width() as usize, first.height() as usize);
     let model = common::load_model(&args.common.model)?;
     let bidirectional = args.bidirectional || args.confidence;
-    let session = SessionOptions {
-        max_width: w,
-        max_height: h,
-        iters: args.common.iters.unwrap_or(0),
+    let run = common::Run {
         threads: args.threads,
-        pad_mode: args.common.pad,
         precision: args.precision,
-        max_isa: args.common.max_isa,
-        ..Default::default()
     };
+    let session = common::session_options(&args.common, run, w, h);
     let options = StreamOptions {
         warm_start: match (args.warm_start_mode, args.warm_start) {
             (Some(mode), _) => mode,
