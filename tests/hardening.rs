@@ -1,9 +1,6 @@
 //! Bounded work and memory for any input (issue 15): each probe that once hung, panicked, wrapped or
 //! was accepted silently, now answered with the error that names it.
 
-mod common;
-
-use common::repo;
 use csflow::limits::{MAX_ITERS, MAX_MODEL_BYTES, MAX_SIDE, MAX_THREADS};
 use csflow::{Error, FlowOutput, Image, Model, PixelFormat, Precision, Session, SessionOptions};
 use rayon::prelude::*;
@@ -161,7 +158,6 @@ fn options_beyond_their_limits_are_invalid_arguments() {
         ..base
     };
     assert!(widest.arena_bytes().unwrap() > 1 << 30);
-    let _ = MAX_ITERS;
 }
 
 #[test]
@@ -389,7 +385,6 @@ fn extreme_int8_scales_are_rejected_by_name_or_harmless() {
     let accepted = outcomes.len() - rejected;
     println!("extreme int8 scales: {rejected} rejected by name, {accepted} loaded and ran");
     assert!(rejected > 0);
-    let _ = repo("");
 }
 
 #[test]
