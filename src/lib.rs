@@ -27,6 +27,7 @@ pub mod kernels;
 pub mod limits;
 pub mod metrics;
 pub mod model;
+mod profile;
 mod quantize;
 mod session;
 pub mod threads;
@@ -43,6 +44,7 @@ pub use model::consistency::{Consistency, PlaneMut, VALID};
 pub use model::padding::PadMode;
 pub use model::stream::PairReport;
 pub use model::warm_start::WarmStart;
+pub use profile::{Stage, StageTime, StageTimes};
 pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
 pub use session::{
     CancelHandle, FlowOutput, Session, SessionOptions, Stream, StreamOptions, StreamOutput,

@@ -6,6 +6,7 @@ use crate::limits::{MAX_ITERS, MAX_SIDE, MAX_THREADS};
 use crate::model::csflow::{Ctx, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
 use crate::model::quant::Observer;
+use crate::profile::{StageClock, StageTimes};
 use crate::threads::{self, CpuSet, WorkerPriority};
 use crate::yuv::{Coefficients, YuvEncoding};
 use crate::{Image, Isa, Model, NetRef, Precision};
@@ -157,6 +158,9 @@ pub struct Session<'a> {
     poisoned: Option<String>,
     /// Test hook (`testing::panic_on_next_run`): the next run panics on the worker.
     pub(crate) panic_next_run: bool,
+    /// Per-stage counters, written by runs while `stage_timing` is on.
+    clock: StageClock,
+    stage_timing: bool,
 }
 
 /// Whether a run is in progress and whether it was asked to stop. One atomic, so that a cancel can
@@ -384,6 +388,8 @@ impl<'a> Session<'a> {
             control: Arc::new(RunControl(AtomicU8::new(IDLE))),
             poisoned: None,
             panic_next_run: false,
+            clock: StageClock::default(),
+            stage_timing: false,
         })
     }
 
@@ -444,6 +450,17 @@ impl<'a> Session<'a> {
         self.budget
     }
 
+    /// Turns per-stage timing of later runs on or off (off by default; on, a run costs a few
+    /// clock reads and atomic additions more, and still allocates nothing).
+    pub fn set_stage_timing(&mut self, on: bool) {
+        self.stage_timing = on;
+    }
+
+    /// Where the last run's time went, stage by stage; all zero unless stage timing was on for it.
+    pub fn stage_times(&self) -> StageTimes {
+        self.clock.snapshot()
+    }
+
     /// Runs `work` on the session's worker with the frame's network, memory and limits.
     pub(crate) fn execute<R: Send>(
         &mut self,
@@ -466,6 +483,8 @@ impl<'a> Session<'a> {
         let (isa, yuv) = (self.isa, Coefficients::of(self.options.yuv));
         let (plan, iters, budget) = (&self.plan, self.iters, self.budget);
         let panic_now = std::mem::take(&mut self.panic_next_run);
+        let (clock, timing) = (&self.clock, self.stage_timing);
+        clock.reset();
         let mut work = Some(work);
         let mut result = None;
         let mut task = || {
@@ -480,6 +499,7 @@ impl<'a> Session<'a> {
                         yuv,
                         cancelled: &cancelled,
                         observer,
+                        clock: timing.then_some(clock),
                     },
                     plan,
                     iters,

@@ -20,6 +20,9 @@ use std::any::TypeId;
 pub const LEVELS: usize = 4;
 pub const RADIUS: i32 = 4;
 const WINDOW: usize = 2 * RADIUS as usize + 1;
+/// All-pairs dot-product work of one pixel's lookup: bilinear sampling of a 9×9 window reads a 10×10
+/// block of grid points on each level.
+pub const LOOKUP_MACS_PER_PIXEL: usize = LEVELS * (WINDOW + 1) * (WINDOW + 1) * FEATURES;
 /// Lookup features per pixel: levels × volume channels × window.
 pub const LOOKUP_CHANNELS: usize = LEVELS * 2 * WINDOW * WINDOW;
 const FEATURES: usize = 256;

@@ -15,8 +15,10 @@ use super::upsample::{convex_upsample, Crop};
 use super::warm_start::{self, WarmStart};
 use crate::arena::{footprint, Carver};
 use crate::budget::{Budget, Governor, RunReport};
+use crate::kernels::conv::ConvElement;
 use crate::kernels::ops::{activate, Activation};
-use crate::kernels::{Element, Isa, Layout, Quant};
+use crate::kernels::{conv2d, ConvWeights, Element, Isa, Layout, Quant};
+use crate::profile::{Stage, StageClock};
 use crate::yuv::Coefficients;
 use crate::Image;
 use rayon::prelude::*;
@@ -33,9 +35,44 @@ pub struct Ctx<'a> {
     pub yuv: Coefficients,
     pub cancelled: &'a (dyn Fn() -> bool + Sync),
     pub observer: Option<&'a dyn Observer>,
+    /// Per-stage timing, when the session was asked for it.
+    pub(crate) clock: Option<&'a StageClock>,
 }
 
 impl Ctx<'_> {
+    /// Runs `work` as part of `stage` (timed when stage timing is on).
+    #[inline]
+    pub fn stage<R>(&self, stage: Stage, work: impl FnOnce() -> R) -> R {
+        match self.clock {
+            Some(clock) => clock.time(stage, work),
+            None => work(),
+        }
+    }
+
+    /// Counts `macs` multiply-accumulates towards the stage running now (when timing).
+    #[inline]
+    pub fn count_macs(&self, macs: usize) {
+        if let Some(clock) = self.clock {
+            clock.add_macs(macs as u64);
+        }
+    }
+
+    /// `kernels::conv2d` on this frame's instruction set, its work counted towards the stage.
+    #[inline]
+    pub fn conv2d<T: ConvElement>(
+        &self,
+        conv: ConvWeights<T>,
+        input: &[T],
+        il: Layout,
+        out: &mut [T],
+        ol: Layout,
+        relu: bool,
+    ) {
+        let s = conv.shape;
+        self.count_macs(ol.pixels() * s.cout * s.cin * s.taps());
+        conv2d(self.isa, conv, input, il, out, ol, relu);
+    }
+
     #[inline]
     pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
         if let Some(o) = self.observer {
@@ -232,25 +269,27 @@ impl<T: NetElement> Net<T> {
         let pad = Padding::new(job.frame1.height, job.frame1.width, job.pad);
         let mut b = plan.carve::<T>(arena);
         let hxl = Self::hx_layout(pad);
-        self.encode(
-            ctx,
-            plan,
-            job.frame1,
-            pad,
-            b.scratch,
-            Some(&mut *b.f1),
-            Some((&mut *b.hx, hxl.channels(0, 2 * HIDDEN))),
-        );
-        self.start_hidden(ctx, pad, &mut b);
-        self.encode(
-            ctx,
-            plan,
-            job.frame2,
-            pad,
-            b.scratch,
-            Some(&mut *b.features),
-            None,
-        );
+        ctx.stage(Stage::Encoders, || {
+            self.encode(
+                ctx,
+                plan,
+                job.frame1,
+                pad,
+                b.scratch,
+                Some(&mut *b.f1),
+                Some((&mut *b.hx, hxl.channels(0, 2 * HIDDEN))),
+            );
+            self.start_hidden(ctx, pad, &mut b);
+            self.encode(
+                ctx,
+                plan,
+                job.frame2,
+                pad,
+                b.scratch,
+                Some(&mut *b.features),
+                None,
+            );
+        });
         let target = Target {
             height: job.frame1.height,
             width: job.frame1.width,
@@ -337,18 +376,22 @@ impl<T: NetElement> Net<T> {
             pooled_t: carver.take(ptl),
             pooled_q: carver.take(pql),
         };
-        self.strip.run(
-            ctx,
-            b.f1,
-            b.features,
-            grid,
-            strip_scratch,
-            &mut b.columns[..n * w],
-            &mut b.rows[..n * h],
-        );
+        ctx.stage(Stage::StripCorrelation, || {
+            self.strip.run(
+                ctx,
+                b.f1,
+                b.features,
+                grid,
+                strip_scratch,
+                &mut b.columns[..n * w],
+                &mut b.rows[..n * h],
+            );
+            initial_flow(b.columns, b.rows, h, w, b.v0);
+        });
         let pq = self.pyramid_q;
-        initial_flow(b.columns, b.rows, h, w, b.v0);
-        let pyramid = corr::build(h, w, b.features, b.columns, b.rows, b.sums, pq);
+        let pyramid = ctx.stage(Stage::Pyramid, || {
+            corr::build(h, w, b.features, b.columns, b.rows, b.sums, pq)
+        });
 
         let coords = &mut b.coords[..2 * n];
         match warm {
@@ -373,7 +416,10 @@ impl<T: NetElement> Net<T> {
             if let Some(stop) = governor.before() {
                 break stop;
             }
-            pyramid.lookup(ctx.isa, b.f1, coords, s.corr);
+            ctx.stage(Stage::Lookup, || {
+                ctx.count_macs(n * corr::LOOKUP_MACS_PER_PIXEL);
+                pyramid.lookup(ctx.isa, b.f1, coords, s.corr)
+            });
             for (l, names) in LOOKUP_POINTS.iter().enumerate() {
                 for (ch, name) in names.iter().enumerate() {
                     ctx.observe(
@@ -383,36 +429,40 @@ impl<T: NetElement> Net<T> {
                     );
                 }
             }
-            flow_from_coords(coords, w, flow);
-            encode_flow(flow, s.flow, flow_l);
-            ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
-            self.update
-                .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, delta);
-            coords
-                .par_iter_mut()
-                .zip(&delta[..2 * n])
-                .for_each(|(c, d)| *c += d);
+            ctx.stage(Stage::Update, || {
+                flow_from_coords(coords, w, flow);
+                encode_flow(flow, s.flow, flow_l);
+                ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
+                self.update
+                    .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, delta);
+                coords
+                    .par_iter_mut()
+                    .zip(&delta[..2 * n])
+                    .for_each(|(c, d)| *c += d);
+            });
             if let Some(stop) = governor.after(&delta[..2 * n]) {
                 break stop;
             }
         };
-        self.update.mask(ctx, (h, w), b.hx, &mut s);
-        flow_from_coords(coords, w, flow);
-        let crop = Crop {
-            top: pad.top,
-            left: pad.left,
-            height: out.height,
-            width: out.width,
-        };
-        convex_upsample(
-            flow,
-            &s.corr[..n * MASK_CHANNELS],
-            self.update.mask_q(),
-            (h, w),
-            crop,
-            out.flow,
-            out.flow_stride,
-        );
+        ctx.stage(Stage::Upsampling, || {
+            self.update.mask(ctx, (h, w), b.hx, &mut s);
+            flow_from_coords(coords, w, flow);
+            let crop = Crop {
+                top: pad.top,
+                left: pad.left,
+                height: out.height,
+                width: out.width,
+            };
+            convex_upsample(
+                flow,
+                &s.corr[..n * MASK_CHANNELS],
+                self.update.mask_q(),
+                (h, w),
+                crop,
+                out.flow,
+                out.flow_stride,
+            );
+        });
         if let Some(low) = out.low {
             low[..2 * n].copy_from_slice(&flow[..2 * n]);
         }

@@ -6,7 +6,7 @@
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::csflow::Ctx;
 use crate::kernels::ops::{add_relu, instance_norm};
-use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
+use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use crate::weights::ENCODER_BLOCKS;
 
 const EPS: f32 = 1e-5;
@@ -161,12 +161,12 @@ impl<T: NetElement> Encoder<T> {
         let ol = s.conv.output_layout(il.h, il.w);
         match self.norm {
             Norm::Batch => {
-                conv2d(ctx.isa, s.conv.weights(), input, il, out, ol, relu);
+                ctx.conv2d(s.conv.weights(), input, il, out, ol, relu);
                 ctx.observe(&s.name, out, ol);
                 ol
             }
             Norm::Instance => {
-                conv2d(ctx.isa, s.conv.weights(), input, il, out, ol, false);
+                ctx.conv2d(s.conv.weights(), input, il, out, ol, false);
                 ctx.observe_channels(&s.name, out, ol, &s.conv_q);
                 instance_norm(&mut out[..ol.span()], ol, &s.conv_q, EPS, relu, s.norm_q);
                 let nl = ol.with_q(s.norm_q);
@@ -207,7 +207,7 @@ impl<T: NetElement> Encoder<T> {
             q: self.head.out_q,
             ..ol
         };
-        conv2d(ctx.isa, self.head.weights(), x, xl, out, hl, false);
+        ctx.conv2d(self.head.weights(), x, xl, out, hl, false);
         ctx.observe(&self.head_name, out, hl);
     }
 }

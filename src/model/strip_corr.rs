@@ -11,7 +11,7 @@ use super::build::{Builder, ConvSpec, NetElement};
 use super::csflow::Ctx;
 use crate::kernels::dotconv::{dot_conv, encode_rows, DotConv};
 use crate::kernels::ops::{strip_mean, Strip};
-use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
+use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 
 pub const CHANNELS: usize = 256;
 
@@ -108,17 +108,9 @@ impl<T: NetElement> StripCorrelation<T> {
             let kl = both
                 .channels(i * CHANNELS, CHANNELS)
                 .with_q(branch.key.out_q);
-            conv2d(
-                ctx.isa,
-                branch.query.weights(),
-                f1,
-                grid,
-                s.queries,
-                ql,
-                true,
-            );
+            ctx.conv2d(branch.query.weights(), f1, grid, s.queries, ql, true);
             ctx.observe(&branch.names[0], s.queries, ql);
-            conv2d(ctx.isa, branch.key.weights(), f2, grid, s.keys, kl, true);
+            ctx.conv2d(branch.key.weights(), f2, grid, s.keys, kl, true);
             ctx.observe(&branch.names[1], s.keys, kl);
             strip_mean(s.keys, kl, s.pooled, strip);
             encode_rows(
@@ -133,6 +125,7 @@ impl<T: NetElement> StripCorrelation<T> {
                 weight_q: &s.pooled_q[..count],
                 bias: None,
             };
+            ctx.count_macs(h * w * count * CHANNELS);
             dot_conv(
                 ctx.isa,
                 conv,

@@ -10,7 +10,7 @@ use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
 use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
-use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
+use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use rayon::prelude::*;
 
 pub const HIDDEN: usize = 128;
@@ -217,7 +217,7 @@ impl<T: NetElement> UpdateBlock<T> {
                     relu: bool,
                     name: &str| {
             let ol = ol.with_q(c.out_q);
-            conv2d(ctx.isa, c.weights(), input, il, out, ol, relu);
+            ctx.conv2d(c.weights(), input, il, out, ol, relu);
             ctx.observe(name, out, ol);
         };
         // Motion encoder: [relu(convc2(relu(convc1(corr)))) (192), relu(convf2(relu(convf1(flow)))) (64)].
@@ -309,18 +309,10 @@ impl<T: NetElement> UpdateBlock<T> {
         let dense = |c| Layout::dense(h, w, c);
         let hl = dense(HX_CHANNELS).channels(0, HIDDEN).with_q(self.q.hidden);
         let wide = dense(256).with_q(self.mask1.out_q);
-        conv2d(ctx.isa, self.mask1.weights(), hx, hl, s.wide, wide, true);
+        ctx.conv2d(self.mask1.weights(), hx, hl, s.wide, wide, true);
         ctx.observe("update_block.mask.0", s.wide, wide);
         let ml = dense(MASK_CHANNELS).with_q(self.mask2.out_q);
-        conv2d(
-            ctx.isa,
-            self.mask2.weights(),
-            s.wide,
-            wide,
-            s.corr,
-            ml,
-            false,
-        );
+        ctx.conv2d(self.mask2.weights(), s.wide, wide, s.corr, ml, false);
         ctx.observe("update_block.mask.2", s.corr, ml);
     }
 
@@ -338,7 +330,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let sq = self.q;
         let hxl = Layout::dense(h, w, HX_CHANNELS);
         let zrl = Layout::dense(h, w, 2 * HIDDEN).with_q(pass.zr.out_q);
-        conv2d(ctx.isa, pass.zr.weights(), hx, hxl, s.wide, zrl, false);
+        ctx.conv2d(pass.zr.weights(), hx, hxl, s.wide, zrl, false);
         ctx.observe(pass.names[0], s.wide, zrl);
         activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
@@ -351,7 +343,7 @@ impl<T: NetElement> UpdateBlock<T> {
         });
         let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
-        conv2d(ctx.isa, pass.q.weights(), s.rhx, hxl, candidate, ql, false);
+        ctx.conv2d(pass.q.weights(), s.rhx, hxl, candidate, ql, false);
         ctx.observe(pass.names[1], candidate, ql);
         let tanh = RealMap::<T>::new(ql.q, f32::tanh);
         let wide: &[T] = s.wide;

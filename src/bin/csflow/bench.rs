@@ -2,7 +2,7 @@
 //! peak RSS is that profile's alone), compared with f32.
 
 use crate::common::{self, CliResult, Common, Run};
-use csflow::{FlowOutput, Isa, Precision};
+use csflow::{FlowOutput, Isa, Precision, Stage, StageTimes};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -25,6 +25,10 @@ pub struct Args {
     /// Profiles to measure, comma-separated.
     #[arg(long, default_value = "f32,f16,int8", value_delimiter = ',', value_parser = common::parse_precision)]
     precision: Vec<Precision>,
+    /// Peak multiply-accumulate rate of this machine for the stage table, in GMAC/s (default: the
+    /// figures of ../shared/perf/anchors.md for the ISA and precision, scaled by the threads).
+    #[arg(long)]
+    peak_gmacs: Option<f64>,
     /// Internal: measure the one profile in this process, write its flow to this .flo file and print
     /// one `key=value` line for the parent.
     #[arg(long, hide = true)]
@@ -40,6 +44,8 @@ struct Measured {
     runs: String,
     arena_bytes: usize,
     peak_rss_bytes: usize,
+    /// Median seconds, MACs and calls of each stage over the timed frames.
+    stages: Vec<(f64, u64, u32)>,
     flow: Vec<f32>,
 }
 
@@ -118,11 +124,19 @@ pub fn run(args: &Args) -> CliResult<()> {
             p99
         );
         json.push(format!(
-            "{{\"precision\":\"{name}\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"arena_bytes\":{},\"peak_rss_bytes\":{},\"epe_mean\":{},\"epe_p99\":{}}}",
-            m.isa, m.median_s, m.runs, m.arena_bytes, m.peak_rss_bytes, json_number(mean), json_number(p99)
+            "{{\"precision\":\"{name}\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"arena_bytes\":{},\"peak_rss_bytes\":{},\"epe_mean\":{},\"epe_p99\":{},\"stages\":[{}]}}",
+            m.isa, m.median_s, m.runs, m.arena_bytes, m.peak_rss_bytes, json_number(mean), json_number(p99), stages_json(m)
         ));
     }
     println!("speed = f32 s/frame / profile s/frame; arena = profile arena / f32 arena; EPE against the f32 flow");
+    for (p, result) in &results {
+        if let Ok(m) = result {
+            let peak = args
+                .peak_gmacs
+                .unwrap_or_else(|| assumed_peak(*p, &m.isa, threads));
+            print_stages(&common::profile_name(*p), m, peak);
+        }
+    }
     // The summary keeps the single-profile fields of earlier versions (f32's) for tools/bench_compare.py.
     let f32_fields = reference.map_or(String::new(), |r| {
         format!(
@@ -204,6 +218,7 @@ fn bench_in_child(args: &Args, precision: Precision) -> CliResult<Measured> {
         runs: field("runs")?.to_string(),
         arena_bytes: number("arena_bytes")?,
         peak_rss_bytes: number("peak_rss_bytes")?,
+        stages: parse_stages(field("stages")?)?,
         flow: flow.map_err(|e| e.to_string())?.2,
     })
 }
@@ -228,9 +243,11 @@ fn bench_child(args: &Args, out: &Path) -> CliResult<()> {
         precision,
     };
     let mut session = common::session(&args.common, run, &model, width, height)?;
+    session.set_stage_timing(true);
     let (w, h) = (f1.width, f1.height);
     let mut flow = vec![0f32; w * h * 2];
     let mut times = Vec::with_capacity(args.runs);
+    let mut stages = Vec::with_capacity(args.runs);
     for run in 0..=args.runs {
         let start = Instant::now();
         session
@@ -238,6 +255,7 @@ fn bench_child(args: &Args, out: &Path) -> CliResult<()> {
             .map_err(|e| e.to_string())?;
         if run > 0 {
             times.push(start.elapsed().as_secs_f64());
+            stages.push(session.stage_times());
         }
     }
     csflow::flo::write(out, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
@@ -249,10 +267,11 @@ fn bench_child(args: &Args, out: &Path) -> CliResult<()> {
     times.sort_by(f64::total_cmp);
     let median = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
     println!(
-        "isa={} median_s={median:.6} runs={runs} arena_bytes={} peak_rss_bytes={}",
+        "isa={} median_s={median:.6} runs={runs} arena_bytes={} peak_rss_bytes={} stages={}",
         session.isa(),
         session.arena_bytes(),
-        peak_rss_bytes()?
+        peak_rss_bytes()?,
+        format_stages(&stages)
     );
     Ok(())
 }
@@ -301,4 +320,98 @@ fn json_number(x: f64) -> String {
     } else {
         "null".into()
     }
+}
+
+/// Each stage's median seconds over the runs, with its MACs and calls, as `s:macs:calls` joined by `;`.
+fn format_stages(runs: &[StageTimes]) -> String {
+    Stage::ALL
+        .iter()
+        .map(|&stage| {
+            let mut seconds: Vec<f64> = runs.iter().map(|r| r.get(stage).seconds).collect();
+            seconds.sort_by(f64::total_cmp);
+            let median = seconds.get(seconds.len() / 2).copied().unwrap_or(f64::NAN);
+            let last = runs.last().map(|r| r.get(stage)).unwrap_or_default();
+            format!("{median:.6}:{}:{}", last.macs, last.calls)
+        })
+        .collect::<Vec<_>>()
+        .join(";")
+}
+
+fn parse_stages(text: &str) -> CliResult<Vec<(f64, u64, u32)>> {
+    let stages: Vec<(f64, u64, u32)> = text
+        .split(';')
+        .map(|stage| {
+            let mut parts = stage.split(':');
+            let mut next = || parts.next().ok_or("short stage record");
+            Ok((
+                next()?.parse().map_err(|_| "bad stage seconds")?,
+                next()?.parse().map_err(|_| "bad stage MACs")?,
+                next()?.parse().map_err(|_| "bad stage calls")?,
+            ))
+        })
+        .collect::<Result<_, &str>>()?;
+    if stages.len() != Stage::ALL.len() {
+        return Err(format!("the child reported {} stages", stages.len()));
+    }
+    Ok(stages)
+}
+
+/// The machine's peak GMAC/s for a profile: anchors.md's two-thread figures (AVX-512 FMA 207, AVX2
+/// FMA 106, VNNI 760; f16 computes in f32), scaled linearly by the worker threads.
+fn assumed_peak(precision: Precision, isa: &str, threads: usize) -> f64 {
+    let two_threads = match (precision, isa) {
+        (Precision::Int8, "vnni") => 760.0,
+        (Precision::Int8, "avx512") => 207.0,
+        (_, "avx512" | "vnni") => 207.0,
+        (_, "avx2") => 106.0,
+        _ => 13.0,
+    };
+    two_threads * threads as f64 / 2.0
+}
+
+/// The stage table of one profile: median time per stage, its share, and the rate it achieved.
+fn print_stages(name: &str, m: &Measured, peak: f64) {
+    println!(
+        "  {name} by stage (medians; GMAC = nominal multiply-accumulates; peak {peak:.0} GMAC/s):"
+    );
+    println!(
+        "  {:<26}{:>7}{:>10}{:>8}{:>9}{:>9}{:>8}",
+        "stage", "calls", "ms", "share", "GMAC", "GMAC/s", "% peak"
+    );
+    let total: f64 = m.stages.iter().map(|s| s.0).sum();
+    for (stage, &(seconds, macs, calls)) in Stage::ALL.iter().zip(&m.stages) {
+        let gmac = macs as f64 * 1e-9;
+        let rate = gmac / seconds;
+        println!(
+            "  {:<26}{calls:>7}{:>10.1}{:>7.1}%{gmac:>9.2}{rate:>9.1}{:>7.1}%",
+            stage.name(),
+            seconds * 1e3,
+            100.0 * seconds / total,
+            100.0 * rate / peak
+        );
+    }
+    let gmac: f64 = m.stages.iter().map(|s| s.1 as f64 * 1e-9).sum();
+    println!(
+        "  {:<26}{:>7}{:>10.1}{:>7.1}%{gmac:>9.2}{:>9.1}{:>7.1}%",
+        "all stages",
+        "",
+        total * 1e3,
+        100.0,
+        gmac / total,
+        100.0 * gmac / total / peak
+    );
+}
+
+fn stages_json(m: &Measured) -> String {
+    Stage::ALL
+        .iter()
+        .zip(&m.stages)
+        .map(|(stage, (seconds, macs, calls))| {
+            format!(
+                "{{\"stage\":\"{}\",\"median_s\":{seconds:.6},\"macs\":{macs},\"calls\":{calls}}}",
+                stage.name()
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(",")
 }
