@@ -391,8 +391,10 @@ def read_state_dict(path):
         state = {}
         with safe_open(path, framework="pt") as f:
             meta = dict(f.metadata() or {})
+            # A csflow model file's `int8.` section is its quantization, not part of the network.
             for k in f.keys():
-                state[k] = f.get_tensor(k)
+                if not k.startswith("int8."):
+                    state[k] = f.get_tensor(k)
     else:
         try:
             obj = torch.load(path, map_location="cpu", weights_only=True)
