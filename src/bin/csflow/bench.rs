@@ -57,7 +57,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     }
     let iters = match args.common.iters {
         Some(n) => n,
-        None => common::load_model(&args.common.model)?.info().default_iters,
+        None => common::load_model(&args.common.model, &[])?.info().default_iters,
     };
     let isa = Isa::resolve(args.common.max_isa)?;
     let threads = common::rayon_threads(args.threads);
@@ -237,7 +237,7 @@ fn bench_child(args: &Args, out: &Path) -> CliResult<()> {
         resize(common::load_rgb(&args.frame2)?),
     );
     let (f1, f2) = common::frames(&a, &b)?;
-    let model = common::load_model(&args.common.model)?;
+    let model = common::load_model(&args.common.model, &[precision])?;
     let run = Run {
         threads: args.threads,
         precision,

@@ -48,7 +48,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     };
     let frames = [resized(&args.frame1)?, resized(&args.frame2)?];
     let image = |k: usize| Image::packed(&frames[k % 2], w, h, PixelFormat::Rgb8).unwrap();
-    let model = common::load_model(&args.common.model)?;
+    let model = common::load_model(&args.common.model, &args.precision)?;
     let threads = common::rayon_threads(args.threads);
     println!(
         "csflow bench-stream: {w}x{h}, {} iterations, {threads} threads, median of {} frames after 1 warm-up (frames alternate between FRAME1 and FRAME2)",

@@ -38,10 +38,12 @@ pub fn load_rgb(path: &Path) -> CliResult<image::RgbImage> {
         .to_rgb8())
 }
 
-pub fn load_model(path: &Option<PathBuf>) -> CliResult<Model> {
+/// The model file (or the bundled model) with the networks of `precisions` built (none: only its
+/// description), so that a process holds no more weights than it runs.
+pub fn load_model(path: &Option<PathBuf>, precisions: &[Precision]) -> CliResult<Model> {
     match path {
-        Some(p) => Model::from_file(p),
-        None => Model::bundled(),
+        Some(p) => Model::from_file_for(p, precisions),
+        None => Model::bundled_for(precisions),
     }
     .map_err(|e| e.to_string())
 }

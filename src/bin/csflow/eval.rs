@@ -94,7 +94,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     }
     let common = protocol(args);
     let (max_width, max_height) = largest_frame(&pairs)?;
-    let model = common::load_model(&common.model)?;
+    let model = common::load_model(&common.model, &precisions)?;
     let mut sessions: Vec<Session> = precisions
         .iter()
         .map(|&precision| {

@@ -38,7 +38,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         common::load_rgb(&args.frame2)?,
     );
     let (f1, f2) = common::frames(&a, &b)?;
-    let model = common::load_model(&args.common.model)?;
+    let model = common::load_model(&args.common.model, &[args.precision])?;
     let threads = common::rayon_threads(args.threads);
     let run = Run {
         threads: args.threads,

@@ -22,7 +22,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         common::load_rgb(&args.frame2)?,
     );
     let (f1, f2) = common::frames(&a, &b)?;
-    let model = common::load_model(&args.common.model)?;
+    let model = common::load_model(&args.common.model, &[Precision::F32, args.precision])?;
     let run = Run {
         threads: args.threads,
         precision: args.precision,

@@ -131,7 +131,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     let paths = frame_paths(&args.inputs)?;
     let first = common::load_rgb(&paths[0])?;
     let (w, h) = (first.width() as usize, first.height() as usize);
-    let model = common::load_model(&args.common.model)?;
+    let model = common::load_model(&args.common.model, &[args.precision])?;
     let bidirectional = args.bidirectional || args.confidence;
     let run = common::Run {
         threads: args.threads,
