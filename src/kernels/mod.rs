@@ -5,6 +5,7 @@ pub mod conv;
 pub mod dot;
 pub mod dotconv;
 pub mod element;
+pub mod fastmath;
 pub mod isa;
 pub mod layout;
 pub mod microkernel;

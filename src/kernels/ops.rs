@@ -4,6 +4,7 @@
 //! kernels are in `conv` and `dot`.
 
 use super::element::{Element, Quant};
+use super::fastmath;
 use super::layout::Layout;
 use rayon::prelude::*;
 
@@ -40,13 +41,14 @@ pub fn for_each_pixel<T: Element>(data: &mut [T], l: Layout, f: impl Fn(usize, &
 
 /// A unary function of stored values, from view quantization `from` to `to`. For int8 it is a
 /// 256-entry table built once per call (exact: the table holds what the direct computation gives).
-pub enum Unary<T> {
-    Direct(Quant, Quant, fn(f32) -> f32),
+/// Generic over the function so that the float loops inline and vectorise it.
+pub enum Unary<T, F> {
+    Direct(Quant, Quant, F),
     Table([T; 256]),
 }
 
-impl<T: Element> Unary<T> {
-    pub fn new(from: Quant, to: Quant, f: fn(f32) -> f32) -> Unary<T> {
+impl<T: Element, F: Fn(f32) -> f32> Unary<T, F> {
+    pub fn new(from: Quant, to: Quant, f: F) -> Unary<T, F> {
         match T::CODES {
             Some(codes) => {
                 let mut table = [T::default(); 256];
@@ -69,15 +71,15 @@ impl<T: Element> Unary<T> {
 }
 
 /// `f(real value)` of stored values with quantization `from`, as a real; tabulated for int8 codes.
-pub struct RealMap<T> {
+pub struct RealMap<T, F> {
     from: Quant,
-    f: fn(f32) -> f32,
+    f: F,
     table: Option<[f32; 256]>,
     _element: std::marker::PhantomData<T>,
 }
 
-impl<T: Element> RealMap<T> {
-    pub fn new(from: Quant, f: fn(f32) -> f32) -> RealMap<T> {
+impl<T: Element, F: Fn(f32) -> f32> RealMap<T, F> {
+    pub fn new(from: Quant, f: F) -> RealMap<T, F> {
         let table = T::CODES.map(|codes| codes.map(|c| f(c.decode(from))));
         RealMap {
             from,
@@ -98,11 +100,14 @@ impl<T: Element> RealMap<T> {
 
 /// `data ← act(data)` on the channel range `l`, re-encoded with `to` (the activation's output range).
 pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quant) {
-    let f: fn(f32) -> f32 = match act {
-        Activation::Relu => |v| v.max(0.0),
-        Activation::Tanh => f32::tanh,
-        Activation::Sigmoid => |v| 1.0 / (1.0 + (-v).exp()),
-    };
+    match act {
+        Activation::Relu => map_in_place(data, l, to, |v: f32| v.max(0.0)),
+        Activation::Tanh => map_in_place(data, l, to, fastmath::tanh),
+        Activation::Sigmoid => map_in_place(data, l, to, fastmath::sigmoid),
+    }
+}
+
+fn map_in_place<T: Element>(data: &mut [T], l: Layout, to: Quant, f: impl Fn(f32) -> f32 + Sync) {
     let unary = Unary::new(l.q, to, f);
     for_each_pixel(data, l, |_, px| {
         px.iter_mut().for_each(|v| *v = unary.apply(*v))

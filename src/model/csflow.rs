@@ -16,6 +16,7 @@ use super::warm_start::{self, WarmStart};
 use crate::arena::{footprint, Carver};
 use crate::budget::{Budget, Governor, RunReport};
 use crate::kernels::conv::ConvElement;
+use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, Activation};
 use crate::kernels::{conv2d, ConvWeights, Element, Isa, Layout, Quant};
 use crate::profile::{Stage, StageClock};
@@ -504,7 +505,7 @@ fn init_hidden<T: Element>(hx: &mut [T], l: Layout, hidden: &mut [f32], to: Quan
         .zip(hx[..l.span()].par_chunks_mut(l.stride))
         .for_each(|(state, px)| {
             for (h, v) in state.iter_mut().zip(&mut px[l.offset..l.offset + HIDDEN]) {
-                *h = v.decode(l.q).tanh();
+                *h = fastmath::tanh(v.decode(l.q));
                 *v = T::encode(*h, to);
             }
         });

@@ -9,6 +9,7 @@ use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
 use crate::kernels::dotconv::{dot_conv, PackedDot};
+use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
 use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use rayon::prelude::*;
@@ -345,7 +346,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         ctx.conv2d(pass.q.weights(), s.rhx, hxl, candidate, ql, false);
         ctx.observe(pass.names[1], candidate, ql);
-        let tanh = RealMap::<T>::new(ql.q, f32::tanh);
+        let tanh = RealMap::<T, _>::new(ql.q, fastmath::tanh);
         let wide: &[T] = s.wide;
         let candidate: &[T] = candidate;
         hidden[..h * w * HIDDEN]

@@ -1,7 +1,7 @@
 //! Convex upsampling ×8 (RAFT's `upsample_flow`): each full-resolution pixel is a softmax-weighted
 //! combination of the 3×3 low-resolution neighbours' flow (zero outside the grid), scaled by 8.
 
-use crate::kernels::{Element, Quant};
+use crate::kernels::{fastmath, Element, Quant};
 use rayon::prelude::*;
 
 /// The part of the padded full-resolution grid that is written out: padded pixel `(top + Y, left + X)`
@@ -42,7 +42,7 @@ pub fn convex_upsample<T: Element>(
                 let mut weights = [0f32; 9];
                 let mut total = 0.0;
                 for (k, wk) in weights.iter_mut().enumerate() {
-                    *wk = (logit(k) - max).exp();
+                    *wk = fastmath::exp(logit(k) - max);
                     total += *wk;
                 }
                 let mut acc = [0f32; 2];

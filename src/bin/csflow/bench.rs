@@ -57,7 +57,11 @@ pub fn run(args: &Args) -> CliResult<()> {
     }
     let iters = match args.common.iters {
         Some(n) => n,
-        None => common::load_model(&args.common.model, &[])?.info().default_iters,
+        None => {
+            common::load_model(&args.common.model, &[])?
+                .info()
+                .default_iters
+        }
     };
     let isa = Isa::resolve(args.common.max_isa)?;
     let threads = common::rayon_threads(args.threads);
