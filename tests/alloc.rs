@@ -35,7 +35,7 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Counted from the very first frame: worker start-up and the first blocking waits happen when the
 /// session is created. Thirty frames, because a job queue that allocates a block every few dozen
-/// entries would show up only then. Every precision profile.
+/// entries would show up only then. Every precision profile, with and without stage timing.
 #[test]
 fn running_frames_allocates_nothing() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -74,6 +74,8 @@ fn frames_allocate_nothing(precision: Precision) {
         } else {
             (&y1, &y1)
         };
+        // Per-stage timing (clock reads, atomic counters) on every third frame.
+        session.set_stage_timing(frame % 3 == 2);
         frame += 1;
         session.run(a, b, &mut out).unwrap();
     };
