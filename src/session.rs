@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use std::panic::{self, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Smallest padded side: the 4th pyramid level needs a grid of at least 2 cells (16 at 1/8 scale).
 pub const MIN_PADDED_SIDE: usize = 128;
@@ -152,6 +152,8 @@ pub struct Session<'a> {
     memory: Memory<'a>,
     /// The network's part of the arena (a stream keeps its own buffers after it).
     net_words: usize,
+    /// The fast kernels' part at the end of the network's (see `Ctx::kernel_scratch`).
+    kernel_words: usize,
     budget: Budget,
     control: Arc<RunControl>,
     /// The message of the engine panic that poisoned the session, if one did.
@@ -384,6 +386,11 @@ impl<'a> Session<'a> {
             driver,
             memory,
             net_words: options.arena_words()?,
+            kernel_words: match options.precision {
+                Precision::F32 => Plan::kernel_scratch_words::<f32>(),
+                Precision::F16 => Plan::kernel_scratch_words::<half::f16>(),
+                Precision::Int8 => Plan::kernel_scratch_words::<u8>(),
+            },
             budget: Budget::default(),
             control: Arc::new(RunControl(AtomicU8::new(IDLE))),
             poisoned: None,
@@ -477,6 +484,7 @@ impl<'a> Session<'a> {
             )));
         }
         let (arena, extra) = arena.split_at_mut(self.net_words);
+        let (arena, kernel_words) = arena.split_at_mut(self.net_words - self.kernel_words);
         let net = self.model.net(self.options.precision)?;
         let control = &*self.control;
         let cancelled = || control.cancelled();
@@ -492,6 +500,8 @@ impl<'a> Session<'a> {
                 panic!("test-induced panic (csflow::testing::panic_on_next_run)");
             }
             if let Some(work) = work.take() {
+                let has_scratch = !kernel_words.is_empty();
+                let kernel_scratch = Mutex::new(&mut *kernel_words);
                 result = Some(work(Run {
                     net,
                     ctx: Ctx {
@@ -500,6 +510,7 @@ impl<'a> Session<'a> {
                         cancelled: &cancelled,
                         observer,
                         clock: timing.then_some(clock),
+                        kernel_scratch: has_scratch.then_some(&kernel_scratch),
                     },
                     plan,
                     iters,

@@ -9,6 +9,7 @@ use super::microkernel::{tile_pixels, FloatElement, Tap, Tile, NR};
 use super::qtile::{
     checked_multiplier, dot_u8, pack_int8_into, q_rows_per_tile, zero_sums_into, QTile, Requant,
 };
+use super::winograd::Winograd;
 use crate::arena::Pod;
 use half::f16;
 use rayon::prelude::*;
@@ -69,6 +70,8 @@ pub trait ConvElement: Element + Pod {
     /// Whether long reductions are split into blocks whose partial sums wait in the output: only where
     /// the output holds partial sums exactly (f32).
     const BLOCKED: bool;
+    /// Whether 3×3 convolutions get a Winograd form (floats: the transforms are real arithmetic).
+    const WINOGRAD: bool;
     fn rows_per_tile(isa: Isa) -> usize;
     /// Runs one register tile of panel `p`.
     /// What every tile of panel `p` over the same taps shares (int8: the zero-point corrected bias).
@@ -121,6 +124,8 @@ pub struct PackedConv<T: ConvElement> {
     bias: Vec<T::Bias>,
     requant: Vec<Requant>,
     zero_sums: Vec<i32>,
+    /// The Winograd form of a float 3×3 convolution (see `winograd`), which the fast paths run.
+    winograd: Option<Box<Winograd<T>>>,
     /// Quantization of the output (identity for floats).
     pub out_q: Quant,
 }
@@ -134,6 +139,7 @@ pub struct ConvWeights<'a, T: ConvElement> {
     pub bias: &'a [T::Bias],
     pub requant: &'a [Requant],
     pub zero_sums: &'a [i32],
+    pub winograd: Option<&'a Winograd<T>>,
 }
 
 /// Panel storage starting on a 64-byte boundary: the tiles load whole 64-byte panel rows, and a split
@@ -228,12 +234,14 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
             assert_eq!(b.len(), shape.cout);
             padded_bias[..shape.cout].copy_from_slice(b);
         }
+        let winograd = Winograd::new(&shape, weight, &padded_bias[..shape.cout]).map(Box::new);
         PackedConv {
             shape,
             panels: Panels::new(&panels),
             bias: padded_bias,
             requant: Vec::new(),
             zero_sums: Vec::new(),
+            winograd,
             out_q: Quant::IDENTITY,
         }
     }
@@ -244,6 +252,9 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
             *v = T::encode(v.decode(Quant::IDENTITY) * factor, Quant::IDENTITY);
         }
         self.bias.iter_mut().for_each(|v| *v *= factor);
+        if let Some(w) = &mut self.winograd {
+            w.scale(factor);
+        }
     }
 }
 
@@ -278,6 +289,7 @@ impl PackedConv<u8> {
             bias,
             requant,
             zero_sums,
+            winograd: None,
             out_q: out_q[0],
         })
     }
@@ -353,6 +365,8 @@ impl<T: ConvElement> PackedConv<T> {
             bias: [a.bias.as_slice(), &b.bias].concat(),
             requant: [a.requant.as_slice(), &b.requant].concat(),
             zero_sums: [a.zero_sums.as_slice(), &b.zero_sums].concat(),
+            // Only the direct form concatenates; no concatenated convolution is 3×3.
+            winograd: None,
             out_q: a.out_q,
         }
     }
@@ -364,6 +378,7 @@ impl<T: ConvElement> PackedConv<T> {
             bias: &self.bias,
             requant: &self.requant,
             zero_sums: &self.zero_sums,
+            winograd: self.winograd.as_deref(),
         }
     }
 
@@ -399,6 +414,8 @@ macro_rules! float_conv_element {
             const CHANNEL_MULTIPLE: usize = 1;
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
+            // f16: measured slower (the transforms convert every value twice) and less exact.
+            const WINOGRAD: bool = std::mem::size_of::<$t>() == 4;
             fn rows_per_tile(isa: Isa) -> usize {
                 tile_pixels::<$t>(isa)
             }
@@ -440,6 +457,7 @@ impl ConvElement for u8 {
     type Bias = i32;
     const CHANNEL_MULTIPLE: usize = 4;
     const BLOCKED: bool = false;
+    const WINOGRAD: bool = false;
     fn rows_per_tile(isa: Isa) -> usize {
         q_rows_per_tile(isa)
     }
@@ -604,7 +622,7 @@ fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 6
 }
 
 #[allow(clippy::too_many_arguments)]
-fn conv_row<T: ConvElement>(
+pub(super) fn conv_row<T: ConvElement>(
     isa: Isa,
     conv: ConvWeights<T>,
     input: &[T],

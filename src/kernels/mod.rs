@@ -12,6 +12,7 @@ pub mod microkernel;
 pub mod ops;
 pub mod qtile;
 pub mod sample;
+pub mod winograd;
 
 pub use conv::{conv2d, ConvShape, ConvWeights, PackedConv};
 pub use element::{Element, Quant};

@@ -18,11 +18,13 @@ use crate::budget::{Budget, Governor, RunReport};
 use crate::kernels::conv::ConvElement;
 use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, Activation};
+use crate::kernels::winograd::{self, winograd_conv2d};
 use crate::kernels::{conv2d, ConvWeights, Element, Isa, Layout, Quant};
 use crate::profile::{Stage, StageClock};
 use crate::yuv::Coefficients;
 use crate::Image;
 use rayon::prelude::*;
+use std::sync::{Mutex, PoisonError};
 
 pub(super) const FEATURES: usize = 256;
 const FEATURES_POINT: &str = "fnet.conv2";
@@ -38,6 +40,9 @@ pub struct Ctx<'a> {
     pub observer: Option<&'a dyn Observer>,
     /// Per-stage timing, when the session was asked for it.
     pub(crate) clock: Option<&'a StageClock>,
+    /// The fast convolutions' scratch (none for int8). Convolutions run one at a time, each using all
+    /// the workers inside, so one convolution holds it at a time; the lock is never contended.
+    pub(crate) kernel_scratch: Option<&'a Mutex<&'a mut [f32]>>,
 }
 
 impl Ctx<'_> {
@@ -71,6 +76,14 @@ impl Ctx<'_> {
     ) {
         let s = conv.shape;
         self.count_macs(ol.pixels() * s.cout * s.cin * s.taps());
+        // The scalar path is the reference: it runs the direct convolution.
+        if let (Some(w), Some(scratch), false) =
+            (conv.winograd, self.kernel_scratch, self.isa == Isa::Scalar)
+        {
+            let mut words = scratch.lock().unwrap_or_else(PoisonError::into_inner);
+            let scratch = Carver::new(&mut words).take::<T>(winograd::SCRATCH);
+            return winograd_conv2d(self.isa, w, input, il, out, ol, relu, scratch);
+        }
         conv2d(self.isa, conv, input, il, out, ol, relu);
     }
 
@@ -165,6 +178,15 @@ impl Plan {
             + footprint::<Quant>(&[pooled_q])
     }
 
+    /// Words of the fast convolutions' scratch, at the end of the arena (see `Ctx::conv2d`).
+    pub fn kernel_scratch_words<T: NetElement>() -> usize {
+        if T::WINOGRAD {
+            footprint::<T>(&[winograd::SCRATCH])
+        } else {
+            0
+        }
+    }
+
     /// Words (4 bytes) of the arena for precision `T`.
     pub fn arena_words<T: NetElement>(&self) -> usize {
         let scratch = footprint::<T>(&self.encoder_scratch::<T>())
@@ -174,6 +196,7 @@ impl Plan {
             + footprint::<f32>(&self.reals())
             + footprint::<i32>(&[self.feature_sums::<T>()])
             + scratch
+            + Self::kernel_scratch_words::<T>()
     }
 
     pub(super) fn carve<'a, T: NetElement>(&self, arena: &'a mut [f32]) -> Buffers<'a, T> {
