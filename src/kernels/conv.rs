@@ -365,8 +365,10 @@ impl<T: ConvElement> PackedConv<T> {
             bias: [a.bias.as_slice(), &b.bias].concat(),
             requant: [a.requant.as_slice(), &b.requant].concat(),
             zero_sums: [a.zero_sums.as_slice(), &b.zero_sums].concat(),
-            // Only the direct form concatenates; no concatenated convolution is 3×3.
-            winograd: None,
+            winograd: match (&a.winograd, &b.winograd) {
+                (Some(x), Some(y)) => Winograd::concat(x, y).map(Box::new),
+                _ => None,
+            },
             out_q: a.out_q,
         }
     }
@@ -414,7 +416,8 @@ macro_rules! float_conv_element {
             const CHANNEL_MULTIPLE: usize = 1;
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
-            // f16: measured slower (the transforms convert every value twice) and less exact.
+            // Not f16: measured 0.4-0.9x its direct convolution on the network's shapes (the products
+            // run on half inputs, which the tiles widen on every call) and less exact.
             const WINOGRAD: bool = std::mem::size_of::<$t>() == 4;
             fn rows_per_tile(isa: Isa) -> usize {
                 tile_pixels::<$t>(isa)

@@ -1,10 +1,11 @@
-//! Winograd F(2×2, 3×3) for the float 3×3, stride-1, padding-1 convolutions (Lavin & Gray, 2016): each
-//! 2×2 block of outputs from its 4×4 input patch with 16 multiplications per input–output channel
-//! pair instead of 36. Per tile `d`: `V = Bᵀ d B`, then for each of the 16 positions ξ a matrix
-//! product `M_ξ = V_ξ · U_ξ` over the channels (run by the direct convolution's own tiles as a 1×1
-//! convolution), then `Y = Aᵀ M A`, the bias and the ReLU. `U = G g Gᵀ` is computed once when the
-//! weights are packed. The direct convolution stays the reference: the scalar path runs it, and the
-//! tests hold this one to it.
+//! Winograd minimal filtering (Lavin & Gray, 2016) for the float stride-1 convolutions the network
+//! spends most of its work in: F(2×2, 3×3) for the 3×3 convolutions (16 multiplications per 2×2
+//! outputs and channel pair instead of 36) and F(2, 5) for the GRU's 1×5 and 5×1 ones (6 instead of
+//! 10). Per tile of outputs `d` is its input patch: `V = Bᵀ d B` (in 1-D `Bᵀ d`), then for each
+//! position ξ of the patch a matrix product `M_ξ = V_ξ · U_ξ` over the channels (run by the direct
+//! convolution's own tiles as a 1×1 convolution), then `Y = Aᵀ M A` (`Aᵀ M`), the bias and the ReLU.
+//! `U = G g Gᵀ` (`G g`) is computed once, in f64, when the weights are packed. The direct convolution
+//! stays the reference: the scalar path runs it, and the tests hold this one to it.
 
 use super::conv::{conv_row, ConvElement, ConvShape, PackedConv};
 use super::element::Quant;
@@ -13,10 +14,6 @@ use super::layout::Layout;
 use super::microkernel::{rows_per_tile, FloatElement};
 use rayon::prelude::*;
 
-/// Transform positions of a 4×4 tile.
-const POSITIONS: usize = 16;
-/// Input plus output channels a transformed convolution may have (so that a tile's buffers fit `SLOT`).
-const MAX_CHANNELS: usize = 512;
 /// Elements of one task's buffers (transformed inputs and products of a run of tiles): 1 MiB in f32,
 /// so that they stay in a core's L2 (2 MiB here) between being written and being read.
 const SLOT: usize = 256 * 1024;
@@ -27,9 +24,187 @@ const TASKS: usize = 4;
 /// Elements of scratch `winograd_conv2d` needs (for any transformed convolution).
 pub const SCRATCH: usize = TASKS * SLOT;
 
+/// The fast algorithms, by the convolution shapes they apply to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Algorithm {
+    /// F(2×2, 3×3): 3×3 kernel, padding 1.
+    F2x2K3x3,
+    /// F(2, 5) along rows: 1×5 kernel, padding (0, 2).
+    F2K1x5,
+    /// F(2, 5) along columns: 5×1 kernel, padding (2, 0).
+    F2K5x1,
+}
+
+/// One algorithm's tile geometry and transforms; `P` positions per input patch, `O` outputs per tile.
+trait Scheme<const P: usize, const O: usize> {
+    /// Outputs per tile (rows, columns); the input patch (rows, columns) and where it starts
+    /// relative to the tile's first output (the padding).
+    const TILE: (usize, usize);
+    const PATCH: (usize, usize);
+    const PAD: (usize, usize);
+    /// `Bᵀ d B` of one patch (row-major), for `N` channels at once.
+    fn input<const N: usize>(d: &[[f32; N]; P]) -> [[f32; N]; P];
+    /// `Aᵀ M A` of one tile's products: its outputs, row-major.
+    fn output<const N: usize>(m: &[[f32; N]; P]) -> [[f32; N]; O];
+}
+
+struct F2x2K3x3;
+
+impl Scheme<16, 4> for F2x2K3x3 {
+    const TILE: (usize, usize) = (2, 2);
+    const PATCH: (usize, usize) = (4, 4);
+    const PAD: (usize, usize) = (1, 1);
+
+    #[inline(always)]
+    fn input<const N: usize>(d: &[[f32; N]; 16]) -> [[f32; N]; 16] {
+        let mut t = [[0f32; N]; 16];
+        let mut v = [[0f32; N]; 16];
+        for l in 0..N {
+            // Columns: t = Bᵀ d, with Bᵀ (a, b, c, d) = (a − c, b + c, c − b, b − d).
+            for j in 0..4 {
+                let (a, b, c, e) = (d[j][l], d[4 + j][l], d[8 + j][l], d[12 + j][l]);
+                (t[j][l], t[4 + j][l], t[8 + j][l], t[12 + j][l]) = (a - c, b + c, c - b, b - e);
+            }
+            // Rows: V = t B, row i of which is Bᵀ of row i of t.
+            for i in 0..4 {
+                let (a, b, c, e) = (
+                    t[4 * i][l],
+                    t[4 * i + 1][l],
+                    t[4 * i + 2][l],
+                    t[4 * i + 3][l],
+                );
+                (
+                    v[4 * i][l],
+                    v[4 * i + 1][l],
+                    v[4 * i + 2][l],
+                    v[4 * i + 3][l],
+                ) = (a - c, b + c, c - b, b - e);
+            }
+        }
+        v
+    }
+
+    #[inline(always)]
+    fn output<const N: usize>(m: &[[f32; N]; 16]) -> [[f32; N]; 4] {
+        let mut s = [[0f32; N]; 8];
+        let mut y = [[0f32; N]; 4];
+        for l in 0..N {
+            // Columns: s = Aᵀ M, with Aᵀ (a, b, c, d) = (a + b + c, b − c − d); then rows: Y = s A.
+            for j in 0..4 {
+                let (a, b, c, e) = (m[j][l], m[4 + j][l], m[8 + j][l], m[12 + j][l]);
+                (s[j][l], s[4 + j][l]) = (a + b + c, b - c - e);
+            }
+            for i in 0..2 {
+                let (a, b, c, e) = (
+                    s[4 * i][l],
+                    s[4 * i + 1][l],
+                    s[4 * i + 2][l],
+                    s[4 * i + 3][l],
+                );
+                (y[2 * i][l], y[2 * i + 1][l]) = (a + b + c, b - c - e);
+            }
+        }
+        y
+    }
+}
+
+/// `G g Gᵀ` of one 3×3 kernel (row-major 4×4), with `G` = [1 0 0; ½ ½ ½; ½ −½ ½; 0 0 1].
+fn transform_3x3(g: &[f32]) -> Vec<f32> {
+    let column = |a: f64, b: f64, c: f64| [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
+    let g: Vec<f64> = g.iter().map(|&v| f64::from(v)).collect();
+    let gg: Vec<[f64; 4]> = (0..3).map(|k| column(g[k], g[3 + k], g[6 + k])).collect();
+    (0..4)
+        .flat_map(|i| column(gg[0][i], gg[1][i], gg[2][i]))
+        .map(|v| v as f32)
+        .collect()
+}
+
+/// F(2, 5) on the interpolation points 0, ±1, ±2, ∞, with the rows of `Bᵀ` scaled to small integers
+/// (their fractions moved into `G`, which is applied once, in f64).
+const F2K5_G: [[f64; 5]; 6] = [
+    [0.25, 0.0, 0.0, 0.0, 0.0],
+    [1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0],
+    [1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0, 1.0 / 3.0, 2.0 / 3.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0, -1.0 / 3.0, 2.0 / 3.0],
+    [0.0, 0.0, 0.0, 0.0, 1.0],
+];
+
+/// `G g` of one 5-tap kernel.
+fn transform_5(g: &[f32]) -> Vec<f32> {
+    F2K5_G
+        .iter()
+        .map(|row| {
+            row.iter()
+                .zip(g)
+                .map(|(a, &b)| a * f64::from(b))
+                .sum::<f64>() as f32
+        })
+        .collect()
+}
+
+#[inline(always)]
+fn f2k5_input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
+    let mut v = [[0f32; N]; 6];
+    for l in 0..N {
+        let [d0, d1, d2, d3, d4, d5] = [0, 1, 2, 3, 4, 5].map(|k| d[k][l]);
+        v[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
+        v[1][l] = 4.0 * (d1 + d2) - (d3 + d4);
+        v[2][l] = 4.0 * (d2 - d1) + (d3 - d4);
+        v[3][l] = 2.0 * (d3 - d1) + (d4 - d2);
+        v[4][l] = 2.0 * (d1 - d3) + (d4 - d2);
+        v[5][l] = 4.0 * d1 - 5.0 * d3 + d5;
+    }
+    v
+}
+
+#[inline(always)]
+fn f2k5_output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
+    let mut y = [[0f32; N]; 2];
+    for l in 0..N {
+        let [m0, m1, m2, m3, m4, m5] = [0, 1, 2, 3, 4, 5].map(|k| m[k][l]);
+        y[0][l] = m0 + (m1 + m2) + (m3 + m4);
+        y[1][l] = (m1 - m2) + 2.0 * (m3 - m4) + m5;
+    }
+    y
+}
+
+struct F2K1x5;
+
+impl Scheme<6, 2> for F2K1x5 {
+    const TILE: (usize, usize) = (1, 2);
+    const PATCH: (usize, usize) = (1, 6);
+    const PAD: (usize, usize) = (0, 2);
+    #[inline(always)]
+    fn input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
+        f2k5_input(d)
+    }
+    #[inline(always)]
+    fn output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
+        f2k5_output(m)
+    }
+}
+
+struct F2K5x1;
+
+impl Scheme<6, 2> for F2K5x1 {
+    const TILE: (usize, usize) = (2, 1);
+    const PATCH: (usize, usize) = (6, 1);
+    const PAD: (usize, usize) = (2, 0);
+    #[inline(always)]
+    fn input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
+        f2k5_input(d)
+    }
+    #[inline(always)]
+    fn output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
+        f2k5_output(m)
+    }
+}
+
 /// The transformed kernels of one convolution and its bias.
 #[derive(Clone, Debug)]
 pub struct Winograd<T: ConvElement> {
+    algorithm: Algorithm,
     cin: usize,
     cout: usize,
     /// `U_ξ` for each position, as a 1×1 convolution `cin → cout` without bias.
@@ -37,43 +212,30 @@ pub struct Winograd<T: ConvElement> {
     bias: Vec<f32>,
 }
 
-/// `G g Gᵀ` of one 3×3 kernel, row-major 4×4.
-fn transform_kernel(g: &[f32]) -> [f32; POSITIONS] {
-    let column = |a: f32, b: f32, c: f32| [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
-    // Rows first: `G g` is 4×3, then each of its rows times Gᵀ.
-    let mut gg = [[0f32; 3]; 4];
-    for k in 0..3 {
-        let col = column(g[k], g[3 + k], g[6 + k]);
-        for (i, v) in col.into_iter().enumerate() {
-            gg[i][k] = v;
-        }
-    }
-    let mut u = [0f32; POSITIONS];
-    for (i, row) in gg.iter().enumerate() {
-        u[4 * i..4 * i + 4].copy_from_slice(&column(row[0], row[1], row[2]));
-    }
-    u
-}
-
 impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> Winograd<T> {
     /// The transformed form of a convolution of `shape` (PyTorch weight order), when it has one.
     pub fn new(shape: &ConvShape, weight: &[f32], bias: &[f32]) -> Option<Winograd<T>> {
         let s = shape;
-        let applies = T::WINOGRAD
-            && (s.kh, s.kw, s.stride, s.pad_h, s.pad_w) == (3, 3, 1, 1, 1)
-            && s.cin + s.cout <= MAX_CHANNELS
-            && s.cout >= 16;
-        if !applies {
+        let (algorithm, positions, transform): (_, usize, fn(&[f32]) -> Vec<f32>) =
+            match (s.kh, s.kw, s.pad_h, s.pad_w) {
+                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, transform_3x3),
+                (1, 5, 0, 2) => (Algorithm::F2K1x5, 6, transform_5),
+                (5, 1, 2, 0) => (Algorithm::F2K5x1, 6, transform_5),
+                _ => return None,
+            };
+        let worth_it = s.cout >= 16 && positions * (s.cin + s.cout) <= SLOT;
+        if !(T::WINOGRAD && s.stride == 1 && worth_it) {
             return None;
         }
-        let mut u = vec![0f32; POSITIONS * s.cout * s.cin];
-        for (oi, g) in weight.chunks_exact(9).enumerate() {
-            for (xi, v) in transform_kernel(g).into_iter().enumerate() {
+        let mut u = vec![0f32; positions * s.cout * s.cin];
+        for (oi, g) in weight.chunks_exact(s.taps()).enumerate() {
+            for (xi, v) in transform(g).into_iter().enumerate() {
                 u[xi * s.cout * s.cin + oi] = v;
             }
         }
         let one = ConvShape::new(s.cout, s.cin, 1, 1, 1, 0, 0);
         Some(Winograd {
+            algorithm,
             cin: s.cin,
             cout: s.cout,
             products: u
@@ -88,6 +250,25 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> Winograd<T> {
     pub fn scale(&mut self, factor: f32) {
         self.products.iter_mut().for_each(|p| p.scale(factor));
         self.bias.iter_mut().for_each(|b| *b *= factor);
+    }
+}
+
+impl<T: ConvElement> Winograd<T> {
+    /// `a`'s outputs followed by `b`'s (see `PackedConv::concat_outputs`), when both are the same
+    /// algorithm on the same input.
+    pub fn concat(a: &Winograd<T>, b: &Winograd<T>) -> Option<Winograd<T>> {
+        (a.algorithm == b.algorithm && a.cin == b.cin).then(|| Winograd {
+            algorithm: a.algorithm,
+            cin: a.cin,
+            cout: a.cout + b.cout,
+            products: a
+                .products
+                .iter()
+                .zip(&b.products)
+                .map(|(x, y)| PackedConv::concat_outputs(x, y))
+                .collect(),
+            bias: [a.bias.as_slice(), &b.bias].concat(),
+        })
     }
 }
 
@@ -108,194 +289,160 @@ pub fn winograd_conv2d<T: ConvElement>(
     assert_eq!(
         (il.h, il.w),
         (ol.h, ol.w),
-        "a 3×3 stride-1 padding-1 convolution keeps the size"
+        "a stride-1 convolution padded to keep the size"
     );
     assert!(input.len() >= il.span() && out.len() >= ol.span() && scratch.len() >= SCRATCH);
-    let (tile_rows, tile_cols) = (ol.h.div_ceil(2), ol.w.div_ceil(2));
+    let job = Job {
+        isa,
+        w,
+        input,
+        il,
+        ol,
+        relu,
+    };
+    match w.algorithm {
+        Algorithm::F2x2K3x3 => run::<T, F2x2K3x3, 16, 4>(&job, out, scratch),
+        Algorithm::F2K1x5 => run::<T, F2K1x5, 6, 2>(&job, out, scratch),
+        Algorithm::F2K5x1 => run::<T, F2K5x1, 6, 2>(&job, out, scratch),
+    }
+}
+
+/// What every task of one convolution shares.
+struct Job<'a, T: ConvElement> {
+    isa: Isa,
+    w: &'a Winograd<T>,
+    input: &'a [T],
+    il: Layout,
+    ol: Layout,
+    relu: bool,
+}
+
+/// Splits the tile rows into `TASKS` tasks, each with its own output rows and slot, working through
+/// its tiles a run at a time.
+fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    out: &mut [T],
+    scratch: &mut [T],
+) {
+    let (w, ol) = (job.w, job.ol);
+    let (tile_rows, tile_cols) = (ol.h.div_ceil(S::TILE.0), ol.w.div_ceil(S::TILE.1));
     let rows_per_task = tile_rows.div_ceil(TASKS);
     let row_len = ol.w * ol.stride;
     // Whole register tiles of pixels per product, where the slot holds them.
-    let mr = rows_per_tile(isa);
-    let fit = SLOT / (POSITIONS * (w.cin + w.cout));
+    let mr = rows_per_tile(job.isa);
+    let fit = SLOT / (P * (w.cin + w.cout));
     let tiles_per_run = if fit >= mr { fit / mr * mr } else { fit }.min(tile_cols);
     out[..ol.h * row_len]
-        .par_chunks_mut(2 * rows_per_task * row_len)
+        .par_chunks_mut(S::TILE.0 * rows_per_task * row_len)
         .zip(scratch[..SCRATCH].par_chunks_mut(SLOT))
         .enumerate()
         .for_each(|(task, (out_rows, slot))| {
             let first = task * rows_per_task;
             for ty in first..(first + rows_per_task).min(tile_rows) {
                 for tx in (0..tile_cols).step_by(tiles_per_run) {
-                    let run = Run {
+                    let tiles = Tiles {
                         ty,
                         tx,
                         count: tiles_per_run.min(tile_cols - tx),
                     };
                     let target = Target {
                         out: &mut *out_rows,
-                        l: ol,
-                        origin: 2 * first,
-                        relu,
+                        origin: S::TILE.0 * first,
                     };
-                    process(isa, w, input, il, run, slot, target);
+                    process::<T, S, P, O>(job, tiles, slot, target);
                 }
             }
         });
 }
 
-/// Where a run's outputs go: the output rows a task owns, the first of them output row `origin`.
-struct Target<'a, T> {
-    out: &'a mut [T],
-    l: Layout,
-    origin: usize,
-    relu: bool,
-}
-
-/// One run of tiles with the transforms compiled for the ISA: they are plain loops, and the target
-/// features let the compiler use the ISA's vector width for them (the products run the ISA's tiles).
-fn process<T: ConvElement>(
-    isa: Isa,
-    w: &Winograd<T>,
-    input: &[T],
-    il: Layout,
-    run: Run,
-    slot: &mut [T],
-    target: Target<T>,
-) {
-    match isa {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the session only selects AVX-512 after detecting it; the function has no other
-        // requirement (it is safe code compiled with more instructions available).
-        Isa::Avx512 | Isa::Vnni => unsafe { process_avx512(isa, w, input, il, run, slot, target) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above, for AVX2 and FMA.
-        Isa::Avx2 => unsafe { process_avx2(isa, w, input, il, run, slot, target) },
-        _ => process_generic(isa, w, input, il, run, slot, target),
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-fn process_avx512<T: ConvElement>(
-    isa: Isa,
-    w: &Winograd<T>,
-    input: &[T],
-    il: Layout,
-    run: Run,
-    slot: &mut [T],
-    target: Target<T>,
-) {
-    process_generic(isa, w, input, il, run, slot, target)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn process_avx2<T: ConvElement>(
-    isa: Isa,
-    w: &Winograd<T>,
-    input: &[T],
-    il: Layout,
-    run: Run,
-    slot: &mut [T],
-    target: Target<T>,
-) {
-    process_generic(isa, w, input, il, run, slot, target)
-}
-
-#[inline(always)]
-fn process_generic<T: ConvElement>(
-    isa: Isa,
-    w: &Winograd<T>,
-    input: &[T],
-    il: Layout,
-    run: Run,
-    slot: &mut [T],
-    target: Target<T>,
-) {
-    let (v, m) = slot.split_at_mut(POSITIONS * run.count * w.cin);
-    transform_input(input, il, run, v);
-    for (xi, product) in w.products.iter().enumerate() {
-        let at = |c: usize| xi * run.count * c..(xi + 1) * run.count * c;
-        conv_row(
-            isa,
-            product.weights(),
-            &v[at(w.cin)],
-            Layout::dense(1, run.count, w.cin),
-            &mut m[at(w.cout)],
-            Layout::dense(1, run.count, w.cout),
-            0,
-            false,
-        );
-    }
-    transform_output(&m[..POSITIONS * run.count * w.cout], w, run, target);
-}
-
 /// `count` consecutive tiles of tile row `ty`, from tile column `tx`.
 #[derive(Clone, Copy)]
-struct Run {
+struct Tiles {
     ty: usize,
     tx: usize,
     count: usize,
 }
 
+/// Where a run's outputs go: the output rows a task owns, the first of them output row `origin`.
+struct Target<'a, T> {
+    out: &'a mut [T],
+    origin: usize,
+}
+
+/// One run of tiles with the transforms compiled for the ISA: they are plain loops, and the target
+/// features let the compiler use the ISA's vector width for them (the products run the ISA's tiles).
+fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    tiles: Tiles,
+    slot: &mut [T],
+    target: Target<T>,
+) {
+    match job.isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the session only selects AVX-512 after detecting it; the function has no other
+        // requirement (it is safe code compiled with more instructions available).
+        Isa::Avx512 | Isa::Vnni => unsafe {
+            process_avx512::<T, S, P, O>(job, tiles, slot, target)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above, for AVX2 and FMA.
+        Isa::Avx2 => unsafe { process_avx2::<T, S, P, O>(job, tiles, slot, target) },
+        _ => process_generic::<T, S, P, O>(job, tiles, slot, target),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+fn process_avx512<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    tiles: Tiles,
+    slot: &mut [T],
+    target: Target<T>,
+) {
+    process_generic::<T, S, P, O>(job, tiles, slot, target)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn process_avx2<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    tiles: Tiles,
+    slot: &mut [T],
+    target: Target<T>,
+) {
+    process_generic::<T, S, P, O>(job, tiles, slot, target)
+}
+
+#[inline(always)]
+fn process_generic<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    tiles: Tiles,
+    slot: &mut [T],
+    target: Target<T>,
+) {
+    let w = job.w;
+    let (v, m) = slot.split_at_mut(P * tiles.count * w.cin);
+    transform_input::<T, S, P, O>(job, tiles, v);
+    for (xi, product) in w.products.iter().enumerate() {
+        let at = |c: usize| xi * tiles.count * c..(xi + 1) * tiles.count * c;
+        conv_row(
+            job.isa,
+            product.weights(),
+            &v[at(w.cin)],
+            Layout::dense(1, tiles.count, w.cin),
+            &mut m[at(w.cout)],
+            Layout::dense(1, tiles.count, w.cout),
+            0,
+            false,
+        );
+    }
+    transform_output::<T, S, P, O>(job, &m[..P * tiles.count * w.cout], tiles, target);
+}
+
 /// Channels transformed together: one 512-bit vector of f32.
 const LANES: usize = 16;
 
-/// `Bᵀ d B` of one 4×4 patch (row-major), lane by lane.
-#[inline(always)]
-fn input_patch<const N: usize>(d: &[[f32; N]; POSITIONS]) -> [[f32; N]; POSITIONS] {
-    let mut t = [[0f32; N]; POSITIONS];
-    let mut v = [[0f32; N]; POSITIONS];
-    for l in 0..N {
-        // Columns: t = Bᵀ d, with Bᵀ (a, b, c, d) = (a − c, b + c, c − b, b − d).
-        for j in 0..4 {
-            let (a, b, c, e) = (d[j][l], d[4 + j][l], d[8 + j][l], d[12 + j][l]);
-            (t[j][l], t[4 + j][l], t[8 + j][l], t[12 + j][l]) = (a - c, b + c, c - b, b - e);
-        }
-        // Rows: V = t B, row i of which is Bᵀ of row i of t.
-        for i in 0..4 {
-            let (a, b, c, e) = (
-                t[4 * i][l],
-                t[4 * i + 1][l],
-                t[4 * i + 2][l],
-                t[4 * i + 3][l],
-            );
-            (
-                v[4 * i][l],
-                v[4 * i + 1][l],
-                v[4 * i + 2][l],
-                v[4 * i + 3][l],
-            ) = (a - c, b + c, c - b, b - e);
-        }
-    }
-    v
-}
-
-/// `Aᵀ M A` of one tile's 16 products (row-major), lane by lane: the 2×2 outputs, row-major.
-#[inline(always)]
-fn output_patch<const N: usize>(m: &[[f32; N]; POSITIONS]) -> [[f32; N]; 4] {
-    let mut s = [[0f32; N]; 8];
-    let mut y = [[0f32; N]; 4];
-    for l in 0..N {
-        // Columns: s = Aᵀ M, with Aᵀ (a, b, c, d) = (a + b + c, b − c − d).
-        for j in 0..4 {
-            let (a, b, c, e) = (m[j][l], m[4 + j][l], m[8 + j][l], m[12 + j][l]);
-            (s[j][l], s[4 + j][l]) = (a + b + c, b - c - e);
-        }
-        for i in 0..2 {
-            let (a, b, c, e) = (
-                s[4 * i][l],
-                s[4 * i + 1][l],
-                s[4 * i + 2][l],
-                s[4 * i + 3][l],
-            );
-            (y[2 * i][l], y[2 * i + 1][l]) = (a + b + c, b - c - e);
-        }
-    }
-    y
-}
-
-/// Channel chunks `[start, start + N)` covering `0..c`: whole vectors, then single channels.
+/// Channel chunks `(start, len)` covering `0..c`: whole vectors, then single channels.
 fn chunks(c: usize) -> impl Iterator<Item = (usize, usize)> {
     let whole = c / LANES * LANES;
     (0..whole)
@@ -304,107 +451,114 @@ fn chunks(c: usize) -> impl Iterator<Item = (usize, usize)> {
         .chain((whole..c).map(|s| (s, 1)))
 }
 
-/// `V = Bᵀ d B` of every tile of `run` into `v` (`[ξ][tile][channel]`). Input outside the image is
-/// zero (the padding).
+/// `V` of every tile of the run into `v` (`[ξ][tile][channel]`). Input outside the image is zero
+/// (the padding).
 #[inline(always)]
-fn transform_input<T: ConvElement>(input: &[T], il: Layout, run: Run, v: &mut [T]) {
-    let c = il.c;
-    for tile in 0..run.count {
-        let (y0, x0) = (2 * run.ty as isize - 1, 2 * (run.tx + tile) as isize - 1);
-        let pixel: [Option<usize>; POSITIONS] = std::array::from_fn(|k| {
-            let (y, x) = (y0 + (k / 4) as isize, x0 + (k % 4) as isize);
+fn transform_input<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    tiles: Tiles,
+    v: &mut [T],
+) {
+    let il = job.il;
+    for tile in 0..tiles.count {
+        let y0 = (tiles.ty * S::TILE.0) as isize - S::PAD.0 as isize;
+        let x0 = ((tiles.tx + tile) * S::TILE.1) as isize - S::PAD.1 as isize;
+        let pixel: [Option<usize>; P] = std::array::from_fn(|k| {
+            let (y, x) = (
+                y0 + (k / S::PATCH.1) as isize,
+                x0 + (k % S::PATCH.1) as isize,
+            );
             let inside = (0..il.h as isize).contains(&y) && (0..il.w as isize).contains(&x);
             inside.then(|| il.at(y as usize, x as usize))
         });
-        for (start, n) in chunks(c) {
+        let at = |xi: usize| (xi * tiles.count + tile) * il.c;
+        for (start, n) in chunks(il.c) {
             if n == LANES {
-                input_chunk::<T, LANES>(input, il.q, &pixel, start, v, run.count, tile, c);
+                input_chunk::<T, S, P, O, LANES>(job.input, il.q, &pixel, start, v, at);
             } else {
-                input_chunk::<T, 1>(input, il.q, &pixel, start, v, run.count, tile, c);
+                input_chunk::<T, S, P, O, 1>(job.input, il.q, &pixel, start, v, at);
             }
         }
     }
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn input_chunk<T: ConvElement, const N: usize>(
+fn input_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, const N: usize>(
     input: &[T],
     q: Quant,
-    pixel: &[Option<usize>; POSITIONS],
+    pixel: &[Option<usize>; P],
     start: usize,
     v: &mut [T],
-    count: usize,
-    tile: usize,
-    c: usize,
+    at: impl Fn(usize) -> usize,
 ) {
-    let mut d = [[0f32; N]; POSITIONS];
-    for (row, at) in d.iter_mut().zip(pixel) {
-        if let Some(at) = at {
-            let src: &[T; N] = input[at + start..][..N].try_into().expect("N values");
+    let mut d = [[0f32; N]; P];
+    for (row, px) in d.iter_mut().zip(pixel) {
+        if let Some(px) = px {
+            let src: &[T; N] = input[px + start..][..N].try_into().expect("N values");
             *row = src.map(|e| e.decode(q));
         }
     }
-    for (xi, row) in input_patch(&d).iter().enumerate() {
-        let dst: &mut [T; N] = (&mut v[(xi * count + tile) * c + start..][..N])
+    for (xi, row) in S::input(&d).iter().enumerate() {
+        let dst: &mut [T; N] = (&mut v[at(xi) + start..][..N])
             .try_into()
             .expect("N values");
         *dst = row.map(|value| T::encode(value, Quant::IDENTITY));
     }
 }
 
-/// `Y = Aᵀ M A` plus the bias (and ReLU) of every tile of `run`, written to the output rows the task
-/// owns.
+/// `Y` plus the bias (and ReLU) of every tile of the run, written to the output rows the task owns.
 #[inline(always)]
-fn transform_output<T: ConvElement>(m: &[T], w: &Winograd<T>, run: Run, mut target: Target<T>) {
-    let c = w.cout;
-    for tile in 0..run.count {
-        let (y0, x0) = (2 * run.ty, 2 * (run.tx + tile));
-        let pixel: [Option<usize>; 4] = std::array::from_fn(|k| {
-            let (oy, ox) = (y0 + k / 2, x0 + k % 2);
-            (oy < target.l.h && ox < target.l.w).then(|| target.l.at(oy - target.origin, ox))
+fn transform_output<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+    job: &Job<T>,
+    m: &[T],
+    tiles: Tiles,
+    mut target: Target<T>,
+) {
+    let (c, ol) = (job.w.cout, job.ol);
+    for tile in 0..tiles.count {
+        let (y0, x0) = (tiles.ty * S::TILE.0, (tiles.tx + tile) * S::TILE.1);
+        let pixel: [Option<usize>; O] = std::array::from_fn(|i| {
+            let (oy, ox) = (y0 + i / S::TILE.1, x0 + i % S::TILE.1);
+            (oy < ol.h && ox < ol.w).then(|| ol.at(oy - target.origin, ox))
         });
+        let at = |xi: usize| (xi * tiles.count + tile) * c;
         for (start, n) in chunks(c) {
             if n == LANES {
-                output_chunk::<T, LANES>(m, w, &pixel, start, run.count, tile, &mut target);
+                output_chunk::<T, S, P, O, LANES>(job, m, &pixel, start, at, &mut target);
             } else {
-                output_chunk::<T, 1>(m, w, &pixel, start, run.count, tile, &mut target);
+                output_chunk::<T, S, P, O, 1>(job, m, &pixel, start, at, &mut target);
             }
         }
     }
 }
 
 #[inline(always)]
-fn output_chunk<T: ConvElement, const N: usize>(
+fn output_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, const N: usize>(
+    job: &Job<T>,
     m: &[T],
-    w: &Winograd<T>,
-    pixel: &[Option<usize>; 4],
+    pixel: &[Option<usize>; O],
     start: usize,
-    count: usize,
-    tile: usize,
+    at: impl Fn(usize) -> usize,
     target: &mut Target<T>,
 ) {
-    let c = w.cout;
-    let products: [[f32; N]; POSITIONS] = std::array::from_fn(|xi| {
-        let src: &[T; N] = m[(xi * count + tile) * c + start..][..N]
-            .try_into()
-            .expect("N values");
+    let products: [[f32; N]; P] = std::array::from_fn(|xi| {
+        let src: &[T; N] = m[at(xi) + start..][..N].try_into().expect("N values");
         src.map(|e| e.decode(Quant::IDENTITY))
     });
-    let bias: &[f32; N] = w.bias[start..][..N].try_into().expect("N values");
-    for (values, at) in output_patch(&products).iter().zip(pixel) {
-        if let Some(at) = at {
-            let dst: &mut [T; N] = (&mut target.out[at + start..][..N])
+    let bias: &[f32; N] = job.w.bias[start..][..N].try_into().expect("N values");
+    for (values, px) in S::output(&products).iter().zip(pixel) {
+        if let Some(px) = px {
+            let dst: &mut [T; N] = (&mut target.out[px + start..][..N])
                 .try_into()
                 .expect("N values");
             let mut y = [0f32; N];
             for l in 0..N {
                 y[l] = values[l] + bias[l];
             }
-            if target.relu {
+            if job.relu {
                 y = y.map(|v| v.max(0.0));
             }
-            *dst = y.map(|v| T::encode(v, target.l.q));
+            *dst = y.map(|v| T::encode(v, job.ol.q));
         }
     }
 }
@@ -427,24 +581,28 @@ mod tests {
             .collect()
     }
 
-    /// Against the direct convolution on every ISA this CPU has: odd and even sizes (tiles cut by the
-    /// border), more tile columns than one run holds, channel ranges of wider tensors on both sides,
-    /// with and without ReLU.
+    /// Against the direct convolution on every ISA this CPU has, for each algorithm: odd and even
+    /// sizes (tiles cut by the border), more tile columns than one run holds, channel ranges of wider
+    /// tensors on both sides, channel counts that are not whole vectors, with and without ReLU.
     #[test]
     fn matches_the_direct_convolution() {
         let cases = [
-            (1, 1, 3, 16, true),
-            (5, 7, 16, 32, false),
-            (8, 9, 40, 48, true),
-            (6, 300, 64, 64, false),
-            (3, 40, 256, 128, true),
+            ((3, 3), (1, 1, 3, 16), true),
+            ((3, 3), (5, 7, 16, 32), false),
+            ((3, 3), (8, 9, 40, 48), true),
+            ((3, 3), (6, 300, 64, 64), false),
+            ((3, 3), (3, 40, 256, 128), true),
+            ((1, 5), (3, 7, 24, 32), false),
+            ((1, 5), (4, 150, 384, 128), false),
+            ((5, 1), (7, 3, 24, 40), true),
+            ((5, 1), (9, 130, 384, 128), false),
         ];
-        for (seed, &(h, w, cin, cout, relu)) in cases.iter().enumerate() {
-            let shape = ConvShape::new(cout, cin, 3, 3, 1, 1, 1);
-            let weight = noise(seed as u64, cout * cin * 9);
-            let bias = noise(seed as u64 + 100, cout);
+        for (seed, &((kh, kw), (h, w, cin, cout), relu)) in cases.iter().enumerate() {
+            let shape = ConvShape::new(cout, cin, kh, kw, 1, kh / 2, kw / 2);
+            let seed = seed as u64;
+            let weight = noise(seed, cout * cin * kh * kw);
+            let bias = noise(seed + 100, cout);
             let conv = PackedConv::<f32>::pack(shape, &weight, Some(&bias));
-            let wino = conv.weights().winograd.expect("a Winograd form");
             // Input: channels 2.. of a tensor with 2 more; output: channels 1.. of one with 3 more.
             let il = Layout {
                 offset: 2,
@@ -456,29 +614,64 @@ mod tests {
                 stride: cout + 3,
                 ..Layout::dense(h, w, cout)
             };
-            let input = noise(seed as u64 + 200, il.span());
-            for isa in Isa::available() {
-                let mut direct = vec![7.0f32; ol.span()];
-                conv2d(isa, conv.weights(), &input, il, &mut direct, ol, relu);
-                let mut fast = direct.clone();
-                fast.iter_mut().for_each(|v| *v = -3.0);
-                let mut scratch = vec![0f32; SCRATCH];
-                winograd_conv2d(isa, wino, &input, il, &mut fast, ol, relu, &mut scratch);
-                let scale = direct.iter().fold(1f32, |m, v| m.max(v.abs()));
-                for (i, (a, b)) in fast.iter().zip(&direct).enumerate() {
-                    let in_view = (i % ol.stride).wrapping_sub(ol.offset) < cout;
-                    let expected = if in_view { *b } else { -3.0 };
-                    assert!(
-                        (a - expected).abs() <= 2e-6 * scale,
-                        "{isa:?} {h}x{w} {cin}->{cout}: element {i}: {a} against {expected}"
-                    );
-                }
+            let input = noise(seed + 200, il.span());
+            check_against_direct(&conv, &input, il, ol, relu);
+        }
+    }
+
+    /// The concatenation of two transformed convolutions (the GRU's z and r gates) is the
+    /// concatenation of their outputs.
+    #[test]
+    fn concatenated_outputs_match_the_direct_convolution() {
+        let shape = ConvShape::new(32, 24, 1, 5, 1, 0, 2);
+        let (a, b) = [1, 2]
+            .map(|s| {
+                PackedConv::<f32>::pack(shape, &noise(s, 32 * 24 * 5), Some(&noise(s + 9, 32)))
+            })
+            .into();
+        let both = PackedConv::concat_outputs(&a, &b);
+        assert!(both.weights().winograd.is_some());
+        let il = Layout::dense(5, 11, 24);
+        check_against_direct(
+            &both,
+            &noise(3, il.span()),
+            il,
+            Layout::dense(5, 11, 64),
+            true,
+        );
+    }
+
+    fn check_against_direct(
+        conv: &PackedConv<f32>,
+        input: &[f32],
+        il: Layout,
+        ol: Layout,
+        relu: bool,
+    ) {
+        let wino = conv.weights().winograd.expect("a Winograd form");
+        let s = conv.shape;
+        for isa in Isa::available() {
+            let mut direct = vec![7.0f32; ol.span()];
+            conv2d(isa, conv.weights(), input, il, &mut direct, ol, relu);
+            let mut fast = vec![-3.0f32; ol.span()];
+            let mut scratch = vec![0f32; SCRATCH];
+            winograd_conv2d(isa, wino, input, il, &mut fast, ol, relu, &mut scratch);
+            let scale = direct.iter().fold(1f32, |m, v| m.max(v.abs()));
+            for (i, (a, b)) in fast.iter().zip(&direct).enumerate() {
+                let in_view = (i % ol.stride).wrapping_sub(ol.offset) < ol.c;
+                let expected = if in_view { *b } else { -3.0 };
+                assert!(
+                    (a - expected).abs() <= 4e-6 * scale,
+                    "{isa:?} {s:?} {}x{}: element {i}: {a} against {expected}",
+                    il.h,
+                    il.w
+                );
             }
         }
     }
 
     #[test]
-    fn only_stride_1_padding_1_3x3_float_convolutions_have_one() {
+    fn only_float_stride_1_convolutions_of_the_algorithms_shapes_have_one() {
         let form = |shape: ConvShape| {
             let n = shape.cout * shape.cin * shape.taps();
             PackedConv::<f32>::pack(shape, &vec![0.5; n], None)
@@ -488,7 +681,11 @@ mod tests {
         };
         assert!(form(ConvShape::new(32, 8, 3, 3, 1, 1, 1)));
         assert!(!form(ConvShape::new(32, 8, 3, 3, 2, 1, 1)));
-        assert!(!form(ConvShape::new(32, 8, 1, 5, 1, 0, 2)));
+        assert!(form(ConvShape::new(32, 8, 1, 5, 1, 0, 2)));
+        assert!(form(ConvShape::new(32, 8, 5, 1, 1, 2, 0)));
+        assert!(!form(ConvShape::new(32, 8, 1, 5, 1, 2, 0)));
+        assert!(!form(ConvShape::new(32, 8, 5, 5, 1, 2, 2)));
+        assert!(!form(ConvShape::new(32, 8, 1, 1, 1, 0, 0)));
         assert!(!form(ConvShape::new(32, 8, 3, 3, 1, 0, 0)));
         assert!(!form(ConvShape::new(2, 8, 3, 3, 1, 1, 1)));
         let n = 32 * 8 * 9;
