@@ -23,10 +23,10 @@ mod error;
 pub mod formats;
 mod framing;
 mod image_file;
-pub mod kernels;
+mod kernels;
 pub mod limits;
 pub mod metrics;
-pub mod model;
+mod model;
 mod quantize;
 mod session;
 pub mod threads;
@@ -421,5 +421,23 @@ pub mod testing {
     pub fn decode_image(bytes: &[u8]) -> crate::Result<(u32, u32)> {
         let image = crate::image_file::from_bytes(bytes)?;
         Ok((image.width(), image.height()))
+    }
+
+    /// The kernels, for their tests against the scalar references. Every instruction set is reached
+    /// through an [`IsaToken`](kernels::IsaToken), which only a CPU check makes.
+    pub mod kernels {
+        pub use crate::kernels::conv::{conv2d, ConvShape, PackedConv};
+        pub use crate::kernels::dot::dot;
+        pub use crate::kernels::dotconv::{channels_last, dot_conv, DotConv};
+        pub use crate::kernels::element::{Element, Quant};
+        pub use crate::kernels::isa::IsaToken;
+        pub use crate::kernels::layout::Layout;
+        pub use crate::kernels::microkernel::{
+            rows_per_tile, tile_pixels, FloatElement, Tap, Tile, NR,
+        };
+        pub use crate::kernels::qtile::{
+            dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, requantize,
+            zero_sums_into, QTile, Requant,
+        };
     }
 }

@@ -2,6 +2,7 @@
 
 use crate::budget::{Budget, RunReport};
 use crate::error::{invalid, Error, Result};
+use crate::kernels::IsaToken;
 use crate::limits::{MAX_ITERS, MAX_SIDE, MAX_THREADS};
 use crate::model::csflow::{Ctx, Job, Plan};
 use crate::model::padding::{PadMode, Padding};
@@ -145,7 +146,7 @@ pub struct Session<'a> {
     model: Model,
     options: SessionOptions,
     iters: usize,
-    isa: Isa,
+    isa: IsaToken,
     plan: Plan,
     driver: Driver,
     memory: Memory<'a>,
@@ -353,7 +354,7 @@ impl<'a> Session<'a> {
     fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
         options.validate()?;
         model.net(options.precision)?;
-        let isa = Isa::resolve(options.max_isa).map_err(invalid)?;
+        let isa = IsaToken::resolve(options.max_isa).map_err(invalid)?;
         let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
         } else {
@@ -398,7 +399,7 @@ impl<'a> Session<'a> {
 
     /// The instruction set the kernels use.
     pub fn isa(&self) -> Isa {
-        self.isa
+        self.isa.isa()
     }
 
     pub fn iters(&self) -> usize {

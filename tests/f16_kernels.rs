@@ -2,9 +2,9 @@
 //! against the scalar ones, and the scalar tile against an f64 reference on the decoded inputs. The tile
 //! is driven directly, on random shapes with tails in every dimension.
 
-use csflow::kernels::dot::dot;
-use csflow::kernels::microkernel::{rows_per_tile, FloatElement, Tap, Tile, NR};
-use csflow::kernels::{Isa, Quant};
+use csflow::testing::kernels::dot;
+use csflow::testing::kernels::{rows_per_tile, FloatElement, Tap, Tile, NR};
+use csflow::testing::kernels::{IsaToken, Quant};
 use half::f16;
 
 /// A small deterministic generator (xorshift).
@@ -116,7 +116,7 @@ impl Case {
     }
 
     /// Runs rows `first..first + m` as one tile on `out`.
-    fn tile(&self, isa: Isa, out: &mut [f16], first: usize, m: usize) {
+    fn tile(&self, isa: IsaToken, out: &mut [f16], first: usize, m: usize) {
         Tile {
             input: &self.input,
             a_base: self.a_base + (first * self.a_step) as isize,
@@ -135,7 +135,7 @@ impl Case {
         .run(isa);
     }
 
-    fn run(&self, isa: Isa) -> Vec<f16> {
+    fn run(&self, isa: IsaToken) -> Vec<f16> {
         let mut out = self.out.clone();
         self.tile(isa, &mut out, 0, self.m);
         out
@@ -145,7 +145,7 @@ impl Case {
     fn run_scalar(&self) -> Vec<f16> {
         let mut out = self.out.clone();
         for i in 0..self.m {
-            self.tile(Isa::Scalar, &mut out, i, 1);
+            self.tile(IsaToken::SCALAR, &mut out, i, 1);
         }
         out
     }
@@ -197,9 +197,9 @@ fn check_untouched(case: &Case, got: &[f16], what: &str) {
 #[test]
 fn f16_tiles_match_the_scalar_tile_on_every_isa() {
     let mut rng = Rng(0x9e3779b97f4a7c15);
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         for c in 0..80 {
-            let case = Case::random(&mut rng, rows_per_tile(isa), false);
+            let case = Case::random(&mut rng, rows_per_tile(isa.isa()), false);
             let (got, want) = (case.run(isa), case.run_scalar());
             check_untouched(&case, &got, &format!("{isa}"));
             for i in 0..case.m {
@@ -226,9 +226,9 @@ fn f16_tiles_match_the_scalar_tile_on_every_isa() {
 fn f16_tiles_round_exact_sums_like_the_scalar_tile() {
     let mut rng = Rng(0x2545f4914f6cdd1d);
     let mut ties = 0;
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         for c in 0..60 {
-            let case = Case::random(&mut rng, rows_per_tile(isa), true);
+            let case = Case::random(&mut rng, rows_per_tile(isa.isa()), true);
             let (got, want) = (case.run(isa), case.run_scalar());
             for i in 0..case.m {
                 for j in 0..case.n {
@@ -301,7 +301,7 @@ fn f16_dot_products_match_on_every_isa() {
             .zip(ib)
             .map(|(x, y)| x.to_f64() * y.to_f64())
             .sum();
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             let got = dot(isa, &a, &b) as f64;
             assert!(
                 (got - exact).abs() <= 1e-6 * scale + 1e-30,
@@ -317,8 +317,8 @@ fn f16_dot_products_match_on_every_isa() {
 #[test]
 #[ignore]
 fn tile_throughput() {
-    fn measure<T: FloatElement>(isa: Isa) -> f64 {
-        let (m, k) = (rows_per_tile(isa), 2304);
+    fn measure<T: FloatElement>(isa: IsaToken) -> f64 {
+        let (m, k) = (rows_per_tile(isa.isa()), 2304);
         let encode =
             |i: usize| T::encode(((i * 7919) % 1000) as f32 / 1000.0 - 0.5, Quant::IDENTITY);
         let input: Vec<T> = (0..m * k).map(encode).collect();
@@ -349,7 +349,7 @@ fn tile_throughput() {
         (reps * m * k * NR) as f64 / start.elapsed().as_secs_f64() / 1e9
     }
     // The machine may be shared: alternate the two types and keep each one's best run.
-    for isa in Isa::available().filter(|isa| *isa != Isa::Scalar) {
+    for isa in IsaToken::available().filter(|isa| *isa != IsaToken::SCALAR) {
         let (mut a, mut b) = (0f64, 0f64);
         for _ in 0..15 {
             a = a.max(measure::<f32>(isa));
@@ -364,7 +364,7 @@ fn tile_throughput() {
 /// (ties, subnormals, overflow, infinities, NaN).
 #[test]
 fn element_conversions_match_the_half_crate() {
-    use csflow::kernels::{Element, Quant};
+    use csflow::testing::kernels::{Element, Quant};
     let q = Quant::IDENTITY;
     for bits in 0..=u16::MAX {
         let h = f16::from_bits(bits);

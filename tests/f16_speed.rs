@@ -2,7 +2,7 @@
 //! and an ignored f32-versus-f16 throughput benchmark,
 //! `cargo test --release --test f16_speed -- --ignored --nocapture`.
 
-use csflow::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv};
+use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, Layout, PackedConv};
 use half::f16;
 
 /// Deterministic values in [-1, 1), already f16-representable so both precisions see the same reals.
@@ -52,14 +52,20 @@ impl Problem {
         )
     }
 
-    fn run_f32(&self, isa: Isa, conv: &PackedConv<f32>, relu: bool) -> Vec<f32> {
+    fn run_f32(&self, isa: IsaToken, conv: &PackedConv<f32>, relu: bool) -> Vec<f32> {
         let (il, ol) = self.layouts();
         let mut out = vec![0f32; ol.span()];
         conv2d(isa, conv.weights(), &self.input, il, &mut out, ol, relu);
         out
     }
 
-    fn run_f16(&self, isa: Isa, conv: &PackedConv<f16>, input: &[f16], relu: bool) -> Vec<f16> {
+    fn run_f16(
+        &self,
+        isa: IsaToken,
+        conv: &PackedConv<f16>,
+        input: &[f16],
+        relu: bool,
+    ) -> Vec<f16> {
         let (il, ol) = self.layouts();
         let mut out = vec![f16::ZERO; ol.span()];
         conv2d(isa, conv.weights(), input, il, &mut out, ol, relu);
@@ -84,7 +90,7 @@ fn f16_convolutions_round_the_f32_result_once() {
         let c32 = PackedConv::<f32>::pack(shape, &p.weight, Some(&p.bias));
         let c16 = PackedConv::<f16>::pack(shape, &p.weight, Some(&p.bias));
         let input16: Vec<f16> = p.input.iter().map(|&v| f16::from_f32(v)).collect();
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             let relu = c % 2 == 0;
             let want = p.run_f32(isa, &c32, relu);
             let got = p.run_f16(isa, &c16, &input16, relu);
@@ -105,7 +111,7 @@ fn f16_convolutions_round_the_f32_result_once() {
 #[test]
 #[ignore]
 fn conv_throughput() {
-    let isa = Isa::detected();
+    let isa = IsaToken::detected();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -206,10 +212,10 @@ fn conv_throughput() {
 /// reduction, starting from the stored outputs, against the scalar tile.
 #[test]
 fn tall_f16_tiles_match_the_scalar_tile() {
-    use csflow::kernels::microkernel::{tile_pixels, Tap, Tile, NR};
-    for isa in Isa::available() {
+    use csflow::testing::kernels::{tile_pixels, Tap, Tile, NR};
+    for isa in IsaToken::available() {
         for &(m, n, accumulate, relu) in &[(150, 32, true, false), (37, 19, false, true)] {
-            if tile_pixels::<f16>(isa) < m {
+            if tile_pixels::<f16>(isa.isa()) < m {
                 continue;
             }
             let a_step = 70;
@@ -241,7 +247,7 @@ fn tall_f16_tiles_match_the_scalar_tile() {
                 .collect();
             let bias = values(NR, 3);
             let start: Vec<f16> = values(m * 40, 4).into_iter().map(f16::from_f32).collect();
-            let run = |isa: Isa, first: usize, rows: usize, out: &mut Vec<f16>| {
+            let run = |isa: IsaToken, first: usize, rows: usize, out: &mut Vec<f16>| {
                 Tile {
                     input: &input,
                     a_base: (first * a_step) as isize,
@@ -262,7 +268,7 @@ fn tall_f16_tiles_match_the_scalar_tile() {
             let mut got = start.clone();
             run(isa, 0, m, &mut got);
             let mut want = start.clone();
-            (0..m).for_each(|i| run(Isa::Scalar, i, 1, &mut want));
+            (0..m).for_each(|i| run(IsaToken::SCALAR, i, 1, &mut want));
             for (i, (g, w)) in got.iter().zip(&want).enumerate() {
                 let (g, w) = (g.to_f32(), w.to_f32());
                 let tolerance = w.abs().max(6.1e-5) / 1024.0 + 1e-4;

@@ -1,8 +1,9 @@
 //! Every ISA path of each compute kernel against the scalar reference, and the scalar reference against
 //! a direct textbook loop, on odd shapes with tails in every dimension.
 
-use csflow::kernels::dot::dot;
-use csflow::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv, Quant};
+use csflow::testing::kernels::dot;
+use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, Layout, PackedConv, Quant};
+use csflow::Isa;
 
 /// A small deterministic generator (xorshift), values in [-1, 1).
 struct Rng(u64);
@@ -95,7 +96,7 @@ fn convolutions_match_direct_loops_on_every_isa() {
             offset: 1,
             q: Quant::IDENTITY,
         };
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             for relu in [false, true] {
                 let mut out = vec![7.0f32; ol.span()];
                 conv2d(isa, conv.weights(), &input, il, &mut out, ol, relu);
@@ -130,7 +131,7 @@ fn simd_convolutions_match_the_scalar_reference_closely() {
     let ol = Layout::dense(13, 37, 192);
     let mut reference = vec![0f32; ol.span()];
     conv2d(
-        Isa::Scalar,
+        IsaToken::SCALAR,
         conv.weights(),
         &input,
         l,
@@ -139,7 +140,7 @@ fn simd_convolutions_match_the_scalar_reference_closely() {
         false,
     );
     let scale = reference.iter().map(|v| v.abs()).fold(0f32, f32::max);
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         let mut out = vec![0f32; ol.span()];
         conv2d(isa, conv.weights(), &input, l, &mut out, ol, false);
         let err = out
@@ -160,7 +161,7 @@ fn dot_products_match_on_every_isa() {
     for n in [0, 1, 7, 8, 15, 16, 17, 31, 63, 64, 65, 100, 256, 259] {
         let (a, b) = (rng.vec(n), rng.vec(n));
         let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             let got = dot(isa, &a, &b) as f64;
             assert!(
                 (got - exact).abs() <= 1e-5 * (n as f64).max(1.0),

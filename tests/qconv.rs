@@ -2,9 +2,9 @@
 //! image, requantization) against a direct integer loop, and the dot-product convolution against a
 //! direct float loop, on every ISA, with padding, strides, tails and channel-range views.
 
-use csflow::kernels::dotconv::{channels_last, dot_conv, DotConv};
-use csflow::kernels::qtile::{quantize_multiplier, requantize};
-use csflow::kernels::{conv2d, ConvShape, Isa, Layout, PackedConv, Quant};
+use csflow::testing::kernels::{channels_last, dot_conv, DotConv};
+use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, Layout, PackedConv, Quant};
+use csflow::testing::kernels::{quantize_multiplier, requantize};
 
 struct Rng(u64);
 impl Rng {
@@ -86,7 +86,7 @@ fn int8_convolutions_match_a_direct_integer_loop_on_every_isa() {
                 let v = q.zero + requantize(acc as i32, m, s);
                 v.clamp(if relu { q.zero } else { 0 }, 255) as u8
             };
-            for isa in Isa::available() {
+            for isa in IsaToken::available() {
                 let mut out = vec![7u8; ol.span()];
                 conv2d(isa, conv.weights(), &input, il, &mut out, ol, relu);
                 for y in 0..oh {
@@ -125,7 +125,7 @@ fn dot_convolutions_match_a_direct_loop_on_every_isa() {
             bias: Some(&bias),
         };
         let ol = Layout::dense(h, w, cout);
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             let mut out = vec![0f32; ol.span()];
             dot_conv(isa, conv, &input, il, &mut out, ol);
             for y in 0..h {

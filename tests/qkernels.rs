@@ -1,11 +1,11 @@
 //! The int8 kernels: every ISA path bit for bit against the scalar tile, the scalar tile against a naive
 //! i64/i128 loop, weight packing against the index formulas, and the fixed-point helpers' edge cases.
 
-use csflow::kernels::qtile::{
+use csflow::testing::kernels::{
     dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, requantize, zero_sums_into,
     QTile, Requant, Tap, NR,
 };
-use csflow::kernels::{ConvShape, Isa};
+use csflow::testing::kernels::{ConvShape, IsaToken};
 
 /// A small deterministic generator (xorshift).
 struct Rng(u64);
@@ -138,10 +138,10 @@ fn random_case(rng: &mut Rng, m: usize, n: usize) -> Case {
     }
 }
 
-/// The case's outputs computed by `isa`, split into tiles of at most `q_rows_per_tile(isa)` rows.
-fn run(isa: Isa, c: &Case) -> Vec<u8> {
+/// The case's outputs computed by `isa`, split into tiles of at most `q_rows_per_tile(isa.isa())` rows.
+fn run(isa: IsaToken, c: &Case) -> Vec<u8> {
     let mut out = vec![SENTINEL; OUT_BASE + (c.m - 1) * c.out_step + c.n + 5];
-    let mr = q_rows_per_tile(isa);
+    let mr = q_rows_per_tile(isa.isa());
     let mut row = 0;
     while row < c.m {
         let m = (c.m - row).min(mr);
@@ -197,14 +197,14 @@ fn naive(c: &Case) -> Vec<u8> {
 #[test]
 fn every_isa_matches_the_scalar_tile_bit_for_bit() {
     let mut rng = Rng(0x9e3779b97f4a7c15);
-    let isas: Vec<Isa> = Isa::available().collect();
+    let isas: Vec<IsaToken> = IsaToken::available().collect();
     println!("ISAs: {isas:?}");
-    for isa in isas.into_iter().filter(|&isa| isa != Isa::Scalar) {
+    for isa in isas.into_iter().filter(|&isa| isa != IsaToken::SCALAR) {
         for case in 0..300 {
-            let m = 1 + case % q_rows_per_tile(isa);
+            let m = 1 + case % q_rows_per_tile(isa.isa());
             let n = [1, 5, 17, 31, 32][rng.below(5)];
             let c = random_case(&mut rng, m, n);
-            let want = run(Isa::Scalar, &c);
+            let want = run(IsaToken::SCALAR, &c);
             let got = run(isa, &c);
             assert!(
                 got == want,
@@ -225,7 +225,7 @@ fn scalar_tile_matches_naive_loops() {
         let mut c = random_case(&mut rng, m, n);
         // Keep the i32 accumulator from wrapping, which the naive i64 sum does not model.
         c.bias.iter_mut().for_each(|b| *b >>= 8);
-        let got = run(Isa::Scalar, &c);
+        let got = run(IsaToken::SCALAR, &c);
         let want = naive(&c);
         assert!(
             got == want,
@@ -246,7 +246,7 @@ fn outputs_are_spread_across_the_code_range() {
     let mut seen = [false; 256];
     for _ in 0..100 {
         let c = random_case(&mut rng, 4, 32);
-        run(Isa::Scalar, &c)
+        run(IsaToken::SCALAR, &c)
             .iter()
             .for_each(|&v| seen[v as usize] = true);
     }
@@ -327,7 +327,7 @@ fn packed_weights_drive_the_tile_like_a_convolution_tap() {
         zero: [128; NR],
         relu: false,
     };
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         for p in 0..2 {
             let mut out = [0u8; NR];
             let n = (cout - p * NR).min(NR);
@@ -479,7 +479,7 @@ fn simd_requantization_is_exact_at_halves_and_extremes() {
                         .clamp(lo as i64, 255) as u8
                 })
                 .collect();
-            for isa in Isa::available() {
+            for isa in IsaToken::available() {
                 let mut out = [0u8; NR];
                 QTile {
                     input: &[],
@@ -527,7 +527,7 @@ fn tile_rejects_reads_past_the_input() {
         m: 2,
         n: NR,
     }
-    .run(Isa::detected());
+    .run(IsaToken::detected());
 }
 
 #[test]
@@ -555,7 +555,7 @@ fn tile_rejects_partial_groups() {
         m: 1,
         n: NR,
     }
-    .run(Isa::Scalar);
+    .run(IsaToken::SCALAR);
 }
 
 #[test]
@@ -569,13 +569,13 @@ fn dot_u8_matches_on_every_isa() {
             .zip(&b)
             .map(|(&x, &y)| (x as i64 - za as i64) * (y as i64 - zb as i64))
             .sum();
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             assert_eq!(dot_u8(isa, &a, za, &b, zb) as i64, want, "{isa} n={n}");
         }
     }
     // All-extreme vectors: the largest per-lane products.
     let (a, b) = (vec![255u8; 257], vec![255u8; 257]);
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         assert_eq!(dot_u8(isa, &a, 0, &b, 0), 255 * 255 * 257, "{isa}");
         assert_eq!(dot_u8(isa, &a, 255, &b, 0), 0, "{isa}");
     }
@@ -583,9 +583,9 @@ fn dot_u8_matches_on_every_isa() {
 
 /// Single-thread throughput of one tile (m = rows per tile, n = 32, one tap of `k`), in GMAC/s, with
 /// the panel `misalign` bytes past a 64-byte boundary.
-fn tile_gmacs(isa: Isa, k: usize, misalign: usize) -> f64 {
+fn tile_gmacs(isa: IsaToken, k: usize, misalign: usize) -> f64 {
     let mut rng = Rng(1);
-    let m = q_rows_per_tile(isa);
+    let m = q_rows_per_tile(isa.isa());
     let a_step = k + 64;
     let input = rng.u8s(m * a_step);
     let panel_buf = rng.i8s(k * NR + 128);
@@ -631,9 +631,9 @@ fn tile_gmacs(isa: Isa, k: usize, misalign: usize) -> f64 {
 #[test]
 #[ignore = "benchmark: cargo test --release --test qkernels -- --ignored --nocapture"]
 fn tile_throughput() {
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         for k in [2304, 576] {
-            let m = q_rows_per_tile(isa);
+            let m = q_rows_per_tile(isa.isa());
             let aligned = tile_gmacs(isa, k, 0);
             let unaligned = tile_gmacs(isa, k, 16);
             println!(
@@ -654,7 +654,7 @@ fn rows_past_m_are_never_read() {
     };
     let input = [200u8; 8];
     let panel = vec![1i8; 8 * NR];
-    for isa in Isa::available() {
+    for isa in IsaToken::available() {
         let mut out = [0u8; NR];
         QTile {
             input: &input,

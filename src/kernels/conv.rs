@@ -3,7 +3,7 @@
 
 use super::dot::dot;
 use super::element::{Element, Quant};
-use super::isa::Isa;
+use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
 use super::microkernel::{tile_pixels, FloatElement, Tap, Tile, NR};
 use super::qtile::{
@@ -75,14 +75,14 @@ pub trait ConvElement: Element + Pod {
     type Prepared;
     fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared;
     fn tile(
-        isa: Isa,
+        isa: IsaToken,
         conv: &ConvWeights<Self>,
         p: usize,
         prepared: &Self::Prepared,
         span: TileSpan<Self>,
     );
     /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
-    fn dot_real(isa: Isa, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
+    fn dot_real(isa: IsaToken, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
     /// How this type stores values in `[lo, hi]` (identity for floats).
     fn quant_for(lo: f32, hi: f32) -> Quant;
 }
@@ -372,13 +372,6 @@ impl<T: ConvElement> PackedConv<T> {
         let (oh, ow) = self.shape.output_size(h, w);
         Layout::dense(oh, ow, self.shape.cout).with_q(self.out_q)
     }
-
-    pub fn bytes(&self) -> usize {
-        self.panels.len() * std::mem::size_of::<T::Weight>()
-            + self.bias.len() * std::mem::size_of::<T::Bias>()
-            + self.zero_sums.len() * 4
-            + self.requant.len() * std::mem::size_of::<Requant>()
-    }
 }
 
 impl<T: ConvElement> ConvWeights<'_, T> {
@@ -404,7 +397,7 @@ macro_rules! float_conv_element {
             }
             type Prepared = ();
             fn prepare(_: &ConvWeights<Self>, _: usize, _: &[Tap], _: bool) {}
-            fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, _: &(), t: TileSpan<Self>) {
+            fn tile(isa: IsaToken, conv: &ConvWeights<Self>, p: usize, _: &(), t: TileSpan<Self>) {
                 let (panel, bias) = conv.panel(p);
                 Tile {
                     input: t.input,
@@ -423,7 +416,7 @@ macro_rules! float_conv_element {
                 }
                 .run(isa)
             }
-            fn dot_real(isa: Isa, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
+            fn dot_real(isa: IsaToken, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
                 dot(isa, a, b)
             }
             fn quant_for(_: f32, _: f32) -> Quant {
@@ -469,7 +462,7 @@ impl ConvElement for u8 {
     }
 
     fn tile(
-        isa: Isa,
+        isa: IsaToken,
         conv: &ConvWeights<Self>,
         p: usize,
         prepared: &Self::Prepared,
@@ -494,7 +487,7 @@ impl ConvElement for u8 {
         .run(isa)
     }
 
-    fn dot_real(isa: Isa, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
+    fn dot_real(isa: IsaToken, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
         dot_u8(isa, a, qa.zero, b, qb.zero) as f32 * (qa.scale * qb.scale)
     }
     fn quant_for(lo: f32, hi: f32) -> Quant {
@@ -504,7 +497,7 @@ impl ConvElement for u8 {
 
 /// `out = act(conv(input))` with output channels written into `out_layout`'s channel range.
 pub fn conv2d<T: ConvElement>(
-    isa: Isa,
+    isa: IsaToken,
     conv: ConvWeights<T>,
     input: &[T],
     il: Layout,
@@ -605,7 +598,7 @@ fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 6
 
 #[allow(clippy::too_many_arguments)]
 fn conv_row<T: ConvElement>(
-    isa: Isa,
+    isa: IsaToken,
     conv: ConvWeights<T>,
     input: &[T],
     il: Layout,
@@ -615,7 +608,7 @@ fn conv_row<T: ConvElement>(
     relu: bool,
 ) {
     let s = &conv.shape;
-    let mr = T::rows_per_tile(isa);
+    let mr = T::rows_per_tile(isa.isa());
     let (lo, hi) = interior_columns(s, il.w, ol.w);
     let kc = if T::BLOCKED { KC } else { usize::MAX };
     let (pieces, ends) = blocked(&taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1))), kc);

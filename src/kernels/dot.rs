@@ -1,21 +1,20 @@
 //! Dot products of feature vectors, the inner loop of the on-the-fly correlation lookup.
 
 use super::element::Quant;
-use super::isa::Isa;
+use super::isa::{Isa, IsaToken};
 use super::microkernel::FloatElement;
 
 /// `Σ a[i]·b[i]`, in f32 whatever the stored type. The scalar version keeps 16 partial sums so its
 /// rounding matches the SIMD versions' lane structure closely (not exactly: lanes are combined in a
 /// different order).
-pub fn dot<T: FloatElement>(isa: Isa, a: &[T], b: &[T]) -> f32 {
+pub fn dot<T: FloatElement>(isa: IsaToken, a: &[T], b: &[T]) -> f32 {
     assert_eq!(a.len(), b.len());
-    match isa {
+    match isa.isa() {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: the session selects these paths only after detecting the features (F16C is checked
-        // here); lengths are equal.
+        // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here); lengths are equal.
         Isa::Avx2 if super::microkernel::avx2_usable() => unsafe { x86::dot_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above: selected only after detection; lengths are equal.
+        // SAFETY: as above: the token proves the CPU has AVX-512; lengths are equal.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_avx512(a, b) },
         _ => dot_scalar(a, b),
     }
@@ -24,13 +23,13 @@ pub fn dot<T: FloatElement>(isa: Isa, a: &[T], b: &[T]) -> f32 {
 /// `out[r] = Σ a[i]·rows[r·n + i]` (`n = a.len()`) for the `out.len()` rows stored one after the other:
 /// one query against consecutive feature vectors. Rows share the query's loads and the rounding order
 /// is each row's own (it may differ from `dot`'s in the last bits).
-pub fn dot_rows<T: FloatElement>(isa: Isa, a: &[T], rows: &[T], out: &mut [f32]) {
+pub fn dot_rows<T: FloatElement>(isa: IsaToken, a: &[T], rows: &[T], out: &mut [f32]) {
     assert_eq!(
         rows.len(),
         a.len() * out.len(),
         "rows do not match the query"
     );
-    match isa {
+    match isa.isa() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as in `dot`; `rows` holds `out.len()` rows of `a.len()` values.
         Isa::Avx2 if super::microkernel::avx2_usable() => unsafe {

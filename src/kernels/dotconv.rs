@@ -5,7 +5,7 @@
 
 use super::conv::{ConvElement, ConvShape};
 use super::element::Quant;
-use super::isa::Isa;
+use super::isa::IsaToken;
 use super::layout::Layout;
 use rayon::prelude::*;
 
@@ -68,7 +68,7 @@ pub fn encode_rows<T: ConvElement>(rows: &[f32], len: usize, out: &mut [T], q: &
 /// `out = conv(input) + bias` in f32 (no activation), zero padding. Kernels wider than one column read
 /// runs of neighbouring pixels, so their input view must be dense.
 pub fn dot_conv<T: ConvElement>(
-    isa: Isa,
+    isa: IsaToken,
     conv: DotConv<T>,
     input: &[T],
     il: Layout,

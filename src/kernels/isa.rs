@@ -58,19 +58,7 @@ impl Isa {
     /// An unreadable `CSFLOW_MAX_ISA` is reported rather than ignored, so a CI job cannot silently test
     /// the wrong path.
     pub fn resolve(cap: Option<Isa>) -> Result<Isa, String> {
-        let mut isa = Isa::detected();
-        if let Some(cap) = cap {
-            isa = isa.min(cap);
-        }
-        if let Ok(value) = std::env::var("CSFLOW_MAX_ISA") {
-            if !value.is_empty() {
-                let env_cap = Isa::parse(&value).ok_or_else(|| {
-                    format!("CSFLOW_MAX_ISA={value:?} is not one of scalar, avx2, avx512, vnni")
-                })?;
-                isa = isa.min(env_cap);
-            }
-        }
-        Ok(isa)
+        IsaToken::resolve(cap).map(IsaToken::isa)
     }
 
     pub fn name(self) -> &'static str {
@@ -86,5 +74,57 @@ impl Isa {
 impl fmt::Display for Isa {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// An [`Isa`] this CPU has been found to run: the only way to hand a kernel an instruction set. Its
+/// constructors check the CPU, so safe code cannot make a kernel execute instructions the CPU lacks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct IsaToken(Isa);
+
+impl IsaToken {
+    /// The portable family, which every CPU runs.
+    pub const SCALAR: IsaToken = IsaToken(Isa::Scalar);
+
+    /// `isa`, if this CPU runs it.
+    pub fn new(isa: Isa) -> Option<IsaToken> {
+        (isa <= Isa::detected()).then_some(IsaToken(isa))
+    }
+
+    /// The widest family this CPU supports.
+    pub fn detected() -> IsaToken {
+        IsaToken(Isa::detected())
+    }
+
+    /// Families this CPU can run, narrowest first.
+    pub fn available() -> impl Iterator<Item = IsaToken> {
+        Isa::available().map(IsaToken)
+    }
+
+    /// See [`Isa::resolve`].
+    pub fn resolve(cap: Option<Isa>) -> Result<IsaToken, String> {
+        let mut isa = Isa::detected();
+        if let Some(cap) = cap {
+            isa = isa.min(cap);
+        }
+        if let Ok(value) = std::env::var("CSFLOW_MAX_ISA") {
+            if !value.is_empty() {
+                let env_cap = Isa::parse(&value).ok_or_else(|| {
+                    format!("CSFLOW_MAX_ISA={value:?} is not one of scalar, avx2, avx512, vnni")
+                })?;
+                isa = isa.min(env_cap);
+            }
+        }
+        Ok(IsaToken(isa))
+    }
+
+    pub const fn isa(self) -> Isa {
+        self.0
+    }
+}
+
+impl fmt::Display for IsaToken {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.0.fmt(f)
     }
 }

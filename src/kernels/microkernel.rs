@@ -10,7 +10,7 @@
 //! decodes what it reads, accumulates in f32 and encodes each output once (f16: round to nearest even).
 
 use super::element::{Element, Quant};
-use super::isa::Isa;
+use super::isa::{Isa, IsaToken};
 use half::f16;
 
 /// Stored float types the tiles read and write (sealed: f32 and f16).
@@ -131,11 +131,11 @@ impl<T: FloatElement> Tile<'_, T> {
 
     /// Runs the tile: `m` at most `rows_per_tile(isa)`, or any `m` where `tile_pixels` allows it (other
     /// ISAs then run it as register tiles one after another).
-    pub fn run(&mut self, isa: Isa) {
-        let mr = rows_per_tile(isa);
-        if self.m > mr && tile_pixels::<T>(isa) > mr {
+    pub fn run(&mut self, isa: IsaToken) {
+        let mr = rows_per_tile(isa.isa());
+        if self.m > mr && tile_pixels::<T>(isa.isa()) > mr {
             self.check(usize::MAX);
-            match isa {
+            match isa.isa() {
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: as below; `check` bounded all `m` rows.
                 Isa::Avx512 | Isa::Vnni => unsafe { x86::wide_avx512(self) },
@@ -144,10 +144,9 @@ impl<T: FloatElement> Tile<'_, T> {
             return;
         }
         self.check(mr);
-        match isa {
+        match isa.isa() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: the session only selects AVX2 or AVX-512 after detecting them (F16C is checked
-            // here), and `check` bounded every pointer the tile dereferences.
+            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `check` bounded every pointer the tile dereferences.
             Isa::Avx2 if avx2_usable() => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.

@@ -12,7 +12,7 @@ pub mod ops;
 pub mod qtile;
 pub mod sample;
 
-pub use conv::{conv2d, ConvShape, ConvWeights, PackedConv};
+pub use conv::{conv2d, ConvShape, PackedConv};
 pub use element::{Element, Quant};
-pub use isa::Isa;
+pub use isa::{Isa, IsaToken};
 pub use layout::Layout;

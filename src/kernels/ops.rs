@@ -10,17 +10,14 @@ use rayon::prelude::*;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Activation {
     Relu,
-    Tanh,
     Sigmoid,
 }
 
 impl Activation {
-    #[inline]
-    pub fn apply(self, v: f32) -> f32 {
+    fn function(self) -> fn(f32) -> f32 {
         match self {
-            Activation::Relu => v.max(0.0),
-            Activation::Tanh => v.tanh(),
-            Activation::Sigmoid => 1.0 / (1.0 + (-v).exp()),
+            Activation::Relu => |v| v.max(0.0),
+            Activation::Sigmoid => |v| 1.0 / (1.0 + (-v).exp()),
         }
     }
 }
@@ -98,12 +95,7 @@ impl<T: Element> RealMap<T> {
 
 /// `data ← act(data)` on the channel range `l`, re-encoded with `to` (the activation's output range).
 pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quant) {
-    let f: fn(f32) -> f32 = match act {
-        Activation::Relu => |v| v.max(0.0),
-        Activation::Tanh => f32::tanh,
-        Activation::Sigmoid => |v| 1.0 / (1.0 + (-v).exp()),
-    };
-    let unary = Unary::new(l.q, to, f);
+    let unary = Unary::new(l.q, to, act.function());
     for_each_pixel(data, l, |_, px| {
         px.iter_mut().for_each(|v| *v = unary.apply(*v))
     });

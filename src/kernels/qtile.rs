@@ -7,7 +7,7 @@
 //! emulated with `vpmaddwd` on even/odd 16-bit lanes (`vpmaddubsw` would saturate).
 
 use super::conv::ConvShape;
-use super::isa::Isa;
+use super::isa::{Isa, IsaToken};
 use super::microkernel::{check_reach, Reach};
 pub use super::microkernel::{Tap, NR};
 
@@ -204,13 +204,12 @@ impl QTile<'_> {
         );
     }
 
-    pub fn run(&mut self, isa: Isa) {
-        self.check(q_rows_per_tile(isa));
-        debug_assert!(isa <= Isa::detected(), "{isa} is not supported by this CPU");
-        match isa {
+    pub fn run(&mut self, isa: IsaToken) {
+        self.check(q_rows_per_tile(isa.isa()));
+        match isa.isa() {
             Isa::Scalar => self.run_scalar(),
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: the session only selects a SIMD family after detecting it, and `check` bounded
+            // SAFETY: an `IsaToken` is only made for a family the CPU has, and `check` bounded
             // every pointer the tiles dereference.
             Isa::Avx2 => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
@@ -248,13 +247,12 @@ impl QTile<'_> {
 }
 
 /// `Σ (a[i] − za)·(b[i] − zb)` in wrapping i32 (exact whenever the result fits i32), any length.
-pub fn dot_u8(isa: Isa, a: &[u8], za: i32, b: &[u8], zb: i32) -> i32 {
+pub fn dot_u8(isa: IsaToken, a: &[u8], za: i32, b: &[u8], zb: i32) -> i32 {
     assert_eq!(a.len(), b.len(), "dot of unequal lengths");
-    debug_assert!(isa <= Isa::detected(), "{isa} is not supported by this CPU");
-    let sums = match isa {
+    let sums = match isa.isa() {
         Isa::Scalar => raw_sums_scalar(a, b),
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: the session selects these paths only after detecting the features; lengths are equal.
+        // SAFETY: an `IsaToken` is only made for a family the CPU has; lengths are equal.
         Isa::Avx2 => unsafe { x86::raw_sums_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
@@ -276,16 +274,15 @@ pub fn dot_u8(isa: Isa, a: &[u8], za: i32, b: &[u8], zb: i32) -> i32 {
 /// `out[r] = Σ a[i]·rows[r·n + i]` (`n = a.len()`, u8 × u8, no zero points) in wrapping i32 for the
 /// `out.len()` rows stored one after the other: one query against consecutive feature vectors. Exact,
 /// so every ISA gives the same values; the caller applies the zero points with per-vector sums.
-pub fn dot_rows_u8(isa: Isa, a: &[u8], rows: &[u8], out: &mut [i32]) {
+pub fn dot_rows_u8(isa: IsaToken, a: &[u8], rows: &[u8], out: &mut [i32]) {
     assert_eq!(
         rows.len(),
         a.len() * out.len(),
         "rows do not match the query"
     );
-    debug_assert!(isa <= Isa::detected(), "{isa} is not supported by this CPU");
-    match isa {
+    match isa.isa() {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: the session selects these paths only after detecting the features; lengths checked.
+        // SAFETY: an `IsaToken` is only made for a family the CPU has; lengths checked.
         Isa::Avx2 => unsafe { x86::dot_rows_avx2(a, rows, out) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.

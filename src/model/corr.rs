@@ -12,7 +12,7 @@ use crate::kernels::microkernel::FloatElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
 use crate::kernels::qtile::dot_rows_u8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
-use crate::kernels::{Element, Isa, Layout, Quant};
+use crate::kernels::{Element, IsaToken, Layout, Quant};
 use half::f16;
 use rayon::prelude::*;
 use std::any::TypeId;
@@ -141,7 +141,7 @@ impl<T: ConvElement> Pyramid<'_, T> {
     /// Samples the 9×9 window around `coords` (absolute level-0 positions, x then y, `h·w × 2`) on every
     /// level for every pixel of `f1` (`h·w × 256`). Output channel `162·l + 81·ch + 9·a + b` holds volume
     /// channel `ch` at offset `(a − 4, b − 4)` in (x, y): the reference's transposed-meshgrid order.
-    pub fn lookup(&self, isa: Isa, f1: &[T], coords: &[f32], out: &mut [T]) {
+    pub fn lookup(&self, isa: IsaToken, f1: &[T], coords: &[f32], out: &mut [T]) {
         if let (Some(q), Some(features)) = (same::<T, u8>(f1), same::<T, u8>(self.features)) {
             let fq = self.q.features;
             self.lookup_with(isa, f1, coords, out, |p| {
@@ -171,7 +171,7 @@ impl<T: ConvElement> Pyramid<'_, T> {
     /// The lookup with the all-pairs values of pixel `p`'s windows computed by `dots(p)`.
     fn lookup_with<D: Dots>(
         &self,
-        isa: Isa,
+        isa: IsaToken,
         f1: &[T],
         coords: &[f32],
         out: &mut [T],
@@ -290,7 +290,7 @@ impl<T: ConvElement> Pyramid<'_, T> {
     #[allow(clippy::too_many_arguments)]
     fn level_generic(
         &self,
-        isa: Isa,
+        isa: IsaToken,
         p: usize,
         query: &[T],
         l: usize,
@@ -433,7 +433,7 @@ impl Dots for Generic {
 }
 
 struct FloatDots<'a, E> {
-    isa: Isa,
+    isa: IsaToken,
     query: &'a [E],
     features: &'a [E],
 }
@@ -451,7 +451,7 @@ impl<E: FloatElement> Dots for FloatDots<'_, E> {
 /// u8 codes: `Σ(a − z)(b − z) = Σab − z·Σa − z·Σb + n·z²`, exact in wrapping i32 as in `dot_u8`, with
 /// `Σa` once per query and `Σb` from the pyramid's sums.
 struct QuantDots<'a> {
-    isa: Isa,
+    isa: IsaToken,
     query: &'a [u8],
     features: &'a [u8],
     sums: &'a [i32],
@@ -462,7 +462,7 @@ struct QuantDots<'a> {
 }
 
 impl<'a> QuantDots<'a> {
-    fn new(isa: Isa, query: &'a [u8], features: &'a [u8], sums: &'a [i32], q: Quant) -> Self {
+    fn new(isa: IsaToken, query: &'a [u8], features: &'a [u8], sums: &'a [i32], q: Quant) -> Self {
         let z = q.zero;
         let sa = query.iter().fold(0i32, |s, &v| s.wrapping_add(v as i32));
         QuantDots {

@@ -16,7 +16,7 @@ use super::warm_start::{self, WarmStart};
 use crate::arena::{footprint, Carver};
 use crate::budget::{Budget, Governor, RunReport};
 use crate::kernels::ops::{activate, Activation};
-use crate::kernels::{Element, Isa, Layout, Quant};
+use crate::kernels::{Element, IsaToken, Layout, Quant};
 use crate::yuv::Coefficients;
 use crate::Image;
 use rayon::prelude::*;
@@ -29,7 +29,7 @@ const CONTEXT_POINT: &str = "cnet.conv2";
 /// run was asked to stop (checked before each refinement iteration), and an observer of the
 /// quantization points (calibration for `csflow quantize`, error reports; none in normal runs).
 pub struct Ctx<'a> {
-    pub isa: Isa,
+    pub isa: IsaToken,
     pub yuv: Coefficients,
     pub cancelled: &'a (dyn Fn() -> bool + Sync),
     pub observer: Option<&'a dyn Observer>,
