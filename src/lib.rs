@@ -15,6 +15,7 @@
 //! ```
 
 #![warn(clippy::undocumented_unsafe_blocks)]
+#![deny(unsafe_op_in_unsafe_fn)]
 
 mod arena;
 mod budget;

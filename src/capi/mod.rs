@@ -579,7 +579,8 @@ impl CsflowSessionOptions {
             precision,
             max_isa,
             yuv: self.yuv()?,
-            affinity: self.affinity()?,
+            // SAFETY: `cpu_cores` is this function's caller's to keep readable (same contract).
+            affinity: unsafe { self.affinity() }?,
             priority: self.priority()?,
         })
     }
@@ -697,7 +698,8 @@ pub unsafe extern "C" fn csflow_last_error(
     buffer_size: usize,
     needed: *mut usize,
 ) -> CsflowStatus {
-    util::copy_last_error(buffer, buffer_size, needed)
+    // SAFETY: the caller's pointers satisfy `copy_last_error`'s contract, which is this entry point's.
+    unsafe { util::copy_last_error(buffer, buffer_size, needed) }
 }
 
 /// Bytes per pixel of a `CsflowPixelFormat` value, in its first (or only) plane.
@@ -750,7 +752,8 @@ pub unsafe extern "C" fn csflow_model_load_file(
 ) -> CsflowStatus {
     entry("csflow_model_load_file", || {
         let out = OutPtr::new_nulled(model, "model")?;
-        let path = cstr_path(path, "path")?;
+        // SAFETY: `path` is NULL or a NUL-terminated string (caller contract); NULL is reported.
+        let path = unsafe { cstr_path(path, "path") }?;
         new_model(Model::from_file(path), out)
     })
 }
@@ -834,7 +837,8 @@ pub unsafe extern "C" fn csflow_model_get_info(
     info: *mut CsflowModelInfo,
 ) -> CsflowStatus {
     entry("csflow_model_get_info", || {
-        let model = util::as_ref(model, "model")?;
+        // SAFETY: a live model or NULL (caller contract); NULL is reported.
+        let model = unsafe { util::as_ref(model, "model") }?;
         let i = model.model.info();
         let mut out = CsflowModelInfo {
             struct_size: 0,
@@ -854,7 +858,8 @@ pub unsafe extern "C" fn csflow_model_get_info(
         {
             *dst = src as c_char;
         }
-        write_versioned(info, "info", CSFLOW_MODEL_INFO_SIZE_V1, out)
+        // SAFETY: `info` is NULL or a writable versioned struct of its `struct_size` (caller contract).
+        unsafe { write_versioned(info, "info", CSFLOW_MODEL_INFO_SIZE_V1, out) }
     })
 }
 
@@ -883,12 +888,15 @@ unsafe fn read_options(options: *const CsflowSessionOptions) -> Result<CsflowSes
     if options.is_null() {
         return Ok(CsflowSessionOptions::defaults());
     }
-    read_versioned(
-        options,
-        "options",
-        CSFLOW_SESSION_OPTIONS_SIZE_V1,
-        CsflowSessionOptions::defaults(),
-    )
+    // SAFETY: a versioned struct of at least its `struct_size` bytes (this function's contract).
+    unsafe {
+        read_versioned(
+            options,
+            "options",
+            CSFLOW_SESSION_OPTIONS_SIZE_V1,
+            CsflowSessionOptions::defaults(),
+        )
+    }
 }
 
 /// Bytes of arena memory a session with these options needs (for `CsflowSessionOptions.arena`).
@@ -906,12 +914,15 @@ pub unsafe extern "C" fn csflow_session_arena_size(
     arena_size: *mut usize,
 ) -> CsflowStatus {
     entry("csflow_session_arena_size", || {
-        util::as_ref(model, "model")?;
+        // SAFETY: a live model or NULL (caller contract); NULL is reported.
+        unsafe { util::as_ref(model, "model") }?;
         let out = OutPtr::new(arena_size, "arena_size")?;
-        let mut o = read_options(options)?;
+        // SAFETY: NULL or a versioned struct of at least its `struct_size` (caller contract).
+        let mut o = unsafe { read_options(options) }?;
         o.arena = std::ptr::null_mut();
         o.arena_size = 0;
-        out.write(o.to_rust()?.arena_bytes()?);
+        // SAFETY: the options' `cpu_cores` are the caller's to keep readable for the call.
+        out.write(unsafe { o.to_rust() }?.arena_bytes()?);
         Ok(())
     })
 }
@@ -938,9 +949,12 @@ pub unsafe extern "C" fn csflow_session_create(
 ) -> CsflowStatus {
     entry("csflow_session_create", || {
         let out = OutPtr::new_nulled(session, "session")?;
-        let model = util::as_ref(model, "model")?;
-        let o = read_options(options)?;
-        let rust = o.to_rust()?;
+        // SAFETY: a live model or NULL (caller contract); NULL is reported.
+        let model = unsafe { util::as_ref(model, "model") }?;
+        // SAFETY: NULL or a versioned struct of at least its `struct_size` (caller contract).
+        let o = unsafe { read_options(options) }?;
+        // SAFETY: the options' `cpu_cores` are the caller's to keep readable for the call.
+        let rust = unsafe { o.to_rust() }?;
         // SAFETY: `caller_arena`'s contract is this entry point's: the caller's arena outlives the
         // session and is used by nothing else.
         let inner = match unsafe { caller_arena(&o)? } {
@@ -1115,7 +1129,8 @@ pub unsafe extern "C" fn csflow_session_run(
         low: std::ptr::null_mut(),
         initial: std::ptr::null_mut(),
     };
-    run("csflow_session_run", session, frame1, frame2, &output, None)
+    // SAFETY: the caller's pointers satisfy `run`'s contract, which is this entry point's.
+    unsafe { run("csflow_session_run", session, frame1, frame2, &output, None) }
 }
 
 /// Computes the optical flow from `frame1` to `frame2`, optionally with the 1/8-resolution results.
@@ -1139,15 +1154,20 @@ pub unsafe extern "C" fn csflow_session_run_ex(
     frame2: *const CsflowImage,
     output: *const CsflowFlowOutput,
 ) -> CsflowStatus {
-    match read_output("csflow_session_run_ex", output) {
-        Ok(output) => run(
-            "csflow_session_run_ex",
-            session,
-            frame1,
-            frame2,
-            &output,
-            None,
-        ),
+    // SAFETY: the caller's pointers satisfy `read_output`'s and `run`'s contracts, which are this
+    // entry point's.
+    match unsafe { read_output("csflow_session_run_ex", output) } {
+        // SAFETY: as above: the entry point's contract is `run`'s.
+        Ok(output) => unsafe {
+            run(
+                "csflow_session_run_ex",
+                session,
+                frame1,
+                frame2,
+                &output,
+                None,
+            )
+        },
         Err(status) => status,
     }
 }
@@ -1168,15 +1188,20 @@ pub unsafe extern "C" fn csflow_session_run_planar(
     frame2: *const CsflowPlanarImage,
     output: *const CsflowFlowOutput,
 ) -> CsflowStatus {
-    match read_output("csflow_session_run_planar", output) {
-        Ok(output) => run(
-            "csflow_session_run_planar",
-            session,
-            frame1,
-            frame2,
-            &output,
-            None,
-        ),
+    // SAFETY: the caller's pointers satisfy `read_output`'s and `run`'s contracts, which are this
+    // entry point's.
+    match unsafe { read_output("csflow_session_run_planar", output) } {
+        // SAFETY: as above: the entry point's contract is `run`'s.
+        Ok(output) => unsafe {
+            run(
+                "csflow_session_run_planar",
+                session,
+                frame1,
+                frame2,
+                &output,
+                None,
+            )
+        },
         Err(status) => status,
     }
 }
@@ -1193,7 +1218,8 @@ unsafe fn read_output(
         initial: std::ptr::null_mut(),
     };
     entry_value(name, || {
-        read_versioned(output, "output", CSFLOW_FLOW_OUTPUT_SIZE_V1, empty)
+        // SAFETY: NULL or a versioned struct of at least its `struct_size` (this function's contract).
+        unsafe { read_versioned(output, "output", CSFLOW_FLOW_OUTPUT_SIZE_V1, empty) }
     })
 }
 
@@ -1259,7 +1285,8 @@ unsafe fn run<F: FrameDesc>(
             initial,
         };
         let report = match &reporting {
-            Some(r) => stream::ReportOut::new(r.report)?,
+            // SAFETY: NULL or a writable report (this function's contract).
+            Some(r) => unsafe { stream::ReportOut::new(r.report) }?,
             None => None,
         };
         let inner = &mut s.session;
@@ -1310,7 +1337,8 @@ pub unsafe extern "C" fn csflow_image_data_load(
 ) -> CsflowStatus {
     entry("csflow_image_data_load", || {
         let out = OutPtr::new_nulled(image, "image")?;
-        let path = cstr_path(path, "path")?;
+        // SAFETY: `path` is NULL or a NUL-terminated string (caller contract); NULL is reported.
+        let path = unsafe { cstr_path(path, "path") }?;
         let format = pixel_format_checked(pixel_format)?;
         let data = util::decode_image(&path, format)?;
         out.write(Box::into_raw(Box::new(data)));
@@ -1330,7 +1358,8 @@ pub unsafe extern "C" fn csflow_image_data_view(
 ) -> CsflowStatus {
     entry("csflow_image_data_view", || {
         let out = OutPtr::new(view, "view")?;
-        let i = util::as_ref(image, "image")?;
+        // SAFETY: live image data or NULL (caller contract); NULL is reported.
+        let i = unsafe { util::as_ref(image, "image") }?;
         let bpp = pixel_format(i.format as i32, "image")?.bytes_per_pixel();
         out.write(CsflowImage {
             data: i.pixels.as_ptr().cast(),

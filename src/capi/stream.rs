@@ -474,7 +474,8 @@ pub unsafe extern "C" fn csflow_stream_arena_size(
         o.arena_size = 0;
         // SAFETY: the struct pointer is NULL or a versioned struct of at least its `struct_size` (caller contract); the reader checks it before reading further.
         let stream = unsafe { read_stream_options(stream_options) }?;
-        out.write(stream.arena_bytes(&o.to_rust()?)?);
+        // SAFETY: the options' `cpu_cores` are the caller's to keep readable for the call.
+        out.write(stream.arena_bytes(&unsafe { o.to_rust() }?)?);
         Ok(())
     })
 }
@@ -503,7 +504,8 @@ pub unsafe extern "C" fn csflow_stream_create(
         let model = unsafe { util::as_ref(model, "model") }?;
         // SAFETY: the struct pointer is NULL or a versioned struct of at least its `struct_size` (caller contract); the reader checks it before reading further.
         let o = unsafe { read_options(session_options) }?;
-        let session = o.to_rust()?;
+        // SAFETY: the options' `cpu_cores` are the caller's to keep readable for the call.
+        let session = unsafe { o.to_rust() }?;
         // SAFETY: the struct pointer is NULL or a versioned struct of at least its `struct_size` (caller contract); the reader checks it before reading further.
         let options = unsafe { read_stream_options(stream_options) }?;
         // SAFETY: the caller keeps a named arena alive until csflow_stream_free.

@@ -225,27 +225,37 @@ pub(crate) mod simd {
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load16(p: *const f32) -> __m512 {
-            _mm512_loadu_ps(p)
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm512_loadu_ps(p) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load16_masked(p: *const f32, mask: __mmask16) -> __m512 {
-            _mm512_maskz_loadu_ps(mask, p)
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm512_maskz_loadu_ps(mask, p) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn store16_masked(p: *mut f32, mask: __mmask16, v: __m512) {
-            _mm512_mask_storeu_ps(p, mask, v)
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm512_mask_storeu_ps(p, mask, v) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load8(p: *const f32) -> __m256 {
-            _mm256_loadu_ps(p)
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm256_loadu_ps(p) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn store8(p: *mut f32, v: __m256) {
-            _mm256_storeu_ps(p, v)
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm256_storeu_ps(p, v) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
@@ -264,47 +274,65 @@ pub(crate) mod simd {
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load16(p: *const f16) -> __m512 {
-            _mm512_cvtph_ps(_mm256_loadu_si256(p.cast()))
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm512_cvtph_ps(_mm256_loadu_si256(p.cast())) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load16_masked(p: *const f16, mask: __mmask16) -> __m512 {
-            // A 32-lane masked load (AVX-512 BW; the 16-lane form would need VL) of which 16 are used.
-            let h = _mm512_maskz_loadu_epi16(mask as __mmask32, p.cast());
-            _mm512_cvtph_ps(_mm512_castsi512_si256(h))
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe {
+                // A 32-lane masked load (AVX-512 BW; the 16-lane form would need VL) of which 16 are used.
+                let h = _mm512_maskz_loadu_epi16(mask as __mmask32, p.cast());
+                _mm512_cvtph_ps(_mm512_castsi512_si256(h))
+            }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn store16_masked(p: *mut f16, mask: __mmask16, v: __m512) {
-            let h = _mm512_castsi256_si512(_mm512_cvtps_ph::<ROUND>(v));
-            _mm512_mask_storeu_epi16(p.cast(), mask as __mmask32, h)
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe {
+                let h = _mm512_castsi256_si512(_mm512_cvtps_ph::<ROUND>(v));
+                _mm512_mask_storeu_epi16(p.cast(), mask as __mmask32, h)
+            }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn load8(p: *const f16) -> __m256 {
-            _mm256_cvtph_ps(_mm_loadu_si128(p.cast()))
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm256_cvtph_ps(_mm_loadu_si128(p.cast())) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn store8(p: *mut f16, v: __m256) {
-            _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v))
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe { _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v)) }
         }
         #[cfg(target_arch = "x86_64")]
         #[inline(always)]
         unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
-            debug_assert!(len <= BUF);
-            for j in (0..len).step_by(8) {
-                let v = if j + 8 <= len {
-                    Self::load8(src.add(j))
-                } else {
-                    // AVX2 has no 16-bit masked load: copy the tail out first.
-                    let mut tail = [f16::ZERO; 8];
-                    core::ptr::copy_nonoverlapping(src.add(j), tail.as_mut_ptr(), len - j);
-                    Self::load8(tail.as_ptr())
-                };
-                _mm256_storeu_ps(dst.add(j), v);
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+            unsafe {
+                debug_assert!(len <= BUF);
+                for j in (0..len).step_by(8) {
+                    let v = if j + 8 <= len {
+                        Self::load8(src.add(j))
+                    } else {
+                        // AVX2 has no 16-bit masked load: copy the tail out first.
+                        let mut tail = [f16::ZERO; 8];
+                        core::ptr::copy_nonoverlapping(src.add(j), tail.as_mut_ptr(), len - j);
+                        Self::load8(tail.as_ptr())
+                    };
+                    _mm256_storeu_ps(dst.add(j), v);
+                }
+                dst
             }
-            dst
         }
     }
 }
@@ -346,15 +374,19 @@ mod x86 {
         len: usize,
         buf: *mut f32,
     ) -> [*const f32; MR] {
-        let mut rows = [core::ptr::null(); MR];
-        for i in 0..MR {
-            rows[i] = if i < m {
-                T::widen8(origin.add(i * a_step + k0), len, buf.add(i * BUF))
-            } else {
-                rows[m - 1]
-            };
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let mut rows = [core::ptr::null(); MR];
+            for i in 0..MR {
+                rows[i] = if i < m {
+                    T::widen8(origin.add(i * a_step + k0), len, buf.add(i * BUF))
+                } else {
+                    rows[m - 1]
+                };
+            }
+            rows
         }
-        rows
     }
 
     /// `rows` for AVX-512, widening the `MR` rows together (rows past `m` widen the last valid row
@@ -368,24 +400,29 @@ mod x86 {
         len: usize,
         buf: *mut f32,
     ) -> [*const f32; MR] {
-        let src: [*const T; MR] = core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step + k0));
-        if T::CHUNK == usize::MAX {
-            return src.map(|p| p.cast());
-        }
-        let full = len & !15;
-        for j in (0..full).step_by(16) {
-            for (i, p) in src.iter().enumerate() {
-                _mm512_storeu_ps(buf.add(i * BUF + j), T::load16(p.add(j)));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let src: [*const T; MR] =
+                core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step + k0));
+            if T::CHUNK == usize::MAX {
+                return src.map(|p| p.cast());
             }
-        }
-        if full < len {
-            let mask = ((1u32 << (len - full)) - 1) as __mmask16;
-            for (i, p) in src.iter().enumerate() {
-                let v = T::load16_masked(p.add(full), mask);
-                _mm512_storeu_ps(buf.add(i * BUF + full), v);
+            let full = len & !15;
+            for j in (0..full).step_by(16) {
+                for (i, p) in src.iter().enumerate() {
+                    _mm512_storeu_ps(buf.add(i * BUF + j), T::load16(p.add(j)));
+                }
             }
+            if full < len {
+                let mask = ((1u32 << (len - full)) - 1) as __mmask16;
+                for (i, p) in src.iter().enumerate() {
+                    let v = T::load16_masked(p.add(full), mask);
+                    _mm512_storeu_ps(buf.add(i * BUF + full), v);
+                }
+            }
+            core::array::from_fn(|i| buf.add(i * BUF).cast_const())
         }
-        core::array::from_fn(|i| buf.add(i * BUF).cast_const())
     }
 
     /// `acc[i] += Σ_taps Σ_k input[a_base + tap.a + i·a_step + k] · panel[tap.b + k·NR ..]` for the
@@ -402,20 +439,24 @@ mod x86 {
         panel: *const W,
         buf: *mut f32,
     ) {
-        for tap in taps {
-            let origin = input.offset(a_base + tap.a);
-            let mut b = panel.add(tap.b);
-            for k0 in (0..tap.k).step_by(T::CHUNK) {
-                let len = (tap.k - k0).min(T::CHUNK);
-                let rows = rows16::<T, MR>(origin, m, a_step, k0, len, buf);
-                for k in 0..len {
-                    // One conversion per 16 f16 weights, shared by the MR rows.
-                    let bv: [__m512; V] = core::array::from_fn(|v| W::load16(b.add(16 * v)));
-                    b = b.add(NR);
-                    for i in 0..MR {
-                        let a = _mm512_set1_ps(*rows[i].add(k));
-                        for v in 0..V {
-                            acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            for tap in taps {
+                let origin = input.offset(a_base + tap.a);
+                let mut b = panel.add(tap.b);
+                for k0 in (0..tap.k).step_by(T::CHUNK) {
+                    let len = (tap.k - k0).min(T::CHUNK);
+                    let rows = rows16::<T, MR>(origin, m, a_step, k0, len, buf);
+                    for k in 0..len {
+                        // One conversion per 16 f16 weights, shared by the MR rows.
+                        let bv: [__m512; V] = core::array::from_fn(|v| W::load16(b.add(16 * v)));
+                        b = b.add(NR);
+                        for i in 0..MR {
+                            let a = _mm512_set1_ps(*rows[i].add(k));
+                            for v in 0..V {
+                                acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+                            }
                         }
                     }
                 }
@@ -432,9 +473,13 @@ mod x86 {
         m: usize,
         masks: &[__mmask16; V],
     ) {
-        for (i, row) in acc.iter_mut().enumerate().take(m) {
-            for v in 0..V {
-                row[v] = T::load16_masked(o.add(i * step + 16 * v), masks[v]);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            for (i, row) in acc.iter_mut().enumerate().take(m) {
+                for v in 0..V {
+                    row[v] = T::load16_masked(o.add(i * step + 16 * v), masks[v]);
+                }
             }
         }
     }
@@ -449,34 +494,42 @@ mod x86 {
         masks: &[__mmask16; V],
         relu: bool,
     ) {
-        let zero = _mm512_setzero_ps();
-        for (i, row) in acc.iter().enumerate().take(m) {
-            for v in 0..V {
-                let value = if relu {
-                    _mm512_max_ps(row[v], zero)
-                } else {
-                    row[v]
-                };
-                T::store16_masked(o.add(i * step + 16 * v), masks[v], value);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let zero = _mm512_setzero_ps();
+            for (i, row) in acc.iter().enumerate().take(m) {
+                for v in 0..V {
+                    let value = if relu {
+                        _mm512_max_ps(row[v], zero)
+                    } else {
+                        row[v]
+                    };
+                    T::store16_masked(o.add(i * step + 16 * v), masks[v], value);
+                }
             }
         }
     }
 
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
-        let out = t.out.as_mut_ptr().add(t.out_base);
-        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
-        let bias: [__m512; V] =
-            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
-        let mut acc = [bias; MR512];
-        if t.accumulate {
-            load_rows(&mut acc, out, t.out_step, t.m, &masks);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let out = t.out.as_mut_ptr().add(t.out_base);
+            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+            let bias: [__m512; V] =
+                core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+            let mut acc = [bias; MR512];
+            if t.accumulate {
+                load_rows(&mut acc, out, t.out_step, t.m, &masks);
+            }
+            let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
+            let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
+            let buf = buf.as_mut_ptr().cast();
+            reduce512(&mut acc, input, t.a_base, t.a_step, t.m, t.taps, panel, buf);
+            store_rows(&acc, out, t.out_step, t.m, &masks, t.relu);
         }
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
-        let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
-        let buf = buf.as_mut_ptr().cast();
-        reduce512(&mut acc, input, t.a_base, t.a_step, t.m, t.taps, panel, buf);
-        store_rows(&acc, out, t.out_step, t.m, &masks, t.relu);
     }
 
     /// A tile of any height `m` (a run of output pixels `a_step` apart), done as register tiles of
@@ -486,155 +539,163 @@ mod x86 {
     /// f32 buffer (never rounded to the stored type); the output is written once, after the last block.
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn wide_avx512<T: FloatElement>(t: &mut Tile<T>) {
-        let out = t.out.as_mut_ptr().add(t.out_base);
-        let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
-        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
-        let all = [!0 as __mmask16; V];
-        let bias: [__m512; V] =
-            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
-        let buf: *mut f32 = buf.as_mut_ptr().cast();
-        let mut wbuf = MaybeUninit::<[f32; KC * NR]>::uninit();
-        let wbuf: *mut f32 = wbuf.as_mut_ptr().cast();
-        let mut part = MaybeUninit::<[f32; CP * NR]>::uninit();
-        let part: *mut f32 = part.as_mut_ptr().cast();
-        let total: usize = t.taps.iter().map(|tap| tap.k).sum();
-        // One block: its weights are widened once for the whole run and no partial sums are kept.
-        let chunk = if total <= KC && t.taps.len() <= MAXP {
-            t.m
-        } else {
-            CP
-        };
-        for c0 in (0..t.m).step_by(chunk) {
-            let cm = (t.m - c0).min(chunk);
-            let a_base = t.a_base + (c0 * t.a_step) as isize;
-            let o = out.add(c0 * t.out_step);
-            let (mut tap_i, mut done, mut first) = (0, 0, true);
-            loop {
-                // The next block: pieces of taps totalling at most KC, their panel rows widened into
-                // `wbuf` back to back (each piece's `b` now indexes `wbuf`).
-                let mut pieces = [Tap::default(); MAXP];
-                let (mut np, mut kb) = (0, 0);
-                while tap_i < t.taps.len() && kb < KC && np < MAXP {
-                    let tap = t.taps[tap_i];
-                    let k = (tap.k - done).min(KC - kb);
-                    if k > 0 {
-                        let src = panel.add(tap.b + done * NR);
-                        for j in (0..k * NR).step_by(16) {
-                            _mm512_storeu_ps(wbuf.add(kb * NR + j), T::load16(src.add(j)));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let out = t.out.as_mut_ptr().add(t.out_base);
+            let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
+            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+            let all = [!0 as __mmask16; V];
+            let bias: [__m512; V] =
+                core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+            let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
+            let buf: *mut f32 = buf.as_mut_ptr().cast();
+            let mut wbuf = MaybeUninit::<[f32; KC * NR]>::uninit();
+            let wbuf: *mut f32 = wbuf.as_mut_ptr().cast();
+            let mut part = MaybeUninit::<[f32; CP * NR]>::uninit();
+            let part: *mut f32 = part.as_mut_ptr().cast();
+            let total: usize = t.taps.iter().map(|tap| tap.k).sum();
+            // One block: its weights are widened once for the whole run and no partial sums are kept.
+            let chunk = if total <= KC && t.taps.len() <= MAXP {
+                t.m
+            } else {
+                CP
+            };
+            for c0 in (0..t.m).step_by(chunk) {
+                let cm = (t.m - c0).min(chunk);
+                let a_base = t.a_base + (c0 * t.a_step) as isize;
+                let o = out.add(c0 * t.out_step);
+                let (mut tap_i, mut done, mut first) = (0, 0, true);
+                loop {
+                    // The next block: pieces of taps totalling at most KC, their panel rows widened into
+                    // `wbuf` back to back (each piece's `b` now indexes `wbuf`).
+                    let mut pieces = [Tap::default(); MAXP];
+                    let (mut np, mut kb) = (0, 0);
+                    while tap_i < t.taps.len() && kb < KC && np < MAXP {
+                        let tap = t.taps[tap_i];
+                        let k = (tap.k - done).min(KC - kb);
+                        if k > 0 {
+                            let src = panel.add(tap.b + done * NR);
+                            for j in (0..k * NR).step_by(16) {
+                                _mm512_storeu_ps(wbuf.add(kb * NR + j), T::load16(src.add(j)));
+                            }
+                            pieces[np] = Tap {
+                                a: tap.a + done as isize,
+                                b: kb * NR,
+                                k,
+                            };
+                            np += 1;
                         }
-                        pieces[np] = Tap {
-                            a: tap.a + done as isize,
-                            b: kb * NR,
-                            k,
-                        };
-                        np += 1;
+                        kb += k;
+                        done += k;
+                        if done == tap.k {
+                            (tap_i, done) = (tap_i + 1, 0);
+                        }
                     }
-                    kb += k;
-                    done += k;
-                    if done == tap.k {
-                        (tap_i, done) = (tap_i + 1, 0);
+                    let last = tap_i == t.taps.len();
+                    let pieces = &pieces[..np];
+                    for g in (0..cm).step_by(MR512) {
+                        let m = (cm - g).min(MR512);
+                        let mut acc = [bias; MR512];
+                        if !first {
+                            load_rows(&mut acc, part.add(g * NR), NR, m, &all);
+                        } else if t.accumulate {
+                            load_rows(&mut acc, o.add(g * t.out_step), t.out_step, m, &masks);
+                        }
+                        let a = a_base + (g * t.a_step) as isize;
+                        reduce512(
+                            &mut acc,
+                            input,
+                            a,
+                            t.a_step,
+                            m,
+                            pieces,
+                            wbuf.cast_const(),
+                            buf,
+                        );
+                        if last {
+                            let dst = o.add(g * t.out_step);
+                            store_rows(&acc, dst, t.out_step, m, &masks, t.relu);
+                        } else {
+                            store_rows(&acc, part.add(g * NR), NR, m, &all, false);
+                        }
                     }
-                }
-                let last = tap_i == t.taps.len();
-                let pieces = &pieces[..np];
-                for g in (0..cm).step_by(MR512) {
-                    let m = (cm - g).min(MR512);
-                    let mut acc = [bias; MR512];
-                    if !first {
-                        load_rows(&mut acc, part.add(g * NR), NR, m, &all);
-                    } else if t.accumulate {
-                        load_rows(&mut acc, o.add(g * t.out_step), t.out_step, m, &masks);
-                    }
-                    let a = a_base + (g * t.a_step) as isize;
-                    reduce512(
-                        &mut acc,
-                        input,
-                        a,
-                        t.a_step,
-                        m,
-                        pieces,
-                        wbuf.cast_const(),
-                        buf,
-                    );
                     if last {
-                        let dst = o.add(g * t.out_step);
-                        store_rows(&acc, dst, t.out_step, m, &masks, t.relu);
-                    } else {
-                        store_rows(&acc, part.add(g * NR), NR, m, &all, false);
+                        break;
                     }
+                    first = false;
                 }
-                if last {
-                    break;
-                }
-                first = false;
             }
         }
     }
 
     #[target_feature(enable = "avx2,fma,f16c")]
     pub unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
-        const MR: usize = 6;
-        let input = t.input.as_ptr();
-        let panel = t.panel.as_ptr();
-        let out = t.out.as_mut_ptr();
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
-        // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
-        for part in 0..NR / 16 {
-            let col = part * 16;
-            if col >= t.n {
-                break;
-            }
-            let n_here = (t.n - col).min(16);
-            let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
-            let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
-            if t.accumulate {
-                for i in 0..t.m {
-                    let mut tmp = [T::default(); 16];
-                    core::ptr::copy_nonoverlapping(
-                        out.add(t.out_base + i * t.out_step + col),
-                        tmp.as_mut_ptr(),
-                        n_here,
-                    );
-                    acc_a[i] = T::load8(tmp.as_ptr());
-                    acc_b[i] = T::load8(tmp.as_ptr().add(8));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            const MR: usize = 6;
+            let input = t.input.as_ptr();
+            let panel = t.panel.as_ptr();
+            let out = t.out.as_mut_ptr();
+            let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
+            // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
+            for part in 0..NR / 16 {
+                let col = part * 16;
+                if col >= t.n {
+                    break;
                 }
-            }
-            for tap in t.taps {
-                let origin = input.offset(t.a_base + tap.a);
-                let mut b = panel.add(tap.b + col);
-                for k0 in (0..tap.k).step_by(T::CHUNK) {
-                    let len = (tap.k - k0).min(T::CHUNK);
-                    let rows =
-                        rows::<T, MR>(origin, t.m, t.a_step, k0, len, buf.as_mut_ptr().cast());
-                    for k in 0..len {
-                        let b_a = T::load8(b);
-                        let b_b = T::load8(b.add(8));
-                        b = b.add(NR);
-                        for i in 0..MR {
-                            let a = _mm256_broadcast_ss(&*rows[i].add(k));
-                            acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
-                            acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
+                let n_here = (t.n - col).min(16);
+                let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
+                let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
+                if t.accumulate {
+                    for i in 0..t.m {
+                        let mut tmp = [T::default(); 16];
+                        core::ptr::copy_nonoverlapping(
+                            out.add(t.out_base + i * t.out_step + col),
+                            tmp.as_mut_ptr(),
+                            n_here,
+                        );
+                        acc_a[i] = T::load8(tmp.as_ptr());
+                        acc_b[i] = T::load8(tmp.as_ptr().add(8));
+                    }
+                }
+                for tap in t.taps {
+                    let origin = input.offset(t.a_base + tap.a);
+                    let mut b = panel.add(tap.b + col);
+                    for k0 in (0..tap.k).step_by(T::CHUNK) {
+                        let len = (tap.k - k0).min(T::CHUNK);
+                        let rows =
+                            rows::<T, MR>(origin, t.m, t.a_step, k0, len, buf.as_mut_ptr().cast());
+                        for k in 0..len {
+                            let b_a = T::load8(b);
+                            let b_b = T::load8(b.add(8));
+                            b = b.add(NR);
+                            for i in 0..MR {
+                                let a = _mm256_broadcast_ss(&*rows[i].add(k));
+                                acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
+                                acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
+                            }
                         }
                     }
                 }
-            }
-            let zero = _mm256_setzero_ps();
-            for i in 0..t.m {
-                let (mut va, mut vb) = (acc_a[i], acc_b[i]);
-                if t.relu {
-                    va = _mm256_max_ps(va, zero);
-                    vb = _mm256_max_ps(vb, zero);
-                }
-                let o = out.add(t.out_base + i * t.out_step + col);
-                if n_here == 16 {
-                    T::store8(o, va);
-                    T::store8(o.add(8), vb);
-                } else {
-                    let mut tmp = [T::default(); 16];
-                    T::store8(tmp.as_mut_ptr(), va);
-                    T::store8(tmp.as_mut_ptr().add(8), vb);
-                    core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
+                let zero = _mm256_setzero_ps();
+                for i in 0..t.m {
+                    let (mut va, mut vb) = (acc_a[i], acc_b[i]);
+                    if t.relu {
+                        va = _mm256_max_ps(va, zero);
+                        vb = _mm256_max_ps(vb, zero);
+                    }
+                    let o = out.add(t.out_base + i * t.out_step + col);
+                    if n_here == 16 {
+                        T::store8(o, va);
+                        T::store8(o.add(8), vb);
+                    } else {
+                        let mut tmp = [T::default(); 16];
+                        T::store8(tmp.as_mut_ptr(), va);
+                        T::store8(tmp.as_mut_ptr().add(8), vb);
+                        core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
+                    }
                 }
             }
         }

@@ -332,14 +332,20 @@ mod x86 {
     ///
     /// SAFETY (caller): `QTile::check` passed for this tile.
     unsafe fn rows<const MR: usize>(t: &QTile, tap: &super::Tap) -> [*const u8; MR] {
-        let origin = t.input.as_ptr().offset(t.a_base + tap.a);
-        core::array::from_fn(|i| origin.add(i.min(t.m - 1) * t.a_step))
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let origin = t.input.as_ptr().offset(t.a_base + tap.a);
+            core::array::from_fn(|i| origin.add(i.min(t.m - 1) * t.a_step))
+        }
     }
 
     /// The 4 input bytes of one reduction group, broadcast to every 32-bit lane.
     #[inline(always)]
     unsafe fn group(row: *const u8, k: usize) -> i32 {
-        row.add(k).cast::<i32>().read_unaligned()
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe { row.add(k).cast::<i32>().read_unaligned() }
     }
 
     // ---- AVX-512 ----
@@ -357,24 +363,28 @@ mod x86 {
     #[target_feature(enable = "avx512f,avx512bw")]
     #[inline]
     unsafe fn stage_512(rq: &Requant, c: usize) -> Stage512 {
-        let m = _mm512_loadu_si512(rq.multiplier.as_ptr().add(c).cast());
-        let s = _mm512_loadu_si512(rq.shift.as_ptr().add(c).cast());
-        let zero = _mm512_loadu_si512(rq.zero.as_ptr().add(c).cast());
-        let s = [
-            _mm512_and_si512(s, _mm512_set1_epi64(0xffff_ffff)),
-            _mm512_srli_epi64(s, 32),
-        ];
-        let one = _mm512_set1_epi64(1);
-        Stage512 {
-            m: [m, _mm512_srli_epi64(m, 32)],
-            s,
-            round: s.map(|s| _mm512_sllv_epi64(one, _mm512_sub_epi64(s, one))),
-            zero,
-            lo: if rq.relu {
-                zero
-            } else {
-                _mm512_setzero_si512()
-            },
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let m = _mm512_loadu_si512(rq.multiplier.as_ptr().add(c).cast());
+            let s = _mm512_loadu_si512(rq.shift.as_ptr().add(c).cast());
+            let zero = _mm512_loadu_si512(rq.zero.as_ptr().add(c).cast());
+            let s = [
+                _mm512_and_si512(s, _mm512_set1_epi64(0xffff_ffff)),
+                _mm512_srli_epi64(s, 32),
+            ];
+            let one = _mm512_set1_epi64(1);
+            Stage512 {
+                m: [m, _mm512_srli_epi64(m, 32)],
+                s,
+                round: s.map(|s| _mm512_sllv_epi64(one, _mm512_sub_epi64(s, one))),
+                zero,
+                lo: if rq.relu {
+                    zero
+                } else {
+                    _mm512_setzero_si512()
+                },
+            }
         }
     }
 
@@ -396,29 +406,37 @@ mod x86 {
     #[target_feature(enable = "avx512f,avx512bw")]
     #[inline]
     unsafe fn store_512(acc: __m512i, st: &Stage512, dst: *mut u8, mask: __mmask16) {
-        let even = scale_even_512(acc, st, 0);
-        let odd = scale_even_512(_mm512_srli_epi64(acc, 32), st, 1);
-        let y = _mm512_mask_blend_epi32(0xaaaa, even, _mm512_slli_epi64(odd, 32));
-        let v = _mm512_min_epi32(
-            _mm512_max_epi32(_mm512_add_epi32(y, st.zero), st.lo),
-            _mm512_set1_epi32(255),
-        );
-        _mm512_mask_cvtepi32_storeu_epi8(dst.cast(), mask, v);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let even = scale_even_512(acc, st, 0);
+            let odd = scale_even_512(_mm512_srli_epi64(acc, 32), st, 1);
+            let y = _mm512_mask_blend_epi32(0xaaaa, even, _mm512_slli_epi64(odd, 32));
+            let v = _mm512_min_epi32(
+                _mm512_max_epi32(_mm512_add_epi32(y, st.zero), st.lo),
+                _mm512_set1_epi32(255),
+            );
+            _mm512_mask_cvtepi32_storeu_epi8(dst.cast(), mask, v);
+        }
     }
 
     /// Requantizes and stores the first `m` rows of a tile's accumulators.
     #[target_feature(enable = "avx512f,avx512bw")]
     #[inline]
     unsafe fn store_rows_512(t: &mut QTile, acc: &[[__m512i; 2]]) {
-        let out = t.out.as_mut_ptr();
-        for v in 0..2 {
-            if 16 * v >= t.n {
-                break;
-            }
-            let stage = stage_512(t.requant, 16 * v);
-            for (i, row) in acc.iter().enumerate().take(t.m) {
-                let o = out.add(t.out_base + i * t.out_step + 16 * v);
-                store_512(row[v], &stage, o, lanes(t.n, v));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let out = t.out.as_mut_ptr();
+            for v in 0..2 {
+                if 16 * v >= t.n {
+                    break;
+                }
+                let stage = stage_512(t.requant, 16 * v);
+                for (i, row) in acc.iter().enumerate().take(t.m) {
+                    let o = out.add(t.out_base + i * t.out_step + 16 * v);
+                    store_512(row[v], &stage, o, lanes(t.n, v));
+                }
             }
         }
     }
@@ -426,66 +444,76 @@ mod x86 {
     #[target_feature(enable = "avx512f,avx512bw")]
     #[inline]
     unsafe fn bias_512(t: &QTile) -> [__m512i; 2] {
-        core::array::from_fn(|v| _mm512_loadu_si512(t.bias.as_ptr().add(16 * v).cast()))
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe { core::array::from_fn(|v| _mm512_loadu_si512(t.bias.as_ptr().add(16 * v).cast())) }
     }
 
     /// AVX-512 without VNNI: the 4-wide u8×i8 dot as two exact `vpmaddwd` on the even bytes (0, 2) and
     /// the odd bytes (1, 3) of each group, zero-extended (inputs) and sign-extended (weights) to 16 bits.
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn tile_avx512(t: &mut QTile) {
-        const MR: usize = super::q_rows_per_tile(Isa::Avx512);
-        let low_bytes = _mm512_set1_epi16(0x00ff);
-        let mut acc = [bias_512(t); MR];
-        for tap in t.taps {
-            let rows = rows::<MR>(t, tap);
-            let mut b = t.panel.as_ptr().add(tap.b);
-            let mut k = 0;
-            while k < tap.k {
-                let w: [__m512i; 2] =
-                    core::array::from_fn(|v| _mm512_loadu_si512(b.add(64 * v).cast()));
-                let w_even = w.map(|x| _mm512_srai_epi16(_mm512_slli_epi16(x, 8), 8));
-                let w_odd = w.map(|x| _mm512_srai_epi16(x, 8));
-                b = b.add(4 * NR);
-                for i in 0..MR {
-                    let a = _mm512_set1_epi32(group(rows[i], k));
-                    let a_even = _mm512_and_si512(a, low_bytes);
-                    let a_odd = _mm512_srli_epi16(a, 8);
-                    for v in 0..2 {
-                        let dot = _mm512_add_epi32(
-                            _mm512_madd_epi16(a_even, w_even[v]),
-                            _mm512_madd_epi16(a_odd, w_odd[v]),
-                        );
-                        acc[i][v] = _mm512_add_epi32(acc[i][v], dot);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            const MR: usize = super::q_rows_per_tile(Isa::Avx512);
+            let low_bytes = _mm512_set1_epi16(0x00ff);
+            let mut acc = [bias_512(t); MR];
+            for tap in t.taps {
+                let rows = rows::<MR>(t, tap);
+                let mut b = t.panel.as_ptr().add(tap.b);
+                let mut k = 0;
+                while k < tap.k {
+                    let w: [__m512i; 2] =
+                        core::array::from_fn(|v| _mm512_loadu_si512(b.add(64 * v).cast()));
+                    let w_even = w.map(|x| _mm512_srai_epi16(_mm512_slli_epi16(x, 8), 8));
+                    let w_odd = w.map(|x| _mm512_srai_epi16(x, 8));
+                    b = b.add(4 * NR);
+                    for i in 0..MR {
+                        let a = _mm512_set1_epi32(group(rows[i], k));
+                        let a_even = _mm512_and_si512(a, low_bytes);
+                        let a_odd = _mm512_srli_epi16(a, 8);
+                        for v in 0..2 {
+                            let dot = _mm512_add_epi32(
+                                _mm512_madd_epi16(a_even, w_even[v]),
+                                _mm512_madd_epi16(a_odd, w_odd[v]),
+                            );
+                            acc[i][v] = _mm512_add_epi32(acc[i][v], dot);
+                        }
                     }
+                    k += 4;
                 }
-                k += 4;
             }
+            store_rows_512(t, &acc);
         }
-        store_rows_512(t, &acc);
     }
 
     /// AVX-512 VNNI: one `vpdpbusd` per 16 channels and group of 4 reduction values.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub unsafe fn tile_vnni(t: &mut QTile) {
-        const MR: usize = super::q_rows_per_tile(Isa::Vnni);
-        let mut acc = [bias_512(t); MR];
-        for tap in t.taps {
-            let rows = rows::<MR>(t, tap);
-            let mut b = t.panel.as_ptr().add(tap.b);
-            let mut k = 0;
-            while k < tap.k {
-                let w0 = _mm512_loadu_si512(b.cast());
-                let w1 = _mm512_loadu_si512(b.add(64).cast());
-                b = b.add(4 * NR);
-                for i in 0..MR {
-                    let a = _mm512_set1_epi32(group(rows[i], k));
-                    acc[i][0] = _mm512_dpbusd_epi32(acc[i][0], a, w0);
-                    acc[i][1] = _mm512_dpbusd_epi32(acc[i][1], a, w1);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            const MR: usize = super::q_rows_per_tile(Isa::Vnni);
+            let mut acc = [bias_512(t); MR];
+            for tap in t.taps {
+                let rows = rows::<MR>(t, tap);
+                let mut b = t.panel.as_ptr().add(tap.b);
+                let mut k = 0;
+                while k < tap.k {
+                    let w0 = _mm512_loadu_si512(b.cast());
+                    let w1 = _mm512_loadu_si512(b.add(64).cast());
+                    b = b.add(4 * NR);
+                    for i in 0..MR {
+                        let a = _mm512_set1_epi32(group(rows[i], k));
+                        acc[i][0] = _mm512_dpbusd_epi32(acc[i][0], a, w0);
+                        acc[i][1] = _mm512_dpbusd_epi32(acc[i][1], a, w1);
+                    }
+                    k += 4;
                 }
-                k += 4;
             }
+            store_rows_512(t, &acc);
         }
-        store_rows_512(t, &acc);
     }
 
     // ---- AVX2 ----
@@ -512,87 +540,96 @@ mod x86 {
     #[target_feature(enable = "avx2,fma")]
     #[inline]
     unsafe fn requant_256(acc: __m256i, rq: &Requant, c: usize) -> __m256i {
-        let m = _mm256_loadu_si256(rq.multiplier.as_ptr().add(c).cast());
-        let s = _mm256_loadu_si256(rq.shift.as_ptr().add(c).cast());
-        let zero = _mm256_loadu_si256(rq.zero.as_ptr().add(c).cast());
-        let lo = if rq.relu {
-            zero
-        } else {
-            _mm256_setzero_si256()
-        };
-        let s_even = _mm256_and_si256(s, _mm256_set1_epi64x(0xffff_ffff));
-        let even = requant_even_256(acc, m, s_even);
-        let odd = requant_even_256(
-            _mm256_srli_epi64(acc, 32),
-            _mm256_srli_epi64(m, 32),
-            _mm256_srli_epi64(s, 32),
-        );
-        let y = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
-        _mm256_min_epi32(
-            _mm256_max_epi32(_mm256_add_epi32(y, zero), lo),
-            _mm256_set1_epi32(255),
-        )
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let m = _mm256_loadu_si256(rq.multiplier.as_ptr().add(c).cast());
+            let s = _mm256_loadu_si256(rq.shift.as_ptr().add(c).cast());
+            let zero = _mm256_loadu_si256(rq.zero.as_ptr().add(c).cast());
+            let lo = if rq.relu {
+                zero
+            } else {
+                _mm256_setzero_si256()
+            };
+            let s_even = _mm256_and_si256(s, _mm256_set1_epi64x(0xffff_ffff));
+            let even = requant_even_256(acc, m, s_even);
+            let odd = requant_even_256(
+                _mm256_srli_epi64(acc, 32),
+                _mm256_srli_epi64(m, 32),
+                _mm256_srli_epi64(s, 32),
+            );
+            let y = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
+            _mm256_min_epi32(
+                _mm256_max_epi32(_mm256_add_epi32(y, zero), lo),
+                _mm256_set1_epi32(255),
+            )
+        }
     }
 
     /// AVX2: the same even/odd `vpmaddwd` emulation as `tile_avx512`, the panel done as two
     /// 16-channel halves so that 8 accumulators and 4 decoded weight vectors fit in 16 registers.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn tile_avx2(t: &mut QTile) {
-        const MR: usize = super::q_rows_per_tile(Isa::Avx2);
-        let low_bytes = _mm256_set1_epi16(0x00ff);
-        let out = t.out.as_mut_ptr();
-        for half in 0..NR / 16 {
-            let col = 16 * half;
-            if col >= t.n {
-                break;
-            }
-            let n_here = (t.n - col).min(16);
-            let bias: [__m256i; 2] = core::array::from_fn(|v| {
-                _mm256_loadu_si256(t.bias.as_ptr().add(col + 8 * v).cast())
-            });
-            let mut acc = [bias; MR];
-            for tap in t.taps {
-                let rows = rows::<MR>(t, tap);
-                // Channel j's 4 bytes sit at 4·j of each group.
-                let mut b = t.panel.as_ptr().add(tap.b + 4 * col);
-                let mut k = 0;
-                while k < tap.k {
-                    let w: [__m256i; 2] =
-                        core::array::from_fn(|v| _mm256_loadu_si256(b.add(32 * v).cast()));
-                    let w_even = w.map(|x| _mm256_srai_epi16(_mm256_slli_epi16(x, 8), 8));
-                    let w_odd = w.map(|x| _mm256_srai_epi16(x, 8));
-                    b = b.add(4 * NR);
-                    for i in 0..MR {
-                        let a = _mm256_set1_epi32(group(rows[i], k));
-                        let a_even = _mm256_and_si256(a, low_bytes);
-                        let a_odd = _mm256_srli_epi16(a, 8);
-                        for v in 0..2 {
-                            let dot = _mm256_add_epi32(
-                                _mm256_madd_epi16(a_even, w_even[v]),
-                                _mm256_madd_epi16(a_odd, w_odd[v]),
-                            );
-                            acc[i][v] = _mm256_add_epi32(acc[i][v], dot);
-                        }
-                    }
-                    k += 4;
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            const MR: usize = super::q_rows_per_tile(Isa::Avx2);
+            let low_bytes = _mm256_set1_epi16(0x00ff);
+            let out = t.out.as_mut_ptr();
+            for half in 0..NR / 16 {
+                let col = 16 * half;
+                if col >= t.n {
+                    break;
                 }
-            }
-            for (i, row) in acc.iter().enumerate().take(t.m) {
-                let lo8 = requant_256(row[0], t.requant, col);
-                let hi8 = requant_256(row[1], t.requant, col + 8);
-                // packs interleaves 128-bit lanes; the permute restores channel order before the byte pack.
-                let words = _mm256_permute4x64_epi64(_mm256_packs_epi32(lo8, hi8), 0b11_01_10_00);
-                let bytes = _mm_packus_epi16(
-                    _mm256_castsi256_si128(words),
-                    _mm256_extracti128_si256(words, 1),
-                );
-                let o = out.add(t.out_base + i * t.out_step + col);
-                if n_here == 16 {
-                    _mm_storeu_si128(o.cast(), bytes);
-                } else {
-                    let mut tmp = [0u8; 16];
-                    _mm_storeu_si128(tmp.as_mut_ptr().cast(), bytes);
-                    core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
+                let n_here = (t.n - col).min(16);
+                let bias: [__m256i; 2] = core::array::from_fn(|v| {
+                    _mm256_loadu_si256(t.bias.as_ptr().add(col + 8 * v).cast())
+                });
+                let mut acc = [bias; MR];
+                for tap in t.taps {
+                    let rows = rows::<MR>(t, tap);
+                    // Channel j's 4 bytes sit at 4·j of each group.
+                    let mut b = t.panel.as_ptr().add(tap.b + 4 * col);
+                    let mut k = 0;
+                    while k < tap.k {
+                        let w: [__m256i; 2] =
+                            core::array::from_fn(|v| _mm256_loadu_si256(b.add(32 * v).cast()));
+                        let w_even = w.map(|x| _mm256_srai_epi16(_mm256_slli_epi16(x, 8), 8));
+                        let w_odd = w.map(|x| _mm256_srai_epi16(x, 8));
+                        b = b.add(4 * NR);
+                        for i in 0..MR {
+                            let a = _mm256_set1_epi32(group(rows[i], k));
+                            let a_even = _mm256_and_si256(a, low_bytes);
+                            let a_odd = _mm256_srli_epi16(a, 8);
+                            for v in 0..2 {
+                                let dot = _mm256_add_epi32(
+                                    _mm256_madd_epi16(a_even, w_even[v]),
+                                    _mm256_madd_epi16(a_odd, w_odd[v]),
+                                );
+                                acc[i][v] = _mm256_add_epi32(acc[i][v], dot);
+                            }
+                        }
+                        k += 4;
+                    }
+                }
+                for (i, row) in acc.iter().enumerate().take(t.m) {
+                    let lo8 = requant_256(row[0], t.requant, col);
+                    let hi8 = requant_256(row[1], t.requant, col + 8);
+                    // packs interleaves 128-bit lanes; the permute restores channel order before the byte pack.
+                    let words =
+                        _mm256_permute4x64_epi64(_mm256_packs_epi32(lo8, hi8), 0b11_01_10_00);
+                    let bytes = _mm_packus_epi16(
+                        _mm256_castsi256_si128(words),
+                        _mm256_extracti128_si256(words, 1),
+                    );
+                    let o = out.add(t.out_base + i * t.out_step + col);
+                    if n_here == 16 {
+                        _mm_storeu_si128(o.cast(), bytes);
+                    } else {
+                        let mut tmp = [0u8; 16];
+                        _mm_storeu_si128(tmp.as_mut_ptr().cast(), bytes);
+                        core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
+                    }
                 }
             }
         }
@@ -602,39 +639,47 @@ mod x86 {
 
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn dot_rows_avx512(a: &[u8], rows: &[u8], out: &mut [i32]) {
-        dot_rows_512::<false>(a, rows, out)
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe { dot_rows_512::<false>(a, rows, out) }
     }
 
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub unsafe fn dot_rows_vnni(a: &[u8], rows: &[u8], out: &mut [i32]) {
-        dot_rows_512::<true>(a, rows, out)
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe { dot_rows_512::<true>(a, rows, out) }
     }
 
     /// Rows in groups of up to four sharing the query's loads. Inlined into the two entry points so
     /// the non-VNNI one is compiled without VNNI.
     #[inline(always)]
     unsafe fn dot_rows_512<const VNNI: bool>(a: &[u8], rows: &[u8], out: &mut [i32]) {
-        let n = a.len();
-        // `vpdpbusd` multiplies u8 by s8: Σ a·b = Σ a·(b − 128) + 128·Σ a.
-        let correction = if VNNI {
-            128i32.wrapping_mul(sum_u8(a))
-        } else {
-            0
-        };
-        let mut r = 0;
-        while r + 4 <= out.len() {
-            rows_avx512::<4, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 4]);
-            r += 4;
-        }
-        while r + 2 <= out.len() {
-            rows_avx512::<2, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 2]);
-            r += 2;
-        }
-        if r < out.len() {
-            rows_avx512::<1, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 1]);
-        }
-        for o in out.iter_mut() {
-            *o = o.wrapping_add(correction);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let n = a.len();
+            // `vpdpbusd` multiplies u8 by s8: Σ a·b = Σ a·(b − 128) + 128·Σ a.
+            let correction = if VNNI {
+                128i32.wrapping_mul(sum_u8(a))
+            } else {
+                0
+            };
+            let mut r = 0;
+            while r + 4 <= out.len() {
+                rows_avx512::<4, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 4]);
+                r += 4;
+            }
+            while r + 2 <= out.len() {
+                rows_avx512::<2, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 2]);
+                r += 2;
+            }
+            if r < out.len() {
+                rows_avx512::<1, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 1]);
+            }
+            for o in out.iter_mut() {
+                *o = o.wrapping_add(correction);
+            }
         }
     }
 
@@ -649,71 +694,83 @@ mod x86 {
         rows: *const u8,
         out: &mut [i32],
     ) {
-        let n = a.len();
-        let low_bytes = _mm512_set1_epi16(0x00ff);
-        let flip = _mm512_set1_epi8(-128);
-        let mut acc = [_mm512_setzero_si512(); R];
-        for i in (0..n).step_by(64) {
-            let mask = chunk_mask(n, i);
-            let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
-            let (a_even, a_odd) = (_mm512_and_si512(va, low_bytes), _mm512_srli_epi16(va, 8));
-            for (r, acc_r) in acc.iter_mut().enumerate() {
-                let vb = _mm512_maskz_loadu_epi8(mask, rows.add(r * n + i).cast());
-                if VNNI {
-                    // Masked tail bytes are a = 0: their (b − 128) adds nothing.
-                    *acc_r = _mm512_dpbusd_epi32(*acc_r, va, _mm512_xor_si512(vb, flip));
-                } else {
-                    let even = _mm512_madd_epi16(a_even, _mm512_and_si512(vb, low_bytes));
-                    let odd = _mm512_madd_epi16(a_odd, _mm512_srli_epi16(vb, 8));
-                    *acc_r = _mm512_add_epi32(*acc_r, _mm512_add_epi32(even, odd));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let n = a.len();
+            let low_bytes = _mm512_set1_epi16(0x00ff);
+            let flip = _mm512_set1_epi8(-128);
+            let mut acc = [_mm512_setzero_si512(); R];
+            for i in (0..n).step_by(64) {
+                let mask = chunk_mask(n, i);
+                let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
+                let (a_even, a_odd) = (_mm512_and_si512(va, low_bytes), _mm512_srli_epi16(va, 8));
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let vb = _mm512_maskz_loadu_epi8(mask, rows.add(r * n + i).cast());
+                    if VNNI {
+                        // Masked tail bytes are a = 0: their (b − 128) adds nothing.
+                        *acc_r = _mm512_dpbusd_epi32(*acc_r, va, _mm512_xor_si512(vb, flip));
+                    } else {
+                        let even = _mm512_madd_epi16(a_even, _mm512_and_si512(vb, low_bytes));
+                        let odd = _mm512_madd_epi16(a_odd, _mm512_srli_epi16(vb, 8));
+                        *acc_r = _mm512_add_epi32(*acc_r, _mm512_add_epi32(even, odd));
+                    }
                 }
             }
-        }
-        for (o, acc_r) in out.iter_mut().zip(acc) {
-            *o = _mm512_reduce_add_epi32(acc_r);
+            for (o, acc_r) in out.iter_mut().zip(acc) {
+                *o = _mm512_reduce_add_epi32(acc_r);
+            }
         }
     }
 
     /// The AVX2 rows, 32 bytes at a time, groups of up to four; the tail in scalar.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn dot_rows_avx2(a: &[u8], rows: &[u8], out: &mut [i32]) {
-        let n = a.len();
-        let mut r = 0;
-        while r + 4 <= out.len() {
-            rows_avx2::<4>(a, &rows[r * n..(r + 4) * n], &mut out[r..r + 4]);
-            r += 4;
-        }
-        while r + 2 <= out.len() {
-            rows_avx2::<2>(a, &rows[r * n..(r + 2) * n], &mut out[r..r + 2]);
-            r += 2;
-        }
-        if r < out.len() {
-            rows_avx2::<1>(a, &rows[r * n..(r + 1) * n], &mut out[r..r + 1]);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let n = a.len();
+            let mut r = 0;
+            while r + 4 <= out.len() {
+                rows_avx2::<4>(a, &rows[r * n..(r + 4) * n], &mut out[r..r + 4]);
+                r += 4;
+            }
+            while r + 2 <= out.len() {
+                rows_avx2::<2>(a, &rows[r * n..(r + 2) * n], &mut out[r..r + 2]);
+                r += 2;
+            }
+            if r < out.len() {
+                rows_avx2::<1>(a, &rows[r * n..(r + 1) * n], &mut out[r..r + 1]);
+            }
         }
     }
 
     #[target_feature(enable = "avx2,fma")]
     #[inline]
     unsafe fn rows_avx2<const R: usize>(a: &[u8], rows: &[u8], out: &mut [i32]) {
-        let n = a.len();
-        let full = n / 32 * 32;
-        let low_bytes = _mm256_set1_epi16(0x00ff);
-        let mut acc = [_mm256_setzero_si256(); R];
-        for i in (0..full).step_by(32) {
-            let va = _mm256_loadu_si256(a.as_ptr().add(i).cast());
-            let (a_even, a_odd) = (_mm256_and_si256(va, low_bytes), _mm256_srli_epi16(va, 8));
-            for (r, acc_r) in acc.iter_mut().enumerate() {
-                let vb = _mm256_loadu_si256(rows.as_ptr().add(r * n + i).cast());
-                let even = _mm256_madd_epi16(a_even, _mm256_and_si256(vb, low_bytes));
-                let odd = _mm256_madd_epi16(a_odd, _mm256_srli_epi16(vb, 8));
-                *acc_r = _mm256_add_epi32(*acc_r, _mm256_add_epi32(even, odd));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let n = a.len();
+            let full = n / 32 * 32;
+            let low_bytes = _mm256_set1_epi16(0x00ff);
+            let mut acc = [_mm256_setzero_si256(); R];
+            for i in (0..full).step_by(32) {
+                let va = _mm256_loadu_si256(a.as_ptr().add(i).cast());
+                let (a_even, a_odd) = (_mm256_and_si256(va, low_bytes), _mm256_srli_epi16(va, 8));
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let vb = _mm256_loadu_si256(rows.as_ptr().add(r * n + i).cast());
+                    let even = _mm256_madd_epi16(a_even, _mm256_and_si256(vb, low_bytes));
+                    let odd = _mm256_madd_epi16(a_odd, _mm256_srli_epi16(vb, 8));
+                    *acc_r = _mm256_add_epi32(*acc_r, _mm256_add_epi32(even, odd));
+                }
             }
-        }
-        for (r, (o, acc_r)) in out.iter_mut().zip(acc).enumerate() {
-            let mut lanes = [0i32; 8];
-            _mm256_storeu_si256(lanes.as_mut_ptr().cast(), acc_r);
-            let tail = raw_sums_scalar(&a[full..], &rows[r * n + full..(r + 1) * n]).ab;
-            *o = lanes.iter().fold(tail, |s, &x| s.wrapping_add(x));
+            for (r, (o, acc_r)) in out.iter_mut().zip(acc).enumerate() {
+                let mut lanes = [0i32; 8];
+                _mm256_storeu_si256(lanes.as_mut_ptr().cast(), acc_r);
+                let tail = raw_sums_scalar(&a[full..], &rows[r * n + full..(r + 1) * n]).ab;
+                *o = lanes.iter().fold(tail, |s, &x| s.wrapping_add(x));
+            }
         }
     }
 
@@ -722,31 +779,35 @@ mod x86 {
     /// `Σ a·b` (u8 × u8 as even/odd 16-bit `vpmaddwd`, exact), `Σ a`, `Σ b` (`vpsadbw`), 32 bytes at a time.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn raw_sums_avx2(a: &[u8], b: &[u8]) -> RawSums {
-        let n = a.len() / 32 * 32;
-        let low_bytes = _mm256_set1_epi16(0x00ff);
-        let zero = _mm256_setzero_si256();
-        let (mut ab, mut sa, mut sb) = (zero, zero, zero);
-        for i in (0..n).step_by(32) {
-            let va = _mm256_loadu_si256(a.as_ptr().add(i).cast());
-            let vb = _mm256_loadu_si256(b.as_ptr().add(i).cast());
-            let even = _mm256_madd_epi16(
-                _mm256_and_si256(va, low_bytes),
-                _mm256_and_si256(vb, low_bytes),
-            );
-            let odd = _mm256_madd_epi16(_mm256_srli_epi16(va, 8), _mm256_srli_epi16(vb, 8));
-            ab = _mm256_add_epi32(ab, _mm256_add_epi32(even, odd));
-            sa = _mm256_add_epi64(sa, _mm256_sad_epu8(va, zero));
-            sb = _mm256_add_epi64(sb, _mm256_sad_epu8(vb, zero));
-        }
-        let (mut ab32, mut sa64, mut sb64) = ([0i32; 8], [0i64; 4], [0i64; 4]);
-        _mm256_storeu_si256(ab32.as_mut_ptr().cast(), ab);
-        _mm256_storeu_si256(sa64.as_mut_ptr().cast(), sa);
-        _mm256_storeu_si256(sb64.as_mut_ptr().cast(), sb);
-        let tail = raw_sums_scalar(&a[n..], &b[n..]);
-        RawSums {
-            ab: ab32.iter().fold(tail.ab, |s, &x| s.wrapping_add(x)),
-            a: tail.a.wrapping_add(sa64.iter().sum::<i64>() as i32),
-            b: tail.b.wrapping_add(sb64.iter().sum::<i64>() as i32),
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let n = a.len() / 32 * 32;
+            let low_bytes = _mm256_set1_epi16(0x00ff);
+            let zero = _mm256_setzero_si256();
+            let (mut ab, mut sa, mut sb) = (zero, zero, zero);
+            for i in (0..n).step_by(32) {
+                let va = _mm256_loadu_si256(a.as_ptr().add(i).cast());
+                let vb = _mm256_loadu_si256(b.as_ptr().add(i).cast());
+                let even = _mm256_madd_epi16(
+                    _mm256_and_si256(va, low_bytes),
+                    _mm256_and_si256(vb, low_bytes),
+                );
+                let odd = _mm256_madd_epi16(_mm256_srli_epi16(va, 8), _mm256_srli_epi16(vb, 8));
+                ab = _mm256_add_epi32(ab, _mm256_add_epi32(even, odd));
+                sa = _mm256_add_epi64(sa, _mm256_sad_epu8(va, zero));
+                sb = _mm256_add_epi64(sb, _mm256_sad_epu8(vb, zero));
+            }
+            let (mut ab32, mut sa64, mut sb64) = ([0i32; 8], [0i64; 4], [0i64; 4]);
+            _mm256_storeu_si256(ab32.as_mut_ptr().cast(), ab);
+            _mm256_storeu_si256(sa64.as_mut_ptr().cast(), sa);
+            _mm256_storeu_si256(sb64.as_mut_ptr().cast(), sb);
+            let tail = raw_sums_scalar(&a[n..], &b[n..]);
+            RawSums {
+                ab: ab32.iter().fold(tail.ab, |s, &x| s.wrapping_add(x)),
+                a: tail.a.wrapping_add(sa64.iter().sum::<i64>() as i32),
+                b: tail.b.wrapping_add(sb64.iter().sum::<i64>() as i32),
+            }
         }
     }
 
@@ -762,49 +823,57 @@ mod x86 {
     /// The AVX-512 sums, 64 bytes at a time; the masked tail loads zeros, which add nothing.
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn raw_sums_avx512(a: &[u8], b: &[u8]) -> RawSums {
-        let low_bytes = _mm512_set1_epi16(0x00ff);
-        let zero = _mm512_setzero_si512();
-        let (mut ab, mut sa, mut sb) = (zero, zero, zero);
-        for i in (0..a.len()).step_by(64) {
-            let mask = chunk_mask(a.len(), i);
-            let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
-            let vb = _mm512_maskz_loadu_epi8(mask, b.as_ptr().add(i).cast());
-            let even = _mm512_madd_epi16(
-                _mm512_and_si512(va, low_bytes),
-                _mm512_and_si512(vb, low_bytes),
-            );
-            let odd = _mm512_madd_epi16(_mm512_srli_epi16(va, 8), _mm512_srli_epi16(vb, 8));
-            ab = _mm512_add_epi32(ab, _mm512_add_epi32(even, odd));
-            sa = _mm512_add_epi64(sa, _mm512_sad_epu8(va, zero));
-            sb = _mm512_add_epi64(sb, _mm512_sad_epu8(vb, zero));
-        }
-        RawSums {
-            ab: _mm512_reduce_add_epi32(ab),
-            a: _mm512_reduce_add_epi64(sa) as i32,
-            b: _mm512_reduce_add_epi64(sb) as i32,
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let low_bytes = _mm512_set1_epi16(0x00ff);
+            let zero = _mm512_setzero_si512();
+            let (mut ab, mut sa, mut sb) = (zero, zero, zero);
+            for i in (0..a.len()).step_by(64) {
+                let mask = chunk_mask(a.len(), i);
+                let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
+                let vb = _mm512_maskz_loadu_epi8(mask, b.as_ptr().add(i).cast());
+                let even = _mm512_madd_epi16(
+                    _mm512_and_si512(va, low_bytes),
+                    _mm512_and_si512(vb, low_bytes),
+                );
+                let odd = _mm512_madd_epi16(_mm512_srli_epi16(va, 8), _mm512_srli_epi16(vb, 8));
+                ab = _mm512_add_epi32(ab, _mm512_add_epi32(even, odd));
+                sa = _mm512_add_epi64(sa, _mm512_sad_epu8(va, zero));
+                sb = _mm512_add_epi64(sb, _mm512_sad_epu8(vb, zero));
+            }
+            RawSums {
+                ab: _mm512_reduce_add_epi32(ab),
+                a: _mm512_reduce_add_epi64(sa) as i32,
+                b: _mm512_reduce_add_epi64(sb) as i32,
+            }
         }
     }
 
     /// The VNNI sums: `vpdpbusd` wants a signed second operand, so `Σ a·b = Σ a·(b − 128) + 128·Σ a`.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub unsafe fn raw_sums_vnni(a: &[u8], b: &[u8]) -> RawSums {
-        let zero = _mm512_setzero_si512();
-        let flip = _mm512_set1_epi8(-128);
-        let (mut ab, mut sa, mut sb) = (zero, zero, zero);
-        for i in (0..a.len()).step_by(64) {
-            let mask = chunk_mask(a.len(), i);
-            let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
-            let vb = _mm512_maskz_loadu_epi8(mask, b.as_ptr().add(i).cast());
-            // Masked tail bytes are a = 0, so their (b − 128) = −128 adds nothing either.
-            ab = _mm512_dpbusd_epi32(ab, va, _mm512_xor_si512(vb, flip));
-            sa = _mm512_add_epi64(sa, _mm512_sad_epu8(va, zero));
-            sb = _mm512_add_epi64(sb, _mm512_sad_epu8(vb, zero));
-        }
-        let sa = _mm512_reduce_add_epi64(sa) as i32;
-        RawSums {
-            ab: _mm512_reduce_add_epi32(ab).wrapping_add(sa.wrapping_mul(128)),
-            a: sa,
-            b: _mm512_reduce_add_epi64(sb) as i32,
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let zero = _mm512_setzero_si512();
+            let flip = _mm512_set1_epi8(-128);
+            let (mut ab, mut sa, mut sb) = (zero, zero, zero);
+            for i in (0..a.len()).step_by(64) {
+                let mask = chunk_mask(a.len(), i);
+                let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
+                let vb = _mm512_maskz_loadu_epi8(mask, b.as_ptr().add(i).cast());
+                // Masked tail bytes are a = 0, so their (b − 128) = −128 adds nothing either.
+                ab = _mm512_dpbusd_epi32(ab, va, _mm512_xor_si512(vb, flip));
+                sa = _mm512_add_epi64(sa, _mm512_sad_epu8(va, zero));
+                sb = _mm512_add_epi64(sb, _mm512_sad_epu8(vb, zero));
+            }
+            let sa = _mm512_reduce_add_epi64(sa) as i32;
+            RawSums {
+                ab: _mm512_reduce_add_epi32(ab).wrapping_add(sa.wrapping_mul(128)),
+                a: sa,
+                b: _mm512_reduce_add_epi64(sb) as i32,
+            }
         }
     }
 }
