@@ -5,20 +5,12 @@
 //! coordinates). Scratch ones live for one phase only — encoders, strip correlation, refinement — and
 //! the three phases share one region sized for the largest.
 
-use half::f16;
 use std::mem;
 
 /// Every buffer starts on a 64-byte boundary relative to the arena start (in 4-byte words).
 const ALIGN_WORDS: usize = 16;
 
-/// Element types a buffer may hold: plain data, valid for any bit pattern, alignment at most 4.
-pub trait Pod: Copy + 'static {}
-impl Pod for f32 {}
-impl Pod for f16 {}
-impl Pod for u8 {}
-impl Pod for i8 {}
-impl Pod for i32 {}
-impl Pod for crate::kernels::Quant {}
+pub use crate::kernels::Pod;
 
 /// Words (`f32` slots of the arena) that `len` elements of `E` occupy, rounded up to the alignment.
 pub const fn words<E: Pod>(len: usize) -> usize {

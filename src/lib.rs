@@ -427,18 +427,18 @@ pub mod testing {
     /// The kernels, for their tests against the scalar references. Every instruction set is reached
     /// through an [`IsaToken`](kernels::IsaToken), which only a CPU check makes.
     pub mod kernels {
-        pub use crate::kernels::conv::{conv2d, ConvShape, PackedConv};
+        pub use crate::kernels::conv::{conv2d, PackedConv};
         pub use crate::kernels::dot::dot;
         pub use crate::kernels::dotconv::{channels_last, dot_conv, DotConv};
         pub use crate::kernels::element::{Element, Quant};
         pub use crate::kernels::isa::IsaToken;
         pub use crate::kernels::layout::Layout;
-        pub use crate::kernels::microkernel::{
-            rows_per_tile, tile_pixels, FloatElement, Tap, Tile, NR,
-        };
-        pub use crate::kernels::qtile::{
-            dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, requantize,
-            zero_sums_into, QTile, Requant,
-        };
+        pub use crate::kernels::microkernel::{rows_per_tile, tile_pixels, Tile};
+        pub use crate::kernels::qdot::dot_u8;
+        pub use crate::kernels::qpack::{pack_int8_into, zero_sums_into};
+        pub use crate::kernels::qtile::{q_rows_per_tile, QTile};
+        pub use crate::kernels::requant::{quantize_multiplier, requantize, Requant};
+        pub use crate::kernels::shape::{ConvShape, Tap, NR};
+        pub use crate::kernels::simd::FloatElement;
     }
 }

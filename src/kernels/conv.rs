@@ -2,63 +2,19 @@
 //! row is a set of register tiles whose reduction runs over the kernel taps that fall inside the image.
 
 use super::dot::dot;
-use super::element::{Element, Quant};
+use super::element::{Element, Pod, Quant};
 use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
-use super::microkernel::{tile_pixels, FloatElement, Tap, Tile, NR};
-use super::qtile::{
-    checked_multiplier, dot_u8, pack_int8_into, q_rows_per_tile, zero_sums_into, QTile, Requant,
-};
-use crate::arena::Pod;
+use super::microkernel::{tile_pixels, Tile};
+use super::qdot::dot_u8;
+use super::qpack::{pack_int8_into, zero_sums_into};
+use super::qtile::{q_rows_per_tile, QTile};
+use super::requant::{checked_multiplier, Requant};
+use super::shape::{packed_bias_len, packed_len, ConvShape, Tap, NR};
+use super::simd::FloatElement;
 use half::f16;
 use rayon::prelude::*;
 use tinyvec::ArrayVec;
-
-/// Geometry of a convolution (square strides, per-axis zero padding).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ConvShape {
-    pub cout: usize,
-    pub cin: usize,
-    pub kh: usize,
-    pub kw: usize,
-    pub stride: usize,
-    pub pad_h: usize,
-    pub pad_w: usize,
-}
-
-impl ConvShape {
-    pub const fn new(
-        cout: usize,
-        cin: usize,
-        kh: usize,
-        kw: usize,
-        stride: usize,
-        pad_h: usize,
-        pad_w: usize,
-    ) -> Self {
-        ConvShape {
-            cout,
-            cin,
-            kh,
-            kw,
-            stride,
-            pad_h,
-            pad_w,
-        }
-    }
-
-    /// Output rows and columns for an input of `h × w` (PyTorch's floor formula).
-    pub const fn output_size(&self, h: usize, w: usize) -> (usize, usize) {
-        (
-            (h + 2 * self.pad_h - self.kh) / self.stride + 1,
-            (w + 2 * self.pad_w - self.kw) / self.stride + 1,
-        )
-    }
-
-    pub const fn taps(&self) -> usize {
-        self.kh * self.kw
-    }
-}
 
 /// A stored element type the convolutions run on, with what its weights, biases and output stage are.
 pub trait ConvElement: Element + Pod {
@@ -176,16 +132,6 @@ impl<W> std::ops::DerefMut for Panels<W> {
     fn deref_mut(&mut self) -> &mut [W] {
         &mut self.buf[self.start..self.start + self.len]
     }
-}
-
-/// Elements of the panels for `shape` (bias excluded).
-pub const fn packed_len(shape: &ConvShape) -> usize {
-    shape.cout.div_ceil(NR) * shape.taps() * shape.cin * NR
-}
-
-/// Elements of the zero-padded bias for `cout` channels.
-pub const fn packed_bias_len(cout: usize) -> usize {
-    cout.div_ceil(NR) * NR
 }
 
 /// Packs `weight` (PyTorch order `[cout, cin, kh, kw]`) into float `panels` (`packed_len` elements).

@@ -2,7 +2,7 @@
 
 use super::element::Quant;
 use super::isa::{Isa, IsaToken};
-use super::microkernel::FloatElement;
+use super::simd::FloatElement;
 
 /// `Σ a[i]·b[i]`, in f32 whatever the stored type. The scalar version keeps 16 partial sums so its
 /// rounding matches the SIMD versions' lane structure closely (not exactly: lanes are combined in a
@@ -12,7 +12,7 @@ pub fn dot<T: FloatElement>(isa: IsaToken, a: &[T], b: &[T]) -> f32 {
     match isa.isa() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here); lengths are equal.
-        Isa::Avx2 if super::microkernel::avx2_usable() => unsafe { x86::dot_avx2(a, b) },
+        Isa::Avx2 if super::isa::avx2_usable() => unsafe { x86::dot_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above: the token proves the CPU has AVX-512; lengths are equal.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_avx512(a, b) },
@@ -32,9 +32,7 @@ pub fn dot_rows<T: FloatElement>(isa: IsaToken, a: &[T], rows: &[T], out: &mut [
     match isa.isa() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as in `dot`; `rows` holds `out.len()` rows of `a.len()` values.
-        Isa::Avx2 if super::microkernel::avx2_usable() => unsafe {
-            x86::dot_rows_avx2(a, rows, out)
-        },
+        Isa::Avx2 if super::isa::avx2_usable() => unsafe { x86::dot_rows_avx2(a, rows, out) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_rows_avx512(a, rows, out) },

@@ -3,10 +3,11 @@
 //! made per frame, and V0 sums them) and the flow head's last layer (the flow increment). Both have few
 //! outputs per pixel, so dot products over each kernel row's contiguous run cost little.
 
-use super::conv::{ConvElement, ConvShape};
+use super::conv::ConvElement;
 use super::element::Quant;
 use super::isa::IsaToken;
 use super::layout::Layout;
+use super::shape::ConvShape;
 use rayon::prelude::*;
 
 /// Weights `[cout][kh][kw][cin]` (channels innermost, matching a run of input pixels), each output

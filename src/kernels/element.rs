@@ -37,6 +37,16 @@ impl Quant {
     }
 }
 
+/// Types a tensor buffer may hold (the arena carves them out of one block of words): plain data,
+/// valid for any bit pattern, alignment at most 4.
+pub trait Pod: Copy + 'static {}
+impl Pod for f32 {}
+impl Pod for f16 {}
+impl Pod for u8 {}
+impl Pod for i8 {}
+impl Pod for i32 {}
+impl Pod for Quant {}
+
 /// A stored tensor element.
 pub trait Element: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug + 'static {
     const NAME: &'static str;

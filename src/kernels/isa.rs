@@ -77,6 +77,13 @@ impl fmt::Display for Isa {
     }
 }
 
+/// Whether the AVX2 kernels (tile and dot product) may run: they enable F16C for the f16 conversions, and
+/// `Isa::Avx2` does not imply it (every AVX2 CPU has it in practice, so this only guards odd VMs).
+#[cfg(target_arch = "x86_64")]
+pub fn avx2_usable() -> bool {
+    std::arch::is_x86_feature_detected!("f16c")
+}
+
 /// An [`Isa`] this CPU has been found to run: the only way to hand a kernel an instruction set. Its
 /// constructors check the CPU, so safe code cannot make a kernel execute instructions the CPU lacks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]

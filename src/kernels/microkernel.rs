@@ -9,26 +9,12 @@
 //! Inputs, panels and outputs are stored as f32 or f16 (`FloatElement`); arithmetic is always f32. A tile
 //! decodes what it reads, accumulates in f32 and encodes each output once (f16: round to nearest even).
 
-use super::element::{Element, Quant};
+use super::element::Quant;
+#[cfg(target_arch = "x86_64")]
+use super::isa::avx2_usable;
 use super::isa::{Isa, IsaToken};
-use half::f16;
-
-/// Stored float types the tiles read and write (sealed: f32 and f16).
-pub trait FloatElement: Element + simd::Simd {}
-impl FloatElement for f32 {}
-impl FloatElement for f16 {}
-
-/// Output channels per packed weight panel (two AVX-512 registers).
-pub const NR: usize = 32;
-
-/// One contiguous run of the reduction: `k` input values starting `a` elements after the pixel's
-/// origin, multiplied by `k` panel rows starting at panel element `b`.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Tap {
-    pub a: isize,
-    pub b: usize,
-    pub k: usize,
-}
+use super::shape::{check_reach, Reach, Tap, NR};
+use super::simd::FloatElement;
 
 pub struct Tile<'a, T: FloatElement> {
     pub input: &'a [T],
@@ -64,52 +50,6 @@ pub fn tile_pixels<T: FloatElement>(isa: Isa) -> usize {
         Isa::Avx512 | Isa::Vnni if T::WIDE => usize::MAX,
         _ => rows_per_tile(isa),
     }
-}
-
-/// Whether the AVX2 kernels (tile and dot product) may run: they enable F16C for the f16 conversions, and
-/// `Isa::Avx2` does not imply it (every AVX2 CPU has it in practice, so this only guards odd VMs).
-#[cfg(target_arch = "x86_64")]
-pub(crate) fn avx2_usable() -> bool {
-    std::arch::is_x86_feature_detected!("f16c")
-}
-
-/// The lengths of a tile's slices.
-pub(crate) struct Reach {
-    pub input: usize,
-    pub panel: usize,
-    pub bias: usize,
-    pub out: usize,
-}
-
-/// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
-/// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
-/// the bound the float and int8 tiles check before their unchecked SIMD code.
-pub(crate) fn check_reach(
-    reach: Reach,
-    taps: &[Tap],
-    (a_base, a_step): (isize, usize),
-    (out_base, out_step): (usize, usize),
-    (m, n, mr): (usize, usize, usize),
-) {
-    assert!(
-        m >= 1 && m <= mr && (1..=NR).contains(&n),
-        "tile {m}x{n} exceeds {mr}x{NR}"
-    );
-    assert!(reach.bias >= NR, "bias needs {NR} values");
-    for tap in taps {
-        let first = a_base + tap.a;
-        assert!(first >= 0, "tap reads before the input");
-        let end = first as usize + (m - 1) * a_step + tap.k;
-        assert!(end <= reach.input, "tap reads past the input");
-        assert!(
-            tap.b + tap.k * NR <= reach.panel,
-            "tap reads past the weight panel"
-        );
-    }
-    assert!(
-        out_base + (m - 1) * out_step + n <= reach.out,
-        "tile writes past the output"
-    );
 }
 
 impl<T: FloatElement> Tile<'_, T> {
@@ -185,162 +125,11 @@ impl<T: FloatElement> Tile<'_, T> {
     }
 }
 
-/// Vector loads and stores of the stored types, as f32 lanes. They are `inline(always)` without target
-/// features of their own so that they inline into the `target_feature` kernels calling them, which
-/// enable what the intrinsics need: AVX-512 F + BW for the 16-lane helpers, AVX2 + F16C for the 8-lane ones.
-pub(crate) mod simd {
-    use half::f16;
-    #[cfg(target_arch = "x86_64")]
-    use std::arch::x86_64::*;
-
-    /// f32 values a tile's row buffer holds (per row): f16 input rows are widened this many at a time.
-    pub const BUF: usize = 128;
-
-    pub trait Simd: Copy + Default {
-        /// How many reduction values of an input row are widened at once into a tile's f32 row buffer
-        /// (at most `BUF`, a multiple of 16); `usize::MAX` for f32, whose rows are read in place.
-        const CHUNK: usize;
-        /// Whether `conv_row` hands this type's AVX-512 tile whole runs of pixels (`tile_pixels`), so
-        /// that each weight block is widened to f32 once per run instead of once per register tile.
-        const WIDE: bool;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn load16(p: *const Self) -> __m512;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn load16_masked(p: *const Self, mask: __mmask16) -> __m512;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn store16_masked(p: *mut Self, mask: __mmask16, v: __m512);
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn load8(p: *const Self) -> __m256;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn store8(p: *mut Self, v: __m256);
-        /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst` with
-        /// 8-lane F16C conversions (AVX-512 widens in `x86::rows16`).
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
-    }
-
-    impl Simd for f32 {
-        const CHUNK: usize = usize::MAX;
-        const WIDE: bool = false;
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16(p: *const f32) -> __m512 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm512_loadu_ps(p) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16_masked(p: *const f32, mask: __mmask16) -> __m512 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm512_maskz_loadu_ps(mask, p) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store16_masked(p: *mut f32, mask: __mmask16, v: __m512) {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm512_mask_storeu_ps(p, mask, v) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load8(p: *const f32) -> __m256 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm256_loadu_ps(p) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store8(p: *mut f32, v: __m256) {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm256_storeu_ps(p, v) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn widen8(src: *const f32, _: usize, _: *mut f32) -> *const f32 {
-            src
-        }
-    }
-
-    /// Round to nearest even (as `f16::from_f32`), whatever MXCSR says.
-    #[cfg(target_arch = "x86_64")]
-    const ROUND: i32 = _MM_FROUND_TO_NEAREST_INT;
-
-    impl Simd for f16 {
-        const CHUNK: usize = BUF;
-        const WIDE: bool = true;
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16(p: *const f16) -> __m512 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm512_cvtph_ps(_mm256_loadu_si256(p.cast())) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16_masked(p: *const f16, mask: __mmask16) -> __m512 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe {
-                // A 32-lane masked load (AVX-512 BW; the 16-lane form would need VL) of which 16 are used.
-                let h = _mm512_maskz_loadu_epi16(mask as __mmask32, p.cast());
-                _mm512_cvtph_ps(_mm512_castsi512_si256(h))
-            }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store16_masked(p: *mut f16, mask: __mmask16, v: __m512) {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe {
-                let h = _mm512_castsi256_si512(_mm512_cvtps_ph::<ROUND>(v));
-                _mm512_mask_storeu_epi16(p.cast(), mask as __mmask32, h)
-            }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load8(p: *const f16) -> __m256 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm256_cvtph_ps(_mm_loadu_si128(p.cast())) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store8(p: *mut f16, v: __m256) {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe { _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v)) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
-            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-            // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-            unsafe {
-                debug_assert!(len <= BUF);
-                for j in (0..len).step_by(8) {
-                    let v = if j + 8 <= len {
-                        Self::load8(src.add(j))
-                    } else {
-                        // AVX2 has no 16-bit masked load: copy the tail out first.
-                        let mut tail = [f16::ZERO; 8];
-                        core::ptr::copy_nonoverlapping(src.add(j), tail.as_mut_ptr(), len - j);
-                        Self::load8(tail.as_ptr())
-                    };
-                    _mm256_storeu_ps(dst.add(j), v);
-                }
-                dst
-            }
-        }
-    }
-}
-
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::simd::{Simd, BUF};
-    use super::{FloatElement, Tap, Tile, NR};
+    use super::{FloatElement, Tile};
+    use crate::kernels::shape::{lanes, Tap, NR};
+    use crate::kernels::simd::{Simd, BUF};
     use core::mem::MaybeUninit;
     use std::arch::x86_64::*;
 
@@ -354,12 +143,6 @@ mod x86 {
     const CP: usize = 128;
     /// Pieces one block may gather (a block closes early past this many).
     const MAXP: usize = 64;
-
-    /// Lane mask of the `n` valid channels among the 16 of vector `v`.
-    fn lanes(n: usize, v: usize) -> __mmask16 {
-        let valid = n.saturating_sub(16 * v).min(16);
-        ((1u32 << valid) - 1) as __mmask16
-    }
 
     /// f32 pointers to reduction values `k0..k0 + len` of the tile's `m` rows (`a_step` apart): in
     /// place for f32, widened into `buf` (a row per tile row) for f16, so the FMA loops broadcast f32

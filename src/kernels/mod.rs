@@ -9,10 +9,16 @@ pub mod isa;
 pub mod layout;
 pub mod microkernel;
 pub mod ops;
+pub mod qdot;
+pub mod qpack;
 pub mod qtile;
+pub mod requant;
 pub mod sample;
+pub mod shape;
+pub mod simd;
 
-pub use conv::{conv2d, ConvShape, PackedConv};
-pub use element::{Element, Quant};
+pub use conv::{conv2d, PackedConv};
+pub use element::{Element, Pod, Quant};
 pub use isa::{Isa, IsaToken};
 pub use layout::Layout;
+pub use shape::ConvShape;

@@ -8,10 +8,10 @@
 
 use crate::kernels::conv::ConvElement;
 use crate::kernels::dot::dot_rows;
-use crate::kernels::microkernel::FloatElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
-use crate::kernels::qtile::dot_rows_u8;
+use crate::kernels::qdot::dot_rows_u8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
+use crate::kernels::simd::FloatElement;
 use crate::kernels::{Element, IsaToken, Layout, Quant};
 use half::f16;
 use rayon::prelude::*;

@@ -1,0 +1,117 @@
+//! The bottom layer of the kernels: the geometry every kernel shares (convolution shapes, weight
+//! panels, reduction taps) and the bounds check the register tiles make before their unchecked SIMD
+//! code. It depends on nothing else in the crate.
+
+/// Geometry of a convolution (square strides, per-axis zero padding).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvShape {
+    pub cout: usize,
+    pub cin: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: usize,
+    pub pad_h: usize,
+    pub pad_w: usize,
+}
+
+impl ConvShape {
+    pub const fn new(
+        cout: usize,
+        cin: usize,
+        kh: usize,
+        kw: usize,
+        stride: usize,
+        pad_h: usize,
+        pad_w: usize,
+    ) -> Self {
+        ConvShape {
+            cout,
+            cin,
+            kh,
+            kw,
+            stride,
+            pad_h,
+            pad_w,
+        }
+    }
+
+    /// Output rows and columns for an input of `h × w` (PyTorch's floor formula).
+    pub const fn output_size(&self, h: usize, w: usize) -> (usize, usize) {
+        (
+            (h + 2 * self.pad_h - self.kh) / self.stride + 1,
+            (w + 2 * self.pad_w - self.kw) / self.stride + 1,
+        )
+    }
+
+    pub const fn taps(&self) -> usize {
+        self.kh * self.kw
+    }
+}
+
+/// Output channels per packed weight panel (two AVX-512 registers).
+pub const NR: usize = 32;
+
+/// One contiguous run of the reduction: `k` input values starting `a` elements after the pixel's
+/// origin, multiplied by `k` panel rows starting at panel element `b`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Tap {
+    pub a: isize,
+    pub b: usize,
+    pub k: usize,
+}
+
+/// Elements of the panels for `shape` (bias excluded).
+pub const fn packed_len(shape: &ConvShape) -> usize {
+    shape.cout.div_ceil(NR) * shape.taps() * shape.cin * NR
+}
+
+/// Elements of the zero-padded bias for `cout` channels.
+pub const fn packed_bias_len(cout: usize) -> usize {
+    cout.div_ceil(NR) * NR
+}
+
+/// The lengths of a tile's slices.
+pub struct Reach {
+    pub input: usize,
+    pub panel: usize,
+    pub bias: usize,
+    pub out: usize,
+}
+
+/// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
+/// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
+/// the bound the float and int8 tiles check before their unchecked SIMD code.
+pub fn check_reach(
+    reach: Reach,
+    taps: &[Tap],
+    (a_base, a_step): (isize, usize),
+    (out_base, out_step): (usize, usize),
+    (m, n, mr): (usize, usize, usize),
+) {
+    assert!(
+        m >= 1 && m <= mr && (1..=NR).contains(&n),
+        "tile {m}x{n} exceeds {mr}x{NR}"
+    );
+    assert!(reach.bias >= NR, "bias needs {NR} values");
+    for tap in taps {
+        let first = a_base + tap.a;
+        assert!(first >= 0, "tap reads before the input");
+        let end = first as usize + (m - 1) * a_step + tap.k;
+        assert!(end <= reach.input, "tap reads past the input");
+        assert!(
+            tap.b + tap.k * NR <= reach.panel,
+            "tap reads past the weight panel"
+        );
+    }
+    assert!(
+        out_base + (m - 1) * out_step + n <= reach.out,
+        "tile writes past the output"
+    );
+}
+
+/// Lane mask of the `n` valid channels among the 16 of vector `v`.
+#[cfg(target_arch = "x86_64")]
+pub fn lanes(n: usize, v: usize) -> std::arch::x86_64::__mmask16 {
+    let valid = n.saturating_sub(16 * v).min(16);
+    ((1u32 << valid) - 1) as std::arch::x86_64::__mmask16
+}
