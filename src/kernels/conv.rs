@@ -1,12 +1,10 @@
 //! 2-D convolution of a channels-last tensor as an implicit matrix product: no im2col buffer, each output
 //! row is a set of register tiles whose reduction runs over the kernel taps that fall inside the image.
 
-use super::dot::dot;
 use super::element::{Element, Pod, Quant};
 use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
 use super::microkernel::{tile_pixels, Tile};
-use super::qdot::dot_u8;
 use super::qpack::{pack_int8_into, zero_sums_into};
 use super::qtile::{q_rows_per_tile, QTile};
 use super::requant::{checked_multiplier, Requant};
@@ -25,11 +23,14 @@ pub trait ConvElement: Element + Pod {
     /// Whether long reductions are split into blocks whose partial sums wait in the output: only where
     /// the output holds partial sums exactly (f32).
     const BLOCKED: bool;
+    /// What a packed convolution carries besides weights and bias: nothing for the float types; each
+    /// panel's requantization and zero-point sums for int8 (`Int8Stage`).
+    type Stage: Stage;
     fn rows_per_tile(isa: Isa) -> usize;
-    /// Runs one register tile of panel `p`.
     /// What every tile of panel `p` over the same taps shares (int8: the zero-point corrected bias).
     type Prepared;
     fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared;
+    /// Runs one register tile of panel `p`.
     fn tile(
         isa: IsaToken,
         conv: &ConvWeights<Self>,
@@ -37,10 +38,32 @@ pub trait ConvElement: Element + Pod {
         prepared: &Self::Prepared,
         span: TileSpan<Self>,
     );
-    /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
-    fn dot_real(isa: IsaToken, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
-    /// How this type stores values in `[lo, hi]` (identity for floats).
-    fn quant_for(lo: f32, hi: f32) -> Quant;
+}
+
+/// The per-type part of a packed convolution, concatenated with the outputs (`concat_outputs`).
+pub trait Stage: Clone + Default + Send + Sync + std::fmt::Debug {
+    fn concat(&self, other: &Self) -> Self;
+}
+
+impl Stage for () {
+    fn concat(&self, _: &()) {}
+}
+
+/// An int8 convolution's output stage: each panel's requantization and, per panel and tap, the weight
+/// sums times the input zero points that the taps inside the image subtract.
+#[derive(Clone, Debug, Default)]
+pub struct Int8Stage {
+    requant: Vec<Requant>,
+    zero_sums: Vec<i32>,
+}
+
+impl Stage for Int8Stage {
+    fn concat(&self, other: &Int8Stage) -> Int8Stage {
+        Int8Stage {
+            requant: [self.requant.as_slice(), &other.requant].concat(),
+            zero_sums: [self.zero_sums.as_slice(), &other.zero_sums].concat(),
+        }
+    }
 }
 
 /// The output stage before a panel's requantization is set.
@@ -68,29 +91,33 @@ pub struct TileSpan<'a, T> {
 
 /// Convolution weights packed for the tiles: output channels in panels of `NR`; inside a panel, for each
 /// tap `(ky, kx)` and input channel, one row of `NR` weights (zero beyond `cout`; int8 interleaves four
-/// rows, see `qtile`). int8 convolutions also carry each panel's requantization and, per panel and tap,
-/// the weight sums times the input zero points (`zero_sums`) that the taps inside the image subtract.
+/// rows, see `qtile`), and the type's `Stage` (int8: requantization and zero-point sums).
 #[derive(Clone, Debug)]
 pub struct PackedConv<T: ConvElement> {
     pub shape: ConvShape,
     panels: Panels<T::Weight>,
     bias: Vec<T::Bias>,
-    requant: Vec<Requant>,
-    zero_sums: Vec<i32>,
+    stage: T::Stage,
     /// Quantization of the output (identity for floats).
     pub out_q: Quant,
 }
 
-/// Packed weights as the kernel reads them: owned by a `PackedConv`, or packed at run time into arena
-/// scratch (the strip-correlation keys).
-#[derive(Clone, Copy, Debug)]
+/// Packed weights as the kernel reads them, borrowed from a `PackedConv`.
+#[derive(Debug)]
 pub struct ConvWeights<'a, T: ConvElement> {
     pub shape: ConvShape,
     pub panels: &'a [T::Weight],
     pub bias: &'a [T::Bias],
-    pub requant: &'a [Requant],
-    pub zero_sums: &'a [i32],
+    pub stage: &'a T::Stage,
 }
+
+impl<T: ConvElement> Clone for ConvWeights<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T: ConvElement> Copy for ConvWeights<'_, T> {}
 
 /// Panel storage starting on a 64-byte boundary: the tiles load whole 64-byte panel rows, and a split
 /// cache line costs the int8 tile about 10%. (A `Vec` keeps its buffer when moved; cloning re-aligns.)
@@ -162,7 +189,7 @@ pub fn pack_into<W: Copy + Default>(
     }
 }
 
-impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
+impl<T: FloatElement + ConvElement<Weight = T, Bias = f32, Stage = ()>> PackedConv<T> {
     /// `weight` in PyTorch order `[cout, cin, kh, kw]`; `bias` of `cout` values, or none for zero.
     pub fn pack(shape: ConvShape, weight: &[f32], bias: Option<&[f32]>) -> PackedConv<T> {
         let mut panels = vec![T::default(); packed_len(&shape)];
@@ -178,14 +205,13 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
             shape,
             panels: Panels::new(&panels),
             bias: padded_bias,
-            requant: Vec::new(),
-            zero_sums: Vec::new(),
+            stage: (),
             out_q: Quant::IDENTITY,
         }
     }
 
     /// Multiplies weights and bias by `factor` (the reference's constant output scalings).
-    pub fn scale(&mut self, factor: f32) {
+    pub fn scale_weights(&mut self, factor: f32) {
         for v in self.panels.iter_mut() {
             *v = T::encode(v.decode(Quant::IDENTITY) * factor, Quant::IDENTITY);
         }
@@ -222,21 +248,20 @@ impl PackedConv<u8> {
             shape,
             panels: Panels::new(&panels),
             bias,
-            requant,
-            zero_sums,
+            stage: Int8Stage { requant, zero_sums },
             out_q: out_q[0],
         })
     }
 
     /// Multiplies the real output by a power of two (the mask head's 0.25): an exact shift change.
     /// Fails, leaving the shifts unusable, when a shift leaves `1..=62`.
-    pub fn scale(&mut self, factor: f32) -> Result<(), String> {
+    pub fn scale_output_pow2(&mut self, factor: f32) -> Result<(), String> {
         let exponent = factor.log2();
         assert!(
             exponent.fract() == 0.0,
             "int8 output scaling must be a power of two"
         );
-        for r in &mut self.requant {
+        for r in &mut self.stage.requant {
             for (shift, m) in r.shift.iter_mut().zip(&r.multiplier) {
                 if *m != 0 {
                     *shift -= exponent as i32;
@@ -297,8 +322,7 @@ impl<T: ConvElement> PackedConv<T> {
             },
             panels: Panels::new(&[&*a.panels, &*b.panels].concat()),
             bias: [a.bias.as_slice(), &b.bias].concat(),
-            requant: [a.requant.as_slice(), &b.requant].concat(),
-            zero_sums: [a.zero_sums.as_slice(), &b.zero_sums].concat(),
+            stage: a.stage.concat(&b.stage),
             out_q: a.out_q,
         }
     }
@@ -308,8 +332,7 @@ impl<T: ConvElement> PackedConv<T> {
             shape: self.shape,
             panels: &self.panels,
             bias: &self.bias,
-            requant: &self.requant,
-            zero_sums: &self.zero_sums,
+            stage: &self.stage,
         }
     }
 
@@ -335,6 +358,7 @@ macro_rules! float_conv_element {
         impl ConvElement for $t {
             type Weight = $t;
             type Bias = f32;
+            type Stage = ();
             const CHANNEL_MULTIPLE: usize = 1;
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
@@ -362,12 +386,6 @@ macro_rules! float_conv_element {
                 }
                 .run(isa)
             }
-            fn dot_real(isa: IsaToken, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
-                dot(isa, a, b)
-            }
-            fn quant_for(_: f32, _: f32) -> Quant {
-                Quant::IDENTITY
-            }
         }
     };
 }
@@ -377,6 +395,7 @@ float_conv_element!(f16);
 impl ConvElement for u8 {
     type Weight = i8;
     type Bias = i32;
+    type Stage = Int8Stage;
     const CHANNEL_MULTIPLE: usize = 4;
     const BLOCKED: bool = false;
     fn rows_per_tile(isa: Isa) -> usize {
@@ -391,7 +410,7 @@ impl ConvElement for u8 {
         let (_, bias) = conv.panel(p);
         let mut corrected = [0i32; NR];
         corrected.copy_from_slice(bias);
-        let sums = &conv.zero_sums[p * s.taps() * NR..(p + 1) * s.taps() * NR];
+        let sums = &conv.stage.zero_sums[p * s.taps() * NR..(p + 1) * s.taps() * NR];
         for tap in taps {
             let first = tap.b / (s.cin * NR);
             for k in first..first + tap.k / s.cin {
@@ -402,7 +421,7 @@ impl ConvElement for u8 {
         }
         let requant = Requant {
             relu,
-            ..conv.requant[p]
+            ..conv.stage.requant[p]
         };
         (corrected, requant)
     }
@@ -431,13 +450,6 @@ impl ConvElement for u8 {
             n: t.n,
         }
         .run(isa)
-    }
-
-    fn dot_real(isa: IsaToken, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
-        dot_u8(isa, a, qa.zero, b, qb.zero) as f32 * (qa.scale * qb.scale)
-    }
-    fn quant_for(lo: f32, hi: f32) -> Quant {
-        Quant::covering(lo, hi)
     }
 }
 

@@ -3,11 +3,13 @@
 //! made per frame, and V0 sums them) and the flow head's last layer (the flow increment). Both have few
 //! outputs per pixel, so dot products over each kernel row's contiguous run cost little.
 
-use super::conv::ConvElement;
-use super::element::Quant;
+use super::dot::dot;
+use super::element::{Element, Quant};
 use super::isa::IsaToken;
 use super::layout::Layout;
+use super::qdot::dot_u8;
 use super::shape::ConvShape;
+use half::f16;
 use rayon::prelude::*;
 
 /// Weights `[cout][kh][kw][cin]` (channels innermost, matching a run of input pixels), each output
@@ -54,8 +56,41 @@ pub fn channels_last<W: Copy + Default>(shape: &ConvShape, weight: &[W]) -> Vec<
     out
 }
 
+/// A stored type the dot-product kernels run on: how it computes a real dot product and how it
+/// stores a row of reals.
+pub trait DotElement: Element {
+    /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
+    fn dot_real(isa: IsaToken, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
+    /// How this type stores values in `[lo, hi]` (identity for floats).
+    fn quant_for(lo: f32, hi: f32) -> Quant;
+}
+
+macro_rules! float_dot_element {
+    ($t:ty) => {
+        impl DotElement for $t {
+            fn dot_real(isa: IsaToken, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
+                dot(isa, a, b)
+            }
+            fn quant_for(_: f32, _: f32) -> Quant {
+                Quant::IDENTITY
+            }
+        }
+    };
+}
+float_dot_element!(f32);
+float_dot_element!(f16);
+
+impl DotElement for u8 {
+    fn dot_real(isa: IsaToken, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
+        dot_u8(isa, a, qa.zero, b, qb.zero) as f32 * (qa.scale * qb.scale)
+    }
+    fn quant_for(lo: f32, hi: f32) -> Quant {
+        Quant::covering(lo, hi)
+    }
+}
+
 /// Stores `rows` (`count` rows of reals) as `T`, each row with the quantization covering its values.
-pub fn encode_rows<T: ConvElement>(rows: &[f32], len: usize, out: &mut [T], q: &mut [Quant]) {
+pub fn encode_rows<T: DotElement>(rows: &[f32], len: usize, out: &mut [T], q: &mut [Quant]) {
     for ((row, dst), q) in rows.chunks_exact(len).zip(out.chunks_exact_mut(len)).zip(q) {
         let lo = row.iter().fold(0f32, |m, &v| m.min(v));
         let hi = row.iter().fold(0f32, |m, &v| m.max(v));
@@ -68,7 +103,7 @@ pub fn encode_rows<T: ConvElement>(rows: &[f32], len: usize, out: &mut [T], q: &
 
 /// `out = conv(input) + bias` in f32 (no activation), zero padding. Kernels wider than one column read
 /// runs of neighbouring pixels, so their input view must be dense.
-pub fn dot_conv<T: ConvElement>(
+pub fn dot_conv<T: DotElement>(
     isa: IsaToken,
     conv: DotConv<T>,
     input: &[T],

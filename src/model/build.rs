@@ -2,6 +2,7 @@
 //! (BatchNorm folded in), int8 from the model file's int8 section or, when quantizing, from the float
 //! weights and calibrated ranges — one structural description of the network serves all three.
 
+use super::corr::CorrElement;
 use super::quant::{quantize_conv, Int8Section, QuantizedConv, Ranges};
 use crate::error::{format_error, Result};
 use crate::kernels::conv::ConvElement;
@@ -193,7 +194,7 @@ fn per_channel(groups: &[(Quant, usize)]) -> Vec<Quant> {
 }
 
 /// Element types a whole network can be built for.
-pub trait NetElement: ConvElement {
+pub trait NetElement: ConvElement + CorrElement {
     /// The convolution `spec` reading an input quantized per channel group as `input`, writing `out`.
     fn conv(
         b: &Builder,
@@ -227,7 +228,7 @@ macro_rules! float_net_element {
                 mut conv: PackedConv<$t>,
                 factor: f32,
             ) -> PackedConv<$t> {
-                conv.scale(factor);
+                conv.scale_weights(factor);
                 conv
             }
             fn dot_conv(b: &Builder, spec: &ConvSpec, _: Quant) -> PackedDot<$t> {
@@ -286,7 +287,7 @@ impl NetElement for u8 {
         )
     }
     fn scaled(b: &Builder, name: &str, mut conv: PackedConv<u8>, factor: f32) -> PackedConv<u8> {
-        if let Err(e) = conv.scale(factor) {
+        if let Err(e) = conv.scale_output_pow2(factor) {
             b.fail(format!("int8 convolution `{name}`: {e}"));
         }
         conv

@@ -6,16 +6,15 @@
 //! pooling the broadcast sum is the sum of the pooled strips. The lookup computes exactly the reference's
 //! sampled values from those small arrays (hundreds of kilobytes instead of half a gigabyte).
 
-use crate::kernels::conv::ConvElement;
 use crate::kernels::dot::dot_rows;
+use crate::kernels::dotconv::DotElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
 use crate::kernels::qdot::dot_rows_u8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
 use crate::kernels::simd::FloatElement;
-use crate::kernels::{Element, IsaToken, Layout, Quant};
+use crate::kernels::{IsaToken, Layout, Quant};
 use half::f16;
 use rayon::prelude::*;
-use std::any::TypeId;
 
 pub const LEVELS: usize = 4;
 pub const RADIUS: i32 = 4;
@@ -78,10 +77,51 @@ pub struct Pyramid<'a, T> {
     q: PyramidQuant,
 }
 
+/// How each stored type computes the lookup's all-pairs values.
+pub trait CorrElement: DotElement {
+    /// Whether the pyramid keeps the code sum of every pooled feature vector (int8: the dot products'
+    /// zero-point correction).
+    const FEATURE_SUMS: bool = false;
+    /// `Pyramid::lookup` with this type's dot products.
+    fn lookup(
+        pyramid: &Pyramid<Self>,
+        isa: IsaToken,
+        f1: &[Self],
+        coords: &[f32],
+        out: &mut [Self],
+    );
+}
+
+macro_rules! float_corr_element {
+    ($t:ty) => {
+        impl CorrElement for $t {
+            fn lookup(pyr: &Pyramid<$t>, isa: IsaToken, f1: &[$t], coords: &[f32], out: &mut [$t]) {
+                pyr.lookup_with(isa, f1, coords, out, |p| FloatDots {
+                    isa,
+                    query: query(f1, p),
+                    features: pyr.features,
+                });
+            }
+        }
+    };
+}
+float_corr_element!(f32);
+float_corr_element!(f16);
+
+impl CorrElement for u8 {
+    const FEATURE_SUMS: bool = true;
+    fn lookup(pyr: &Pyramid<u8>, isa: IsaToken, f1: &[u8], coords: &[f32], out: &mut [u8]) {
+        let q = pyr.q.features;
+        pyr.lookup_with(isa, f1, coords, out, |p| {
+            QuantDots::new(isa, query(f1, p), pyr.features, pyr.sums, q)
+        });
+    }
+}
+
 /// Length of the pyramid's side table of feature sums for element type `T`: one per pooled pixel for
 /// u8 codes, none for floats.
-pub fn sums_len<T: 'static>(h: usize, w: usize) -> usize {
-    if TypeId::of::<T>() == TypeId::of::<u8>() {
+pub fn sums_len<T: CorrElement>(h: usize, w: usize) -> usize {
+    if T::FEATURE_SUMS {
         pyramid_lens(h, w)[0] / FEATURES
     } else {
         0
@@ -90,7 +130,7 @@ pub fn sums_len<T: 'static>(h: usize, w: usize) -> usize {
 
 /// Pools levels 1..3 in place after level 0 of each array was written (features by the feature encoder,
 /// strips by the strip correlation), and fills `sums` (`sums_len` long).
-pub fn build<'a, T: Element + 'static>(
+pub fn build<'a, T: CorrElement>(
     h: usize,
     w: usize,
     features: &'a mut [T],
@@ -121,10 +161,10 @@ pub fn build<'a, T: Element + 'static>(
         }
     }
     let sums = &mut sums[..sums_len::<T>(h, w)];
-    if let Some(codes) = same::<T, u8>(features) {
+    if T::FEATURE_SUMS {
         sums.par_iter_mut()
-            .zip(codes.par_chunks(FEATURES))
-            .for_each(|(s, v)| *s = v.iter().fold(0i32, |s, &c| s.wrapping_add(c as i32)));
+            .zip(features.par_chunks(FEATURES))
+            .for_each(|(s, v)| *s = v.iter().fold(0i32, |s, &c| s.wrapping_add(c.code() as i32)));
     }
     Pyramid {
         sizes,
@@ -137,35 +177,12 @@ pub fn build<'a, T: Element + 'static>(
     }
 }
 
-impl<T: ConvElement> Pyramid<'_, T> {
+impl<T: CorrElement> Pyramid<'_, T> {
     /// Samples the 9×9 window around `coords` (absolute level-0 positions, x then y, `h·w × 2`) on every
     /// level for every pixel of `f1` (`h·w × 256`). Output channel `162·l + 81·ch + 9·a + b` holds volume
     /// channel `ch` at offset `(a − 4, b − 4)` in (x, y): the reference's transposed-meshgrid order.
     pub fn lookup(&self, isa: IsaToken, f1: &[T], coords: &[f32], out: &mut [T]) {
-        if let (Some(q), Some(features)) = (same::<T, u8>(f1), same::<T, u8>(self.features)) {
-            let fq = self.q.features;
-            self.lookup_with(isa, f1, coords, out, |p| {
-                QuantDots::new(isa, query(q, p), features, self.sums, fq)
-            });
-        } else if let (Some(q), Some(features)) =
-            (same::<T, f32>(f1), same::<T, f32>(self.features))
-        {
-            self.lookup_with(isa, f1, coords, out, |p| FloatDots {
-                isa,
-                query: query(q, p),
-                features,
-            });
-        } else if let (Some(q), Some(features)) =
-            (same::<T, f16>(f1), same::<T, f16>(self.features))
-        {
-            self.lookup_with(isa, f1, coords, out, |p| FloatDots {
-                isa,
-                query: query(q, p),
-                features,
-            });
-        } else {
-            self.lookup_with(isa, f1, coords, out, |_| Generic);
-        }
+        T::lookup(self, isa, f1, coords, out);
     }
 
     /// The lookup with the all-pairs values of pixel `p`'s windows computed by `dots(p)`.
@@ -187,9 +204,9 @@ impl<T: ConvElement> Pyramid<'_, T> {
                     let level_scale = (1u32 << l) as f32;
                     let (x, y) = (coords[2 * p] / level_scale, coords[2 * p + 1] / level_scale);
                     let level_out = &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
-                    if !(D::FAST && self.level_fast(&d, p, l, x, y, at, level_out)) {
-                        // Generic fallback (also taken when non-finite coordinates spread the taps
-                        // beyond the table).
+                    if !self.level_fast(&d, p, l, x, y, at, level_out) {
+                        // The reference computation, where non-finite coordinates spread the taps
+                        // beyond the table.
                         self.level_generic(isa, p, query(f1, p), l, x, y, at, level_out);
                     }
                     at.pixels += hl * wl;
@@ -361,13 +378,6 @@ fn query<E>(f1: &[E], p: usize) -> &[E] {
     &f1[p * FEATURES..(p + 1) * FEATURES]
 }
 
-/// `s` as `[E]` when `T` is `E`.
-fn same<T: 'static, E: 'static>(s: &[T]) -> Option<&[E]> {
-    // SAFETY: `T` and `E` are the same type.
-    (TypeId::of::<T>() == TypeId::of::<E>())
-        .then(|| unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<E>(), s.len()) })
-}
-
 /// Most grid points a window's taps span in one direction: 10, and one more on either side where the
 /// coordinate round trip moves a sample point across a grid line.
 const TABLE: usize = WINDOW + 3;
@@ -416,20 +426,8 @@ impl Taps {
 
 /// The all-pairs values `⟨query, pooled feature⟩ / 16` of one pixel's query.
 trait Dots {
-    /// Whether the table path applies (the generic stand-in has no dot products of its own).
-    const FAST: bool = true;
     /// `out[i]` for the consecutive pooled pixels `first..first + out.len()` (numbered across levels).
     fn dots(&self, first: usize, out: &mut [f32]);
-}
-
-/// Forces the reference path.
-struct Generic;
-
-impl Dots for Generic {
-    const FAST: bool = false;
-    fn dots(&self, _: usize, _: &mut [f32]) {
-        unreachable!()
-    }
 }
 
 struct FloatDots<'a, E> {
