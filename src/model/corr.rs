@@ -6,6 +6,7 @@
 //! pooling the broadcast sum is the sum of the pooled strips. The lookup computes exactly the reference's
 //! sampled values from those small arrays (hundreds of kilobytes instead of half a gigabyte).
 
+use super::ctx::FEATURES;
 use crate::kernels::dot::dot_rows;
 use crate::kernels::dotconv::DotElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
@@ -21,7 +22,6 @@ pub const RADIUS: i32 = 4;
 const WINDOW: usize = 2 * RADIUS as usize + 1;
 /// Lookup features per pixel: levels × volume channels × window.
 pub const LOOKUP_CHANNELS: usize = LEVELS * 2 * WINDOW * WINDOW;
-const FEATURES: usize = 256;
 /// The reference divides the all-pairs dot products by √256.
 const ALL_PAIRS_SCALE: f32 = 1.0 / 16.0;
 

@@ -4,9 +4,9 @@
 use super::build::{Builder, NetElement};
 use super::corr::{self, PyramidQuant, LOOKUP_CHANNELS, LOOKUP_POINTS};
 use super::cri::initial_flow;
+use super::ctx::{Ctx, FEATURES};
 use super::encoder::{Encoder, Norm};
 use super::padding::{normalise_padded, PadMode, Padding};
-use super::quant::{decoded, Observer};
 use super::strip_corr::{StripCorrelation, StripScratch};
 use super::update::{
     hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
@@ -16,47 +16,12 @@ use super::warm_start::{self, WarmStart};
 use crate::arena::{footprint, Carver};
 use crate::budget::{Budget, Governor, RunReport};
 use crate::kernels::ops::{activate, Activation};
-use crate::kernels::{Element, IsaToken, Layout, Quant};
-use crate::yuv::Coefficients;
+use crate::kernels::{Element, Layout, Quant};
 use crate::Image;
 use rayon::prelude::*;
 
-pub(super) const FEATURES: usize = 256;
 const FEATURES_POINT: &str = "fnet.conv2";
 const CONTEXT_POINT: &str = "cnet.conv2";
-
-/// What every step of one frame shares: the instruction set, how YUV input becomes RGB, whether the
-/// run was asked to stop (checked before each refinement iteration), and an observer of the
-/// quantization points (calibration for `csflow quantize`, error reports; none in normal runs).
-pub struct Ctx<'a> {
-    pub isa: IsaToken,
-    pub yuv: Coefficients,
-    pub cancelled: &'a (dyn Fn() -> bool + Sync),
-    pub observer: Option<&'a dyn Observer>,
-}
-
-impl Ctx<'_> {
-    #[inline]
-    pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
-        if let Some(o) = self.observer {
-            o.record(name, &decoded(data, l), 1);
-        }
-    }
-
-    /// `observe` for a point quantized per channel; `q` holds each channel's quantization.
-    #[inline]
-    pub fn observe_channels<T: Element>(&self, name: &str, data: &[T], l: Layout, q: &[Quant]) {
-        if let Some(o) = self.observer {
-            let values: Vec<f32> = (0..l.pixels())
-                .flat_map(|p| {
-                    let px = &data[p * l.stride + l.offset..][..l.c];
-                    px.iter().zip(q).map(|(v, q)| v.decode(*q))
-                })
-                .collect();
-            o.record(name, &values, l.c);
-        }
-    }
-}
 
 pub struct Net<T: NetElement> {
     image_q: Quant,

@@ -4,7 +4,7 @@
 //! uses BatchNorm in eval mode, folded into its convolutions when the model loads.
 
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
-use super::csflow::Ctx;
+use super::ctx::Ctx;
 use crate::kernels::ops::{add_relu, instance_norm};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
 use crate::weights::ENCODER_BLOCKS;

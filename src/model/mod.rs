@@ -2,7 +2,7 @@
 //! `encoder` (feature and context encoders), `strip_corr` (Cross Strip Correlation), `corr` (the
 //! two-channel correlation pyramid and its lookup), `cri` (Correlation Regression Initialisation),
 //! `update` (motion encoder, SepConvGRU, flow and mask heads), `upsample` (convex upsampling),
-//! `padding`, and `csflow`, which runs them in order. `build` makes the convolutions for each precision
+//! `padding`, and `csflow`, which runs them in order with the shared `ctx`. `build` makes the convolutions for each precision
 //! and `quant` holds the int8 profile's quantization points, calibration and file section.
 
 pub mod build;
@@ -10,6 +10,7 @@ pub mod consistency;
 pub mod corr;
 pub mod cri;
 pub mod csflow;
+pub mod ctx;
 pub mod encoder;
 pub mod padding;
 pub mod quant;

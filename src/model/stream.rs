@@ -6,7 +6,8 @@
 
 use super::build::NetElement;
 use super::consistency::{self, Consistency, PlaneMut};
-use super::csflow::{Ctx, Net, Plan, Target, FEATURES};
+use super::csflow::{Net, Plan, Target};
+use super::ctx::{Ctx, FEATURES};
 use super::padding::{PadMode, Padding};
 use super::update::HIDDEN;
 use super::warm_start::{self, WarmStart};

@@ -8,12 +8,10 @@
 //! which is never materialised (see `corr`).
 
 use super::build::{Builder, ConvSpec, NetElement};
-use super::csflow::Ctx;
+use super::ctx::{Ctx, FEATURES as CHANNELS};
 use crate::kernels::dotconv::{dot_conv, encode_rows, DotConv};
 use crate::kernels::ops::{strip_mean, Strip};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
-
-pub const CHANNELS: usize = 256;
 
 /// One branch (vertical or horizontal): its query and key convolutions (conv + BatchNorm + ReLU), each
 /// with its own quantization point named after the convolution.

@@ -7,7 +7,7 @@
 
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
-use super::csflow::Ctx;
+use super::ctx::Ctx;
 use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
