@@ -212,6 +212,49 @@ pub enum CsflowModelMemoryFlags {
     Borrow = 1,
 }
 
+/// A C enum whose values arrive as `int` fields: decoded against its declared values, never against
+/// bare numbers, so that a value added to the enum has to be handled where it is decoded.
+pub(crate) trait CEnum: Copy + 'static {
+    const NAME: &'static str;
+    const ALL: &'static [Self];
+    fn value(self) -> i32;
+    fn from_value(v: i32) -> Option<Self> {
+        Self::ALL.iter().copied().find(|e| e.value() == v)
+    }
+}
+
+macro_rules! c_enum {
+    ($t:ident: $($v:ident),+ $(,)?) => {
+        impl CEnum for $t {
+            const NAME: &'static str = stringify!($t);
+            const ALL: &'static [$t] = &[$($t::$v),+];
+            fn value(self) -> i32 {
+                self as i32
+            }
+        }
+    };
+}
+pub(crate) use c_enum;
+
+c_enum!(CsflowStatus: Ok, NullArgument, InvalidArgument, Unsupported, ModelFormat, Io,
+    SizeExceedsPlan, OutOfMemory, Internal, SessionPoisoned, AbiMismatch, Busy, Cancelled);
+c_enum!(CsflowPixelFormat: Rgb8, Bgr8, Rgba8, Bgra8, Gray8, Nv12, Nv21, I420, Yuyv, Uyvy);
+c_enum!(CsflowYuvMatrix: Bt601, Bt709);
+c_enum!(CsflowYuvRange: Limited, Full);
+c_enum!(CsflowSchedPolicy: Inherit, Other, Fifo, Rr);
+c_enum!(CsflowPrecision: F32, F16, Int8);
+c_enum!(CsflowPadMode: Sintel, Kitti);
+c_enum!(CsflowIsa: Auto, Scalar, Avx2, Avx512, Vnni);
+
+/// The error for a value of `field` that is not one of `E`'s.
+pub(crate) fn unknown_value<E: CEnum>(field: &str, v: i32) -> Fail {
+    let last = E::ALL.iter().map(|e| e.value()).max().unwrap_or(0);
+    fail::invalid(format!(
+        "unknown {field} value {v} ({} is 0..={last})",
+        E::NAME
+    ))
+}
+
 /// Size of the first version of `CsflowSessionOptions`; smaller `struct_size` values are rejected.
 pub const CSFLOW_SESSION_OPTIONS_SIZE_V1: usize = 56;
 /// Size of the second version of `CsflowSessionOptions` (YUV encoding, worker affinity and
@@ -458,23 +501,20 @@ impl CsflowSessionOptions {
     }
 
     fn yuv(&self) -> Result<YuvEncoding, Fail> {
-        let matrix = match self.yuv_matrix {
-            0 => YuvMatrix::Bt601,
-            1 => YuvMatrix::Bt709,
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown yuv_matrix value {v} (CsflowYuvMatrix is 0..=1)"
-                )))
+        let matrix = match CEnum::from_value(self.yuv_matrix) {
+            Some(CsflowYuvMatrix::Bt601) => YuvMatrix::Bt601,
+            Some(CsflowYuvMatrix::Bt709) => YuvMatrix::Bt709,
+            None => {
+                return Err(unknown_value::<CsflowYuvMatrix>(
+                    "yuv_matrix",
+                    self.yuv_matrix,
+                ))
             }
         };
-        let range = match self.yuv_range {
-            0 => YuvRange::Limited,
-            1 => YuvRange::Full,
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown yuv_range value {v} (CsflowYuvRange is 0..=1)"
-                )))
-            }
+        let range = match CEnum::from_value(self.yuv_range) {
+            Some(CsflowYuvRange::Limited) => YuvRange::Limited,
+            Some(CsflowYuvRange::Full) => YuvRange::Full,
+            None => return Err(unknown_value::<CsflowYuvRange>("yuv_range", self.yuv_range)),
         };
         Ok(YuvEncoding { matrix, range })
     }
@@ -508,55 +548,49 @@ impl CsflowSessionOptions {
 
     fn priority(&self) -> Result<Option<WorkerPriority>, Fail> {
         let p = self.sched_priority;
-        Ok(match self.sched_policy {
-            0 if p == 0 => None,
-            0 => {
+        Ok(match CEnum::from_value(self.sched_policy) {
+            Some(CsflowSchedPolicy::Inherit) if p == 0 => None,
+            Some(CsflowSchedPolicy::Inherit) => {
                 return Err(fail::invalid(format!(
                     "options.sched_priority is {p} with CSFLOW_SCHED_POLICY_INHERIT: it must be 0"
                 )))
             }
-            1 => Some(WorkerPriority::Nice(p)),
-            2 => Some(WorkerPriority::Fifo(p)),
-            3 => Some(WorkerPriority::RoundRobin(p)),
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown sched_policy value {v} (CsflowSchedPolicy is 0..=3)"
-                )))
+            Some(CsflowSchedPolicy::Other) => Some(WorkerPriority::Nice(p)),
+            Some(CsflowSchedPolicy::Fifo) => Some(WorkerPriority::Fifo(p)),
+            Some(CsflowSchedPolicy::Rr) => Some(WorkerPriority::RoundRobin(p)),
+            None => {
+                return Err(unknown_value::<CsflowSchedPolicy>(
+                    "sched_policy",
+                    self.sched_policy,
+                ))
             }
         })
     }
 
     unsafe fn to_rust(self) -> Result<SessionOptions, Fail> {
-        let precision = match self.precision {
-            0 => Precision::F32,
-            1 => Precision::F16,
-            2 => Precision::Int8,
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown precision value {v} (CsflowPrecision is 0..=2)"
-                )))
+        let precision = match CEnum::from_value(self.precision) {
+            Some(CsflowPrecision::F32) => Precision::F32,
+            Some(CsflowPrecision::F16) => Precision::F16,
+            Some(CsflowPrecision::Int8) => Precision::Int8,
+            None => {
+                return Err(unknown_value::<CsflowPrecision>(
+                    "precision",
+                    self.precision,
+                ))
             }
         };
-        let pad_mode = match self.pad_mode {
-            0 => PadMode::Sintel,
-            1 => PadMode::Kitti,
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown pad_mode value {v} (CsflowPadMode is 0..=1)"
-                )))
-            }
+        let pad_mode = match CEnum::from_value(self.pad_mode) {
+            Some(CsflowPadMode::Sintel) => PadMode::Sintel,
+            Some(CsflowPadMode::Kitti) => PadMode::Kitti,
+            None => return Err(unknown_value::<CsflowPadMode>("pad_mode", self.pad_mode)),
         };
-        let max_isa = match self.max_isa {
-            0 => None,
-            1 => Some(Isa::Scalar),
-            2 => Some(Isa::Avx2),
-            3 => Some(Isa::Avx512),
-            4 => Some(Isa::Vnni),
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown max_isa value {v} (CsflowIsa is 0..=4)"
-                )))
-            }
+        let max_isa = match CEnum::from_value(self.max_isa) {
+            Some(CsflowIsa::Auto) => None,
+            Some(CsflowIsa::Scalar) => Some(Isa::Scalar),
+            Some(CsflowIsa::Avx2) => Some(Isa::Avx2),
+            Some(CsflowIsa::Avx512) => Some(Isa::Avx512),
+            Some(CsflowIsa::Vnni) => Some(Isa::Vnni),
+            None => return Err(unknown_value::<CsflowIsa>("max_isa", self.max_isa)),
         };
         if self.reserved != 0 {
             return Err(fail::invalid(format!(
@@ -595,21 +629,20 @@ fn precision_value(p: Precision) -> i32 {
 }
 
 fn pixel_format(value: i32, what: &str) -> Result<PixelFormat, Fail> {
-    Ok(match value {
-        0 => PixelFormat::Rgb8,
-        1 => PixelFormat::Bgr8,
-        2 => PixelFormat::Rgba8,
-        3 => PixelFormat::Bgra8,
-        4 => PixelFormat::Gray8,
-        5 => PixelFormat::Nv12,
-        6 => PixelFormat::Nv21,
-        7 => PixelFormat::I420,
-        8 => PixelFormat::Yuyv,
-        9 => PixelFormat::Uyvy,
-        v => {
-            return Err(fail::invalid(format!(
-                "{what}: unknown pixel_format value {v} (CsflowPixelFormat is 0..=9)"
-            )))
+    Ok(match CEnum::from_value(value) {
+        Some(CsflowPixelFormat::Rgb8) => PixelFormat::Rgb8,
+        Some(CsflowPixelFormat::Bgr8) => PixelFormat::Bgr8,
+        Some(CsflowPixelFormat::Rgba8) => PixelFormat::Rgba8,
+        Some(CsflowPixelFormat::Bgra8) => PixelFormat::Bgra8,
+        Some(CsflowPixelFormat::Gray8) => PixelFormat::Gray8,
+        Some(CsflowPixelFormat::Nv12) => PixelFormat::Nv12,
+        Some(CsflowPixelFormat::Nv21) => PixelFormat::Nv21,
+        Some(CsflowPixelFormat::I420) => PixelFormat::I420,
+        Some(CsflowPixelFormat::Yuyv) => PixelFormat::Yuyv,
+        Some(CsflowPixelFormat::Uyvy) => PixelFormat::Uyvy,
+        None => {
+            let e = unknown_value::<CsflowPixelFormat>("pixel_format", value);
+            return Err(Fail::new(e.status, format!("{what}: {}", e.message)));
         }
     })
 }
@@ -661,21 +694,21 @@ pub extern "C" fn csflow_check_abi(abi_version: u32) -> CsflowStatus {
 /// @return A static NUL-terminated string; never NULL, never to be freed. Thread-safe.
 #[no_mangle]
 pub extern "C" fn csflow_status_str(status: i32) -> *const c_char {
-    let s: &'static std::ffi::CStr = match status {
-        0 => c"ok",
-        1 => c"null argument",
-        2 => c"invalid argument",
-        3 => c"unsupported",
-        4 => c"model format error",
-        5 => c"i/o error",
-        6 => c"size exceeds plan",
-        7 => c"out of memory",
-        8 => c"internal error",
-        9 => c"session poisoned",
-        10 => c"abi mismatch",
-        11 => c"busy",
-        12 => c"cancelled",
-        _ => c"unknown status",
+    let s: &'static std::ffi::CStr = match CEnum::from_value(status) {
+        Some(CsflowStatus::Ok) => c"ok",
+        Some(CsflowStatus::NullArgument) => c"null argument",
+        Some(CsflowStatus::InvalidArgument) => c"invalid argument",
+        Some(CsflowStatus::Unsupported) => c"unsupported",
+        Some(CsflowStatus::ModelFormat) => c"model format error",
+        Some(CsflowStatus::Io) => c"i/o error",
+        Some(CsflowStatus::SizeExceedsPlan) => c"size exceeds plan",
+        Some(CsflowStatus::OutOfMemory) => c"out of memory",
+        Some(CsflowStatus::Internal) => c"internal error",
+        Some(CsflowStatus::SessionPoisoned) => c"session poisoned",
+        Some(CsflowStatus::AbiMismatch) => c"abi mismatch",
+        Some(CsflowStatus::Busy) => c"busy",
+        Some(CsflowStatus::Cancelled) => c"cancelled",
+        None => c"unknown status",
     };
     s.as_ptr()
 }

@@ -5,7 +5,8 @@ use super::util::{
     self, entry, fail, read_versioned, write_versioned, Fail, FrameDesc, Guarded, OutPtr,
 };
 use super::{
-    caller_arena, read_options, CsflowModel, CsflowSession, CsflowSessionOptions, CsflowStatus,
+    c_enum, caller_arena, read_options, unknown_value, CEnum, CsflowModel, CsflowSession,
+    CsflowSessionOptions, CsflowStatus,
 };
 use crate::{
     Budget, Consistency, FlowOutput, PairReport, PlaneMut, RunReport, Session, StopReason, Stream,
@@ -39,6 +40,8 @@ pub enum CsflowStopReason {
     /// The mean update fell below `CsflowBudget.converge_below`.
     Converged = 3,
 }
+
+c_enum!(CsflowWarmStart: Off, AddToInitial, ReplaceInitial);
 
 /// `CsflowBudget.deadline_us` value for "no deadline".
 pub const CSFLOW_NO_DEADLINE: i64 = -1;
@@ -388,14 +391,15 @@ impl CsflowStreamOptions {
     }
 
     fn to_rust(self) -> Result<StreamOptions, Fail> {
-        let warm_start = match self.warm_start {
-            0 => WarmStart::Off,
-            1 => WarmStart::AddToInitial,
-            2 => WarmStart::ReplaceInitial,
-            v => {
-                return Err(fail::invalid(format!(
-                    "unknown warm_start value {v} (CsflowWarmStart is 0..=2)"
-                )))
+        let warm_start = match CEnum::from_value(self.warm_start) {
+            Some(CsflowWarmStart::Off) => WarmStart::Off,
+            Some(CsflowWarmStart::AddToInitial) => WarmStart::AddToInitial,
+            Some(CsflowWarmStart::ReplaceInitial) => WarmStart::ReplaceInitial,
+            None => {
+                return Err(unknown_value::<CsflowWarmStart>(
+                    "warm_start",
+                    self.warm_start,
+                ))
             }
         };
         let bidirectional = match self.bidirectional {
