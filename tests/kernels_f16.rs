@@ -313,7 +313,7 @@ fn f16_dot_products_match_on_every_isa() {
 }
 
 /// Single-thread throughput of one tile shape (m = 8, n = 32, one tap of k = 2304), f32 and f16:
-/// `cargo test --release --test f16_kernels -- --ignored --nocapture`.
+/// `cargo test --release --test kernels_f16 -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn tile_throughput() {

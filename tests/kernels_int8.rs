@@ -629,7 +629,7 @@ fn tile_gmacs(isa: IsaToken, k: usize, misalign: usize) -> f64 {
 }
 
 #[test]
-#[ignore = "benchmark: cargo test --release --test qkernels -- --ignored --nocapture"]
+#[ignore = "benchmark: cargo test --release --test kernels_int8 -- --ignored --nocapture"]
 fn tile_throughput() {
     for isa in IsaToken::available() {
         for k in [2304, 576] {
