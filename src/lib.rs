@@ -438,7 +438,7 @@ pub mod testing {
         pub use crate::kernels::qpack::{pack_int8_into, zero_sums_into};
         pub use crate::kernels::qtile::{q_rows_per_tile, QTile};
         pub use crate::kernels::requant::{quantize_multiplier, requantize, Requant};
-        pub use crate::kernels::shape::{ConvShape, Tap, NR};
+        pub use crate::kernels::shape::{ConvShape, Tap, TileRows, NR};
         pub use crate::kernels::simd::FloatElement;
     }
 }

@@ -3,7 +3,7 @@
 //! is driven directly, on random shapes with tails in every dimension.
 
 use csflow::testing::kernels::dot;
-use csflow::testing::kernels::{rows_per_tile, FloatElement, Tap, Tile, NR};
+use csflow::testing::kernels::{rows_per_tile, FloatElement, Tap, Tile, TileRows, NR};
 use csflow::testing::kernels::{IsaToken, Quant};
 use half::f16;
 
@@ -119,16 +119,18 @@ impl Case {
     fn tile(&self, isa: IsaToken, out: &mut [f16], first: usize, m: usize) {
         Tile {
             input: &self.input,
-            a_base: self.a_base + (first * self.a_step) as isize,
-            a_step: self.a_step,
             taps: &self.taps,
             panel: &self.panel,
             bias: &self.bias,
             out,
-            out_base: first * self.out_step,
-            out_step: self.out_step,
-            m,
-            n: self.n,
+            rows: TileRows {
+                a_base: self.a_base + (first * self.a_step) as isize,
+                a_step: self.a_step,
+                out_base: first * self.out_step,
+                out_step: self.out_step,
+                m,
+                n: self.n,
+            },
             accumulate: self.accumulate,
             relu: self.relu,
         }
@@ -330,16 +332,18 @@ fn tile_throughput() {
         for _ in 0..reps {
             Tile {
                 input: &input,
-                a_base: 0,
-                a_step: k,
                 taps: &taps,
                 panel: &panel,
                 bias: &bias,
                 out: &mut out,
-                out_base: 0,
-                out_step: NR,
-                m,
-                n: NR,
+                rows: TileRows {
+                    a_base: 0,
+                    a_step: k,
+                    out_base: 0,
+                    out_step: NR,
+                    m,
+                    n: NR,
+                },
                 accumulate: false,
                 relu: false,
             }

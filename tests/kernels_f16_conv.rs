@@ -45,7 +45,7 @@ fn f16_convolutions_round_the_f32_result_once() {
 /// reduction, starting from the stored outputs, against the scalar tile.
 #[test]
 fn tall_f16_tiles_match_the_scalar_tile() {
-    use csflow::testing::kernels::{tile_pixels, Tap, Tile, NR};
+    use csflow::testing::kernels::{tile_pixels, Tap, Tile, TileRows, NR};
     for isa in IsaToken::available() {
         for &(m, n, accumulate, relu) in &[(150, 32, true, false), (37, 19, false, true)] {
             if tile_pixels::<f16>(isa.isa()) < m {
@@ -83,16 +83,18 @@ fn tall_f16_tiles_match_the_scalar_tile() {
             let run = |isa: IsaToken, first: usize, rows: usize, out: &mut Vec<f16>| {
                 Tile {
                     input: &input,
-                    a_base: (first * a_step) as isize,
-                    a_step,
                     taps: &taps,
                     panel: &panel,
                     bias: &bias,
                     out,
-                    out_base: first * 40,
-                    out_step: 40,
-                    m: rows,
-                    n,
+                    rows: TileRows {
+                        a_base: (first * a_step) as isize,
+                        a_step,
+                        out_base: first * 40,
+                        out_step: 40,
+                        m: rows,
+                        n,
+                    },
                     accumulate,
                     relu,
                 }

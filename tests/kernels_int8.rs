@@ -3,7 +3,7 @@
 
 use csflow::testing::kernels::{
     dot_u8, pack_int8_into, q_rows_per_tile, quantize_multiplier, requantize, zero_sums_into,
-    QTile, Requant, Tap, NR,
+    QTile, Requant, Tap, TileRows, NR,
 };
 use csflow::testing::kernels::{ConvShape, IsaToken};
 
@@ -147,17 +147,19 @@ fn run(isa: IsaToken, c: &Case) -> Vec<u8> {
         let m = (c.m - row).min(mr);
         QTile {
             input: &c.input,
-            a_base: c.a_base + (row * c.a_step) as isize,
-            a_step: c.a_step,
             taps: &c.taps,
             panel: &c.panel,
             bias: &c.bias,
             requant: &c.requant,
             out: &mut out,
-            out_base: OUT_BASE + row * c.out_step,
-            out_step: c.out_step,
-            m,
-            n: c.n,
+            rows: TileRows {
+                a_base: c.a_base + (row * c.a_step) as isize,
+                a_step: c.a_step,
+                out_base: OUT_BASE + row * c.out_step,
+                out_step: c.out_step,
+                m,
+                n: c.n,
+            },
         }
         .run(isa);
         row += m;
@@ -333,8 +335,6 @@ fn packed_weights_drive_the_tile_like_a_convolution_tap() {
             let n = (cout - p * NR).min(NR);
             QTile {
                 input: &input,
-                a_base: 0,
-                a_step: 0,
                 taps: &[Tap {
                     a: 0,
                     b: 0,
@@ -344,10 +344,14 @@ fn packed_weights_drive_the_tile_like_a_convolution_tap() {
                 bias: &[0; NR],
                 requant: &rq,
                 out: &mut out,
-                out_base: 0,
-                out_step: 0,
-                m: 1,
-                n,
+                rows: TileRows {
+                    a_base: 0,
+                    a_step: 0,
+                    out_base: 0,
+                    out_step: 0,
+                    m: 1,
+                    n,
+                },
             }
             .run(isa);
             // `j` is a tile column: it picks the output channel and the output slot.
@@ -483,17 +487,19 @@ fn simd_requantization_is_exact_at_halves_and_extremes() {
                 let mut out = [0u8; NR];
                 QTile {
                     input: &[],
-                    a_base: 0,
-                    a_step: 0,
                     taps: &[],
                     panel: &[],
                     bias: &[acc; NR],
                     requant: &rq,
                     out: &mut out,
-                    out_base: 0,
-                    out_step: 0,
-                    m: 1,
-                    n: NR,
+                    rows: TileRows {
+                        a_base: 0,
+                        a_step: 0,
+                        out_base: 0,
+                        out_step: 0,
+                        m: 1,
+                        n: NR,
+                    },
                 }
                 .run(isa);
                 assert_eq!(&out[..], &want[..], "{isa} acc {acc} relu {relu}");
@@ -515,17 +521,19 @@ fn tile_rejects_reads_past_the_input() {
     let mut out = [0u8; NR];
     QTile {
         input: &[0u8; 11],
-        a_base: 0,
-        a_step: 4,
         taps: &[Tap { a: 0, b: 0, k: 8 }],
         panel: &panel,
         bias: &[0; NR],
         requant: &rq,
         out: &mut out,
-        out_base: 0,
-        out_step: 0,
-        m: 2,
-        n: NR,
+        rows: TileRows {
+            a_base: 0,
+            a_step: 4,
+            out_base: 0,
+            out_step: 0,
+            m: 2,
+            n: NR,
+        },
     }
     .run(IsaToken::detected());
 }
@@ -543,17 +551,19 @@ fn tile_rejects_partial_groups() {
     let mut out = [0u8; NR];
     QTile {
         input: &[0u8; 64],
-        a_base: 0,
-        a_step: 4,
         taps: &[Tap { a: 0, b: 0, k: 6 }],
         panel: &panel,
         bias: &[0; NR],
         requant: &rq,
         out: &mut out,
-        out_base: 0,
-        out_step: 0,
-        m: 1,
-        n: NR,
+        rows: TileRows {
+            a_base: 0,
+            a_step: 4,
+            out_base: 0,
+            out_step: 0,
+            m: 1,
+            n: NR,
+        },
     }
     .run(IsaToken::SCALAR);
 }
@@ -603,17 +613,19 @@ fn tile_gmacs(isa: IsaToken, k: usize, misalign: usize) -> f64 {
     let reps = (400_000_000 / (m * NR * k)).max(1);
     let mut tile = QTile {
         input: &input,
-        a_base: 0,
-        a_step,
         taps: &taps,
         panel,
         bias: &[0; NR],
         requant: &rq,
         out: &mut out,
-        out_base: 0,
-        out_step: NR,
-        m,
-        n: NR,
+        rows: TileRows {
+            a_base: 0,
+            a_step,
+            out_base: 0,
+            out_step: NR,
+            m,
+            n: NR,
+        },
     };
     // Best of several short runs: the machine is shared, and the best run is the least disturbed.
     let mut best = f64::INFINITY;
@@ -658,17 +670,19 @@ fn rows_past_m_are_never_read() {
         let mut out = [0u8; NR];
         QTile {
             input: &input,
-            a_base: 0,
-            a_step: 1 << 40,
             taps: &[Tap { a: 0, b: 0, k: 8 }],
             panel: &panel,
             bias: &[0; NR],
             requant: &rq,
             out: &mut out,
-            out_base: 0,
-            out_step: 1 << 40,
-            m: 1,
-            n: NR,
+            rows: TileRows {
+                a_base: 0,
+                a_step: 1 << 40,
+                out_base: 0,
+                out_step: 1 << 40,
+                m: 1,
+                n: NR,
+            },
         }
         .run(isa);
         assert_eq!(out, [100; NR], "{isa}"); // 8 · 200 / 16

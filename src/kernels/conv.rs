@@ -8,7 +8,7 @@ use super::microkernel::{tile_pixels, Tile};
 use super::qpack::{pack_int8_into, zero_sums_into};
 use super::qtile::{q_rows_per_tile, QTile};
 use super::requant::{checked_multiplier, Requant};
-use super::shape::{packed_bias_len, packed_len, ConvShape, Tap, NR};
+use super::shape::{packed_bias_len, packed_len, ConvShape, Tap, TileRows, NR};
 use super::simd::FloatElement;
 use half::f16;
 use rayon::prelude::*;
@@ -77,14 +77,9 @@ pub const NO_REQUANT: Requant = Requant {
 /// The part of a tile the row driver chooses: which pixels, which taps, where the result goes.
 pub struct TileSpan<'a, T> {
     pub input: &'a [T],
-    pub a_base: isize,
-    pub a_step: usize,
     pub taps: &'a [Tap],
     pub out: &'a mut [T],
-    pub out_base: usize,
-    pub out_step: usize,
-    pub m: usize,
-    pub n: usize,
+    pub rows: TileRows,
     pub accumulate: bool,
     pub relu: bool,
 }
@@ -371,16 +366,11 @@ macro_rules! float_conv_element {
                 let (panel, bias) = conv.panel(p);
                 Tile {
                     input: t.input,
-                    a_base: t.a_base,
-                    a_step: t.a_step,
                     taps: t.taps,
                     panel,
                     bias,
                     out: t.out,
-                    out_base: t.out_base,
-                    out_step: t.out_step,
-                    m: t.m,
-                    n: t.n,
+                    rows: t.rows,
                     accumulate: t.accumulate,
                     relu: t.relu,
                 }
@@ -437,17 +427,12 @@ impl ConvElement for u8 {
         let (corrected, requant) = prepared;
         QTile {
             input: t.input,
-            a_base: t.a_base,
-            a_step: t.a_step,
             taps: t.taps,
             panel,
             bias: corrected,
             requant,
             out: t.out,
-            out_base: t.out_base,
-            out_step: t.out_step,
-            m: t.m,
-            n: t.n,
+            rows: t.rows,
         }
         .run(isa)
     }
@@ -581,14 +566,16 @@ fn conv_row<T: ConvElement>(
                         relu: bool| {
             let span = TileSpan {
                 input,
-                a_base: (ox * a_step) as isize,
-                a_step,
                 taps,
                 out: &mut *row,
-                out_base: ox * ol.stride + ol.offset + p * NR,
-                out_step: ol.stride,
-                m,
-                n,
+                rows: TileRows {
+                    a_base: (ox * a_step) as isize,
+                    a_step,
+                    out_base: ox * ol.stride + ol.offset + p * NR,
+                    out_step: ol.stride,
+                    m,
+                    n,
+                },
                 accumulate,
                 relu,
             };

@@ -13,21 +13,16 @@ use super::element::Quant;
 #[cfg(target_arch = "x86_64")]
 use super::isa::avx2_usable;
 use super::isa::{Isa, IsaToken};
-use super::shape::{check_reach, Reach, Tap, NR};
+use super::shape::{check_reach, Reach, Tap, TileRows, NR};
 use super::simd::FloatElement;
 
 pub struct Tile<'a, T: FloatElement> {
     pub input: &'a [T],
-    pub a_base: isize,
-    pub a_step: usize,
     pub taps: &'a [Tap],
     pub panel: &'a [T],
     pub bias: &'a [f32],
     pub out: &'a mut [T],
-    pub out_base: usize,
-    pub out_step: usize,
-    pub m: usize,
-    pub n: usize,
+    pub rows: TileRows,
     /// Start from the values already in `out` (a later block of the reduction) instead of `bias`.
     pub accumulate: bool,
     pub relu: bool,
@@ -63,9 +58,8 @@ impl<T: FloatElement> Tile<'_, T> {
                 out: self.out.len(),
             },
             self.taps,
-            (self.a_base, self.a_step),
-            (self.out_base, self.out_step),
-            (self.m, self.n, mr),
+            &self.rows,
+            mr,
         );
     }
 
@@ -73,7 +67,7 @@ impl<T: FloatElement> Tile<'_, T> {
     /// ISAs then run it as register tiles one after another).
     pub fn run(&mut self, isa: IsaToken) {
         let mr = rows_per_tile(isa.isa());
-        if self.m > mr && tile_pixels::<T>(isa.isa()) > mr {
+        if self.rows.m > mr && tile_pixels::<T>(isa.isa()) > mr {
             self.check(usize::MAX);
             match isa.isa() {
                 #[cfg(target_arch = "x86_64")]
@@ -97,18 +91,18 @@ impl<T: FloatElement> Tile<'_, T> {
 
     fn run_scalar(&mut self) {
         let q = Quant::IDENTITY;
-        for i in 0..self.m {
-            let o = self.out_base + i * self.out_step;
+        for i in 0..self.rows.m {
+            let o = self.rows.out_base + i * self.rows.out_step;
             let mut acc = [0f32; NR];
             if self.accumulate {
-                for (acc_j, v) in acc.iter_mut().zip(&self.out[o..o + self.n]) {
+                for (acc_j, v) in acc.iter_mut().zip(&self.out[o..o + self.rows.n]) {
                     *acc_j = v.decode(q);
                 }
             } else {
                 acc.copy_from_slice(&self.bias[..NR]);
             }
             for tap in self.taps {
-                let a0 = (self.a_base + tap.a) as usize + i * self.a_step;
+                let a0 = (self.rows.a_base + tap.a) as usize + i * self.rows.a_step;
                 let a = &self.input[a0..a0 + tap.k];
                 let b = &self.panel[tap.b..tap.b + tap.k * NR];
                 for (av, row) in a.iter().zip(b.chunks_exact(NR)) {
@@ -118,7 +112,7 @@ impl<T: FloatElement> Tile<'_, T> {
                     }
                 }
             }
-            for (dst, v) in self.out[o..o + self.n].iter_mut().zip(acc) {
+            for (dst, v) in self.out[o..o + self.rows.n].iter_mut().zip(acc) {
                 *dst = T::encode(if self.relu { v.max(0.0) } else { v }, q);
             }
         }
@@ -299,19 +293,28 @@ mod x86 {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let out = t.out.as_mut_ptr().add(t.out_base);
-            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+            let out = t.out.as_mut_ptr().add(t.rows.out_base);
+            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.rows.n, v));
             let bias: [__m512; V] =
                 core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
             let mut acc = [bias; MR512];
             if t.accumulate {
-                load_rows(&mut acc, out, t.out_step, t.m, &masks);
+                load_rows(&mut acc, out, t.rows.out_step, t.rows.m, &masks);
             }
             let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
             let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
             let buf = buf.as_mut_ptr().cast();
-            reduce512(&mut acc, input, t.a_base, t.a_step, t.m, t.taps, panel, buf);
-            store_rows(&acc, out, t.out_step, t.m, &masks, t.relu);
+            reduce512(
+                &mut acc,
+                input,
+                t.rows.a_base,
+                t.rows.a_step,
+                t.rows.m,
+                t.taps,
+                panel,
+                buf,
+            );
+            store_rows(&acc, out, t.rows.out_step, t.rows.m, &masks, t.relu);
         }
     }
 
@@ -325,9 +328,9 @@ mod x86 {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let out = t.out.as_mut_ptr().add(t.out_base);
+            let out = t.out.as_mut_ptr().add(t.rows.out_base);
             let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
-            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
+            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.rows.n, v));
             let all = [!0 as __mmask16; V];
             let bias: [__m512; V] =
                 core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
@@ -340,14 +343,14 @@ mod x86 {
             let total: usize = t.taps.iter().map(|tap| tap.k).sum();
             // One block: its weights are widened once for the whole run and no partial sums are kept.
             let chunk = if total <= KC && t.taps.len() <= MAXP {
-                t.m
+                t.rows.m
             } else {
                 CP
             };
-            for c0 in (0..t.m).step_by(chunk) {
-                let cm = (t.m - c0).min(chunk);
-                let a_base = t.a_base + (c0 * t.a_step) as isize;
-                let o = out.add(c0 * t.out_step);
+            for c0 in (0..t.rows.m).step_by(chunk) {
+                let cm = (t.rows.m - c0).min(chunk);
+                let a_base = t.rows.a_base + (c0 * t.rows.a_step) as isize;
+                let o = out.add(c0 * t.rows.out_step);
                 let (mut tap_i, mut done, mut first) = (0, 0, true);
                 loop {
                     // The next block: pieces of taps totalling at most KC, their panel rows widened into
@@ -383,22 +386,28 @@ mod x86 {
                         if !first {
                             load_rows(&mut acc, part.add(g * NR), NR, m, &all);
                         } else if t.accumulate {
-                            load_rows(&mut acc, o.add(g * t.out_step), t.out_step, m, &masks);
+                            load_rows(
+                                &mut acc,
+                                o.add(g * t.rows.out_step),
+                                t.rows.out_step,
+                                m,
+                                &masks,
+                            );
                         }
-                        let a = a_base + (g * t.a_step) as isize;
+                        let a = a_base + (g * t.rows.a_step) as isize;
                         reduce512(
                             &mut acc,
                             input,
                             a,
-                            t.a_step,
+                            t.rows.a_step,
                             m,
                             pieces,
                             wbuf.cast_const(),
                             buf,
                         );
                         if last {
-                            let dst = o.add(g * t.out_step);
-                            store_rows(&acc, dst, t.out_step, m, &masks, t.relu);
+                            let dst = o.add(g * t.rows.out_step);
+                            store_rows(&acc, dst, t.rows.out_step, m, &masks, t.relu);
                         } else {
                             store_rows(&acc, part.add(g * NR), NR, m, &all, false);
                         }
@@ -425,17 +434,17 @@ mod x86 {
             // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
             for part in 0..NR / 16 {
                 let col = part * 16;
-                if col >= t.n {
+                if col >= t.rows.n {
                     break;
                 }
-                let n_here = (t.n - col).min(16);
+                let n_here = (t.rows.n - col).min(16);
                 let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
                 let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
                 if t.accumulate {
-                    for i in 0..t.m {
+                    for i in 0..t.rows.m {
                         let mut tmp = [T::default(); 16];
                         core::ptr::copy_nonoverlapping(
-                            out.add(t.out_base + i * t.out_step + col),
+                            out.add(t.rows.out_base + i * t.rows.out_step + col),
                             tmp.as_mut_ptr(),
                             n_here,
                         );
@@ -444,12 +453,18 @@ mod x86 {
                     }
                 }
                 for tap in t.taps {
-                    let origin = input.offset(t.a_base + tap.a);
+                    let origin = input.offset(t.rows.a_base + tap.a);
                     let mut b = panel.add(tap.b + col);
                     for k0 in (0..tap.k).step_by(T::CHUNK) {
                         let len = (tap.k - k0).min(T::CHUNK);
-                        let rows =
-                            rows::<T, MR>(origin, t.m, t.a_step, k0, len, buf.as_mut_ptr().cast());
+                        let rows = rows::<T, MR>(
+                            origin,
+                            t.rows.m,
+                            t.rows.a_step,
+                            k0,
+                            len,
+                            buf.as_mut_ptr().cast(),
+                        );
                         for k in 0..len {
                             let b_a = T::load8(b);
                             let b_b = T::load8(b.add(8));
@@ -463,13 +478,13 @@ mod x86 {
                     }
                 }
                 let zero = _mm256_setzero_ps();
-                for i in 0..t.m {
+                for i in 0..t.rows.m {
                     let (mut va, mut vb) = (acc_a[i], acc_b[i]);
                     if t.relu {
                         va = _mm256_max_ps(va, zero);
                         vb = _mm256_max_ps(vb, zero);
                     }
-                    let o = out.add(t.out_base + i * t.out_step + col);
+                    let o = out.add(t.rows.out_base + i * t.rows.out_step + col);
                     if n_here == 16 {
                         T::store8(o, va);
                         T::store8(o.add(8), vb);

@@ -9,7 +9,7 @@
 
 use super::isa::{Isa, IsaToken};
 use super::requant::{output, Requant};
-use super::shape::{check_reach, Reach, Tap, NR};
+use super::shape::{check_reach, Reach, Tap, TileRows, NR};
 
 /// One register tile: `m ≤ q_rows_per_tile(isa)` output pixels × `n ≤ NR` channels.
 /// `acc_j(i) = bias[j] + Σ_taps Σ_{k<tap.k} input[a_base + tap.a + i·a_step + k] · panel_value(tap.b + k, j)`
@@ -19,18 +19,13 @@ use super::shape::{check_reach, Reach, Tap, NR};
 /// cost it about 10%.
 pub struct QTile<'a> {
     pub input: &'a [u8],
-    pub a_base: isize,
-    pub a_step: usize,
     pub taps: &'a [Tap],
     pub panel: &'a [i8],
     /// At least `NR` values (the zero-point correction folded in by the caller).
     pub bias: &'a [i32],
     pub requant: &'a Requant,
     pub out: &'a mut [u8],
-    pub out_base: usize,
-    pub out_step: usize,
-    pub m: usize,
-    pub n: usize,
+    pub rows: TileRows,
 }
 
 /// Pixels per tile for each family: AVX2 keeps 4 rows × 16 channels plus the decoded weights in its 16
@@ -69,9 +64,8 @@ impl QTile<'_> {
                 out: self.out.len(),
             },
             self.taps,
-            (self.a_base, self.a_step),
-            (self.out_base, self.out_step),
-            (self.m, self.n, mr),
+            &self.rows,
+            mr,
         );
     }
 
@@ -95,11 +89,11 @@ impl QTile<'_> {
     }
 
     fn run_scalar(&mut self) {
-        for i in 0..self.m {
+        for i in 0..self.rows.m {
             let mut acc = [0i32; NR];
             acc.copy_from_slice(&self.bias[..NR]);
             for tap in self.taps {
-                let a0 = (self.a_base + tap.a) as usize + i * self.a_step;
+                let a0 = (self.rows.a_base + tap.a) as usize + i * self.rows.a_step;
                 let a = &self.input[a0..a0 + tap.k];
                 let b = &self.panel[tap.b..tap.b + tap.k * NR];
                 for (a4, group) in a.chunks_exact(4).zip(b.chunks_exact(4 * NR)) {
@@ -109,8 +103,8 @@ impl QTile<'_> {
                     }
                 }
             }
-            let o = self.out_base + i * self.out_step;
-            for (j, dst) in self.out[o..o + self.n].iter_mut().enumerate() {
+            let o = self.rows.out_base + i * self.rows.out_step;
+            for (j, dst) in self.out[o..o + self.rows.n].iter_mut().enumerate() {
                 *dst = output(acc[j], self.requant, j);
             }
         }
@@ -132,8 +126,8 @@ mod x86 {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let origin = t.input.as_ptr().offset(t.a_base + tap.a);
-            core::array::from_fn(|i| origin.add(i.min(t.m - 1) * t.a_step))
+            let origin = t.input.as_ptr().offset(t.rows.a_base + tap.a);
+            core::array::from_fn(|i| origin.add(i.min(t.rows.m - 1) * t.rows.a_step))
         }
     }
 
@@ -226,13 +220,13 @@ mod x86 {
         unsafe {
             let out = t.out.as_mut_ptr();
             for v in 0..2 {
-                if 16 * v >= t.n {
+                if 16 * v >= t.rows.n {
                     break;
                 }
                 let stage = stage_512(t.requant, 16 * v);
-                for (i, row) in acc.iter().enumerate().take(t.m) {
-                    let o = out.add(t.out_base + i * t.out_step + 16 * v);
-                    store_512(row[v], &stage, o, lanes(t.n, v));
+                for (i, row) in acc.iter().enumerate().take(t.rows.m) {
+                    let o = out.add(t.rows.out_base + i * t.rows.out_step + 16 * v);
+                    store_512(row[v], &stage, o, lanes(t.rows.n, v));
                 }
             }
         }
@@ -375,10 +369,10 @@ mod x86 {
             let out = t.out.as_mut_ptr();
             for half in 0..NR / 16 {
                 let col = 16 * half;
-                if col >= t.n {
+                if col >= t.rows.n {
                     break;
                 }
-                let n_here = (t.n - col).min(16);
+                let n_here = (t.rows.n - col).min(16);
                 let bias: [__m256i; 2] = core::array::from_fn(|v| {
                     _mm256_loadu_si256(t.bias.as_ptr().add(col + 8 * v).cast())
                 });
@@ -409,7 +403,7 @@ mod x86 {
                         k += 4;
                     }
                 }
-                for (i, row) in acc.iter().enumerate().take(t.m) {
+                for (i, row) in acc.iter().enumerate().take(t.rows.m) {
                     let lo8 = requant_256(row[0], t.requant, col);
                     let hi8 = requant_256(row[1], t.requant, col + 8);
                     // packs interleaves 128-bit lanes; the permute restores channel order before the byte pack.
@@ -419,7 +413,7 @@ mod x86 {
                         _mm256_castsi256_si128(words),
                         _mm256_extracti128_si256(words, 1),
                     );
-                    let o = out.add(t.out_base + i * t.out_step + col);
+                    let o = out.add(t.rows.out_base + i * t.rows.out_step + col);
                     if n_here == 16 {
                         _mm_storeu_si128(o.cast(), bytes);
                     } else {

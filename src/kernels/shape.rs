@@ -70,6 +70,19 @@ pub const fn packed_bias_len(cout: usize) -> usize {
     cout.div_ceil(NR) * NR
 }
 
+/// Which pixels a register tile computes and where they lie: pixel `i < m` reads its taps from
+/// input element `a_base + tap.a + i·a_step` on and writes output channels `..n` from element
+/// `out_base + i·out_step` on. The float and int8 tiles and the convolution's row driver share it.
+#[derive(Clone, Copy, Debug)]
+pub struct TileRows {
+    pub a_base: isize,
+    pub a_step: usize,
+    pub out_base: usize,
+    pub out_step: usize,
+    pub m: usize,
+    pub n: usize,
+}
+
 /// The lengths of a tile's slices.
 pub struct Reach {
     pub input: usize,
@@ -81,13 +94,15 @@ pub struct Reach {
 /// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
 /// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
 /// the bound the float and int8 tiles check before their unchecked SIMD code.
-pub fn check_reach(
-    reach: Reach,
-    taps: &[Tap],
-    (a_base, a_step): (isize, usize),
-    (out_base, out_step): (usize, usize),
-    (m, n, mr): (usize, usize, usize),
-) {
+pub fn check_reach(reach: Reach, taps: &[Tap], rows: &TileRows, mr: usize) {
+    let TileRows {
+        a_base,
+        a_step,
+        out_base,
+        out_step,
+        m,
+        n,
+    } = *rows;
     assert!(
         m >= 1 && m <= mr && (1..=NR).contains(&n),
         "tile {m}x{n} exceeds {mr}x{NR}"
