@@ -1,5 +1,7 @@
 //! Numeric kernels. They take slices and `Layout`s, never model objects, and each compute-bound kernel
-//! has a scalar reference beside its AVX2 and AVX-512 versions (selected by `Isa`).
+//! has a scalar reference beside its AVX2 and AVX-512 versions, selected by an `IsaToken` (which only a
+//! CPU check makes). `element`, `isa` and `shape` are the bottom layer and import nothing else of the
+//! crate; see ARCHITECTURE.md for the order of the rest.
 
 pub mod conv;
 pub mod dot;
