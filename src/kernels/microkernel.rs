@@ -50,17 +50,8 @@ pub fn tile_pixels<T: FloatElement>(isa: Isa) -> usize {
 impl<T: FloatElement> Tile<'_, T> {
     /// Checks every index the tile will touch, so the SIMD tiles below may use unchecked pointers.
     fn check(&self, mr: usize) {
-        check_reach(
-            Reach {
-                input: self.input.len(),
-                panel: self.panel.len(),
-                bias: self.bias.len(),
-                out: self.out.len(),
-            },
-            self.taps,
-            &self.rows,
-            mr,
-        );
+        let reach = Reach::of(self.input, self.panel, self.bias, self.out);
+        check_reach(reach, self.taps, &self.rows, mr);
     }
 
     /// Runs the tile: `m` at most `rows_per_tile(isa)`, or any `m` where `tile_pixels` allows it (other

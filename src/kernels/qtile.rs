@@ -56,17 +56,8 @@ impl QTile<'_> {
                 .all(|t| t.k % 4 == 0 && t.b % (4 * NR) == 0),
             "int8 taps must be whole groups of 4 reduction values"
         );
-        check_reach(
-            Reach {
-                input: self.input.len(),
-                panel: self.panel.len(),
-                bias: self.bias.len(),
-                out: self.out.len(),
-            },
-            self.taps,
-            &self.rows,
-            mr,
-        );
+        let reach = Reach::of(self.input, self.panel, self.bias, self.out);
+        check_reach(reach, self.taps, &self.rows, mr);
     }
 
     pub fn run(&mut self, isa: IsaToken) {

@@ -91,6 +91,17 @@ pub struct Reach {
     pub out: usize,
 }
 
+impl Reach {
+    pub fn of<A, P, B, O>(input: &[A], panel: &[P], bias: &[B], out: &[O]) -> Reach {
+        Reach {
+            input: input.len(),
+            panel: panel.len(),
+            bias: bias.len(),
+            out: out.len(),
+        }
+    }
+}
+
 /// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
 /// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
 /// the bound the float and int8 tiles check before their unchecked SIMD code.
