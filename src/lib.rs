@@ -15,6 +15,7 @@
 //! ```
 
 #![warn(clippy::undocumented_unsafe_blocks)]
+#![deny(unsafe_op_in_unsafe_fn)]
 
 mod arena;
 mod budget;
@@ -23,10 +24,10 @@ mod error;
 pub mod formats;
 mod framing;
 mod image_file;
-pub mod kernels;
+mod kernels;
 pub mod limits;
 pub mod metrics;
-pub mod model;
+mod model;
 mod profile;
 mod quantize;
 mod session;
@@ -423,5 +424,23 @@ pub mod testing {
     pub fn decode_image(bytes: &[u8]) -> crate::Result<(u32, u32)> {
         let image = crate::image_file::from_bytes(bytes)?;
         Ok((image.width(), image.height()))
+    }
+
+    /// The kernels, for their tests against the scalar references. Every instruction set is reached
+    /// through an [`IsaToken`](kernels::IsaToken), which only a CPU check makes.
+    pub mod kernels {
+        pub use crate::kernels::conv::{conv2d, PackedConv};
+        pub use crate::kernels::dot::dot;
+        pub use crate::kernels::dotconv::{channels_last, dot_conv, DotConv};
+        pub use crate::kernels::element::{Element, Quant};
+        pub use crate::kernels::isa::IsaToken;
+        pub use crate::kernels::layout::Layout;
+        pub use crate::kernels::microkernel::{rows_per_tile, tile_pixels, Tile};
+        pub use crate::kernels::qdot::dot_u8;
+        pub use crate::kernels::qpack::{pack_int8_into, zero_sums_into};
+        pub use crate::kernels::qtile::{q_rows_per_tile, QTile};
+        pub use crate::kernels::requant::{quantize_multiplier, requantize, Requant};
+        pub use crate::kernels::shape::{ConvShape, Tap, TileRows, NR};
+        pub use crate::kernels::simd::FloatElement;
     }
 }

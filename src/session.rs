@@ -2,8 +2,10 @@
 
 use crate::budget::{Budget, RunReport};
 use crate::error::{invalid, Error, Result};
+use crate::kernels::IsaToken;
 use crate::limits::{MAX_ITERS, MAX_SIDE, MAX_THREADS};
-use crate::model::csflow::{Ctx, Job, Plan};
+use crate::model::csflow::{Job, Plan};
+use crate::model::ctx::Ctx;
 use crate::model::padding::{PadMode, Padding};
 use crate::model::quant::Observer;
 use crate::profile::{StageClock, StageTimes};
@@ -146,7 +148,7 @@ pub struct Session<'a> {
     model: Model,
     options: SessionOptions,
     iters: usize,
-    isa: Isa,
+    isa: IsaToken,
     plan: Plan,
     driver: Driver,
     memory: Memory<'a>,
@@ -359,7 +361,7 @@ impl<'a> Session<'a> {
     fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
         options.validate()?;
         model.net(options.precision)?;
-        let isa = Isa::resolve(options.max_isa).map_err(invalid)?;
+        let isa = IsaToken::resolve(options.max_isa).map_err(invalid)?;
         let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
         } else {
@@ -411,7 +413,7 @@ impl<'a> Session<'a> {
 
     /// The instruction set the kernels use.
     pub fn isa(&self) -> Isa {
-        self.isa
+        self.isa.isa()
     }
 
     pub fn iters(&self) -> usize {

@@ -1,65 +1,19 @@
 //! 2-D convolution of a channels-last tensor as an implicit matrix product: no im2col buffer, each output
 //! row is a set of register tiles whose reduction runs over the kernel taps that fall inside the image.
 
-use super::dot::dot;
-use super::element::{Element, Quant};
-use super::isa::Isa;
+use super::element::{Element, Pod, Quant};
+use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
-use super::microkernel::{tile_pixels, FloatElement, Tap, Tile, NR};
-use super::qtile::{
-    checked_multiplier, dot_u8, pack_int8_into, q_rows_per_tile, zero_sums_into, QTile, Requant,
-};
+use super::microkernel::{tile_pixels, Tile};
+use super::qpack::{pack_int8_into, zero_sums_into};
+use super::qtile::{q_rows_per_tile, QTile};
+use super::requant::{checked_multiplier, Requant};
+use super::shape::{packed_bias_len, packed_len, ConvShape, Tap, TileRows, NR};
+use super::simd::FloatElement;
 use super::winograd::Winograd;
-use crate::arena::Pod;
 use half::f16;
 use rayon::prelude::*;
 use tinyvec::ArrayVec;
-
-/// Geometry of a convolution (square strides, per-axis zero padding).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ConvShape {
-    pub cout: usize,
-    pub cin: usize,
-    pub kh: usize,
-    pub kw: usize,
-    pub stride: usize,
-    pub pad_h: usize,
-    pub pad_w: usize,
-}
-
-impl ConvShape {
-    pub const fn new(
-        cout: usize,
-        cin: usize,
-        kh: usize,
-        kw: usize,
-        stride: usize,
-        pad_h: usize,
-        pad_w: usize,
-    ) -> Self {
-        ConvShape {
-            cout,
-            cin,
-            kh,
-            kw,
-            stride,
-            pad_h,
-            pad_w,
-        }
-    }
-
-    /// Output rows and columns for an input of `h × w` (PyTorch's floor formula).
-    pub const fn output_size(&self, h: usize, w: usize) -> (usize, usize) {
-        (
-            (h + 2 * self.pad_h - self.kh) / self.stride + 1,
-            (w + 2 * self.pad_w - self.kw) / self.stride + 1,
-        )
-    }
-
-    pub const fn taps(&self) -> usize {
-        self.kh * self.kw
-    }
-}
 
 /// A stored element type the convolutions run on, with what its weights, biases and output stage are.
 pub trait ConvElement: Element + Pod {
@@ -72,22 +26,47 @@ pub trait ConvElement: Element + Pod {
     const BLOCKED: bool;
     /// Whether 3×3 convolutions get a Winograd form (floats: the transforms are real arithmetic).
     const WINOGRAD: bool;
+    /// What a packed convolution carries besides weights and bias: nothing for the float types; each
+    /// panel's requantization and zero-point sums for int8 (`Int8Stage`).
+    type Stage: Stage;
     fn rows_per_tile(isa: Isa) -> usize;
-    /// Runs one register tile of panel `p`.
     /// What every tile of panel `p` over the same taps shares (int8: the zero-point corrected bias).
     type Prepared;
     fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared;
+    /// Runs one register tile of panel `p`.
     fn tile(
-        isa: Isa,
+        isa: IsaToken,
         conv: &ConvWeights<Self>,
         p: usize,
         prepared: &Self::Prepared,
         span: TileSpan<Self>,
     );
-    /// The real dot product of two vectors stored with quantizations `qa` and `qb`.
-    fn dot_real(isa: Isa, a: &[Self], qa: Quant, b: &[Self], qb: Quant) -> f32;
-    /// How this type stores values in `[lo, hi]` (identity for floats).
-    fn quant_for(lo: f32, hi: f32) -> Quant;
+}
+
+/// The per-type part of a packed convolution, concatenated with the outputs (`concat_outputs`).
+pub trait Stage: Clone + Default + Send + Sync + std::fmt::Debug {
+    fn concat(&self, other: &Self) -> Self;
+}
+
+impl Stage for () {
+    fn concat(&self, _: &()) {}
+}
+
+/// An int8 convolution's output stage: each panel's requantization and, per panel and tap, the weight
+/// sums times the input zero points that the taps inside the image subtract.
+#[derive(Clone, Debug, Default)]
+pub struct Int8Stage {
+    requant: Vec<Requant>,
+    zero_sums: Vec<i32>,
+}
+
+impl Stage for Int8Stage {
+    fn concat(&self, other: &Int8Stage) -> Int8Stage {
+        Int8Stage {
+            requant: [self.requant.as_slice(), &other.requant].concat(),
+            zero_sums: [self.zero_sums.as_slice(), &other.zero_sums].concat(),
+        }
+    }
 }
 
 /// The output stage before a panel's requantization is set.
@@ -101,46 +80,45 @@ pub const NO_REQUANT: Requant = Requant {
 /// The part of a tile the row driver chooses: which pixels, which taps, where the result goes.
 pub struct TileSpan<'a, T> {
     pub input: &'a [T],
-    pub a_base: isize,
-    pub a_step: usize,
     pub taps: &'a [Tap],
     pub out: &'a mut [T],
-    pub out_base: usize,
-    pub out_step: usize,
-    pub m: usize,
-    pub n: usize,
+    pub rows: TileRows,
     pub accumulate: bool,
     pub relu: bool,
 }
 
 /// Convolution weights packed for the tiles: output channels in panels of `NR`; inside a panel, for each
 /// tap `(ky, kx)` and input channel, one row of `NR` weights (zero beyond `cout`; int8 interleaves four
-/// rows, see `qtile`). int8 convolutions also carry each panel's requantization and, per panel and tap,
-/// the weight sums times the input zero points (`zero_sums`) that the taps inside the image subtract.
+/// rows, see `qtile`), and the type's `Stage` (int8: requantization and zero-point sums).
 #[derive(Clone, Debug)]
 pub struct PackedConv<T: ConvElement> {
     pub shape: ConvShape,
     panels: Panels<T::Weight>,
     bias: Vec<T::Bias>,
-    requant: Vec<Requant>,
-    zero_sums: Vec<i32>,
-    /// The Winograd form of a float 3×3 convolution (see `winograd`), which the fast paths run.
+    stage: T::Stage,
+    /// The Winograd form of a float stride-1 convolution (see `winograd`), which the fast paths run.
     winograd: Option<Box<Winograd<T>>>,
     /// Quantization of the output (identity for floats).
     pub out_q: Quant,
 }
 
-/// Packed weights as the kernel reads them: owned by a `PackedConv`, or packed at run time into arena
-/// scratch (the strip-correlation keys).
-#[derive(Clone, Copy, Debug)]
+/// Packed weights as the kernel reads them, borrowed from a `PackedConv`.
+#[derive(Debug)]
 pub struct ConvWeights<'a, T: ConvElement> {
     pub shape: ConvShape,
     pub panels: &'a [T::Weight],
     pub bias: &'a [T::Bias],
-    pub requant: &'a [Requant],
-    pub zero_sums: &'a [i32],
+    pub stage: &'a T::Stage,
     pub winograd: Option<&'a Winograd<T>>,
 }
+
+impl<T: ConvElement> Clone for ConvWeights<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T: ConvElement> Copy for ConvWeights<'_, T> {}
 
 /// Panel storage starting on a 64-byte boundary: the tiles load whole 64-byte panel rows, and a split
 /// cache line costs the int8 tile about 10%. (A `Vec` keeps its buffer when moved; cloning re-aligns.)
@@ -184,16 +162,6 @@ impl<W> std::ops::DerefMut for Panels<W> {
     }
 }
 
-/// Elements of the panels for `shape` (bias excluded).
-pub const fn packed_len(shape: &ConvShape) -> usize {
-    shape.cout.div_ceil(NR) * shape.taps() * shape.cin * NR
-}
-
-/// Elements of the zero-padded bias for `cout` channels.
-pub const fn packed_bias_len(cout: usize) -> usize {
-    cout.div_ceil(NR) * NR
-}
-
 /// Packs `weight` (PyTorch order `[cout, cin, kh, kw]`) into float `panels` (`packed_len` elements).
 pub fn pack_into<W: Copy + Default>(
     shape: &ConvShape,
@@ -222,7 +190,7 @@ pub fn pack_into<W: Copy + Default>(
     }
 }
 
-impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
+impl<T: FloatElement + ConvElement<Weight = T, Bias = f32, Stage = ()>> PackedConv<T> {
     /// `weight` in PyTorch order `[cout, cin, kh, kw]`; `bias` of `cout` values, or none for zero.
     pub fn pack(shape: ConvShape, weight: &[f32], bias: Option<&[f32]>) -> PackedConv<T> {
         let mut panels = vec![T::default(); packed_len(&shape)];
@@ -239,15 +207,14 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> PackedConv<T> {
             shape,
             panels: Panels::new(&panels),
             bias: padded_bias,
-            requant: Vec::new(),
-            zero_sums: Vec::new(),
+            stage: (),
             winograd,
             out_q: Quant::IDENTITY,
         }
     }
 
     /// Multiplies weights and bias by `factor` (the reference's constant output scalings).
-    pub fn scale(&mut self, factor: f32) {
+    pub fn scale_weights(&mut self, factor: f32) {
         for v in self.panels.iter_mut() {
             *v = T::encode(v.decode(Quant::IDENTITY) * factor, Quant::IDENTITY);
         }
@@ -287,8 +254,7 @@ impl PackedConv<u8> {
             shape,
             panels: Panels::new(&panels),
             bias,
-            requant,
-            zero_sums,
+            stage: Int8Stage { requant, zero_sums },
             winograd: None,
             out_q: out_q[0],
         })
@@ -296,13 +262,13 @@ impl PackedConv<u8> {
 
     /// Multiplies the real output by a power of two (the mask head's 0.25): an exact shift change.
     /// Fails, leaving the shifts unusable, when a shift leaves `1..=62`.
-    pub fn scale(&mut self, factor: f32) -> Result<(), String> {
+    pub fn scale_output_pow2(&mut self, factor: f32) -> Result<(), String> {
         let exponent = factor.log2();
         assert!(
             exponent.fract() == 0.0,
             "int8 output scaling must be a power of two"
         );
-        for r in &mut self.requant {
+        for r in &mut self.stage.requant {
             for (shift, m) in r.shift.iter_mut().zip(&r.multiplier) {
                 if *m != 0 {
                     *shift -= exponent as i32;
@@ -363,8 +329,7 @@ impl<T: ConvElement> PackedConv<T> {
             },
             panels: Panels::new(&[&*a.panels, &*b.panels].concat()),
             bias: [a.bias.as_slice(), &b.bias].concat(),
-            requant: [a.requant.as_slice(), &b.requant].concat(),
-            zero_sums: [a.zero_sums.as_slice(), &b.zero_sums].concat(),
+            stage: a.stage.concat(&b.stage),
             winograd: match (&a.winograd, &b.winograd) {
                 (Some(x), Some(y)) => Winograd::concat(x, y).map(Box::new),
                 _ => None,
@@ -378,8 +343,7 @@ impl<T: ConvElement> PackedConv<T> {
             shape: self.shape,
             panels: &self.panels,
             bias: &self.bias,
-            requant: &self.requant,
-            zero_sums: &self.zero_sums,
+            stage: &self.stage,
             winograd: self.winograd.as_deref(),
         }
     }
@@ -388,13 +352,6 @@ impl<T: ConvElement> PackedConv<T> {
     pub fn output_layout(&self, h: usize, w: usize) -> Layout {
         let (oh, ow) = self.shape.output_size(h, w);
         Layout::dense(oh, ow, self.shape.cout).with_q(self.out_q)
-    }
-
-    pub fn bytes(&self) -> usize {
-        self.panels.len() * std::mem::size_of::<T::Weight>()
-            + self.bias.len() * std::mem::size_of::<T::Bias>()
-            + self.zero_sums.len() * 4
-            + self.requant.len() * std::mem::size_of::<Requant>()
     }
 }
 
@@ -413,6 +370,7 @@ macro_rules! float_conv_element {
         impl ConvElement for $t {
             type Weight = $t;
             type Bias = f32;
+            type Stage = ();
             const CHANNEL_MULTIPLE: usize = 1;
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
@@ -424,30 +382,19 @@ macro_rules! float_conv_element {
             }
             type Prepared = ();
             fn prepare(_: &ConvWeights<Self>, _: usize, _: &[Tap], _: bool) {}
-            fn tile(isa: Isa, conv: &ConvWeights<Self>, p: usize, _: &(), t: TileSpan<Self>) {
+            fn tile(isa: IsaToken, conv: &ConvWeights<Self>, p: usize, _: &(), t: TileSpan<Self>) {
                 let (panel, bias) = conv.panel(p);
                 Tile {
                     input: t.input,
-                    a_base: t.a_base,
-                    a_step: t.a_step,
                     taps: t.taps,
                     panel,
                     bias,
                     out: t.out,
-                    out_base: t.out_base,
-                    out_step: t.out_step,
-                    m: t.m,
-                    n: t.n,
+                    rows: t.rows,
                     accumulate: t.accumulate,
                     relu: t.relu,
                 }
                 .run(isa)
-            }
-            fn dot_real(isa: Isa, a: &[Self], _: Quant, b: &[Self], _: Quant) -> f32 {
-                dot(isa, a, b)
-            }
-            fn quant_for(_: f32, _: f32) -> Quant {
-                Quant::IDENTITY
             }
         }
     };
@@ -458,6 +405,7 @@ float_conv_element!(f16);
 impl ConvElement for u8 {
     type Weight = i8;
     type Bias = i32;
+    type Stage = Int8Stage;
     const CHANNEL_MULTIPLE: usize = 4;
     const BLOCKED: bool = false;
     const WINOGRAD: bool = false;
@@ -473,7 +421,7 @@ impl ConvElement for u8 {
         let (_, bias) = conv.panel(p);
         let mut corrected = [0i32; NR];
         corrected.copy_from_slice(bias);
-        let sums = &conv.zero_sums[p * s.taps() * NR..(p + 1) * s.taps() * NR];
+        let sums = &conv.stage.zero_sums[p * s.taps() * NR..(p + 1) * s.taps() * NR];
         for tap in taps {
             let first = tap.b / (s.cin * NR);
             for k in first..first + tap.k / s.cin {
@@ -484,13 +432,13 @@ impl ConvElement for u8 {
         }
         let requant = Requant {
             relu,
-            ..conv.requant[p]
+            ..conv.stage.requant[p]
         };
         (corrected, requant)
     }
 
     fn tile(
-        isa: Isa,
+        isa: IsaToken,
         conv: &ConvWeights<Self>,
         p: usize,
         prepared: &Self::Prepared,
@@ -500,32 +448,20 @@ impl ConvElement for u8 {
         let (corrected, requant) = prepared;
         QTile {
             input: t.input,
-            a_base: t.a_base,
-            a_step: t.a_step,
             taps: t.taps,
             panel,
             bias: corrected,
             requant,
             out: t.out,
-            out_base: t.out_base,
-            out_step: t.out_step,
-            m: t.m,
-            n: t.n,
+            rows: t.rows,
         }
         .run(isa)
-    }
-
-    fn dot_real(isa: Isa, a: &[u8], qa: Quant, b: &[u8], qb: Quant) -> f32 {
-        dot_u8(isa, a, qa.zero, b, qb.zero) as f32 * (qa.scale * qb.scale)
-    }
-    fn quant_for(lo: f32, hi: f32) -> Quant {
-        Quant::covering(lo, hi)
     }
 }
 
 /// `out = act(conv(input))` with output channels written into `out_layout`'s channel range.
 pub fn conv2d<T: ConvElement>(
-    isa: Isa,
+    isa: IsaToken,
     conv: ConvWeights<T>,
     input: &[T],
     il: Layout,
@@ -626,7 +562,7 @@ fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 6
 
 #[allow(clippy::too_many_arguments)]
 pub(super) fn conv_row<T: ConvElement>(
-    isa: Isa,
+    isa: IsaToken,
     conv: ConvWeights<T>,
     input: &[T],
     il: Layout,
@@ -636,7 +572,7 @@ pub(super) fn conv_row<T: ConvElement>(
     relu: bool,
 ) {
     let s = &conv.shape;
-    let mr = T::rows_per_tile(isa);
+    let mr = T::rows_per_tile(isa.isa());
     let (lo, hi) = interior_columns(s, il.w, ol.w);
     let kc = if T::BLOCKED { KC } else { usize::MAX };
     let (pieces, ends) = blocked(&taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1))), kc);
@@ -651,14 +587,16 @@ pub(super) fn conv_row<T: ConvElement>(
                         relu: bool| {
             let span = TileSpan {
                 input,
-                a_base: (ox * a_step) as isize,
-                a_step,
                 taps,
                 out: &mut *row,
-                out_base: ox * ol.stride + ol.offset + p * NR,
-                out_step: ol.stride,
-                m,
-                n,
+                rows: TileRows {
+                    a_base: (ox * a_step) as isize,
+                    a_step,
+                    out_base: ox * ol.stride + ol.offset + p * NR,
+                    out_step: ol.stride,
+                    m,
+                    n,
+                },
                 accumulate,
                 relu,
             };

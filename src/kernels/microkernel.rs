@@ -9,39 +9,20 @@
 //! Inputs, panels and outputs are stored as f32 or f16 (`FloatElement`); arithmetic is always f32. A tile
 //! decodes what it reads, accumulates in f32 and encodes each output once (f16: round to nearest even).
 
-use super::element::{Element, Quant};
-use super::isa::Isa;
-use half::f16;
-
-/// Stored float types the tiles read and write (sealed: f32 and f16).
-pub trait FloatElement: Element + simd::Simd {}
-impl FloatElement for f32 {}
-impl FloatElement for f16 {}
-
-/// Output channels per packed weight panel (two AVX-512 registers).
-pub const NR: usize = 32;
-
-/// One contiguous run of the reduction: `k` input values starting `a` elements after the pixel's
-/// origin, multiplied by `k` panel rows starting at panel element `b`.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Tap {
-    pub a: isize,
-    pub b: usize,
-    pub k: usize,
-}
+use super::element::Quant;
+#[cfg(target_arch = "x86_64")]
+use super::isa::avx2_usable;
+use super::isa::{Isa, IsaToken};
+use super::shape::{check_reach, Reach, Tap, TileRows, NR};
+use super::simd::FloatElement;
 
 pub struct Tile<'a, T: FloatElement> {
     pub input: &'a [T],
-    pub a_base: isize,
-    pub a_step: usize,
     pub taps: &'a [Tap],
     pub panel: &'a [T],
     pub bias: &'a [f32],
     pub out: &'a mut [T],
-    pub out_base: usize,
-    pub out_step: usize,
-    pub m: usize,
-    pub n: usize,
+    pub rows: TileRows,
     /// Start from the values already in `out` (a later block of the reduction) instead of `bias`.
     pub accumulate: bool,
     pub relu: bool,
@@ -66,76 +47,20 @@ pub fn tile_pixels<T: FloatElement>(isa: Isa) -> usize {
     }
 }
 
-/// Whether the AVX2 kernels (tile and dot product) may run: they enable F16C for the f16 conversions, and
-/// `Isa::Avx2` does not imply it (every AVX2 CPU has it in practice, so this only guards odd VMs).
-#[cfg(target_arch = "x86_64")]
-pub(crate) fn avx2_usable() -> bool {
-    std::arch::is_x86_feature_detected!("f16c")
-}
-
-/// The lengths of a tile's slices.
-pub(crate) struct Reach {
-    pub input: usize,
-    pub panel: usize,
-    pub bias: usize,
-    pub out: usize,
-}
-
-/// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
-/// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
-/// the bound the float and int8 tiles check before their unchecked SIMD code.
-pub(crate) fn check_reach(
-    reach: Reach,
-    taps: &[Tap],
-    (a_base, a_step): (isize, usize),
-    (out_base, out_step): (usize, usize),
-    (m, n, mr): (usize, usize, usize),
-) {
-    assert!(
-        m >= 1 && m <= mr && (1..=NR).contains(&n),
-        "tile {m}x{n} exceeds {mr}x{NR}"
-    );
-    assert!(reach.bias >= NR, "bias needs {NR} values");
-    for tap in taps {
-        let first = a_base + tap.a;
-        assert!(first >= 0, "tap reads before the input");
-        let end = first as usize + (m - 1) * a_step + tap.k;
-        assert!(end <= reach.input, "tap reads past the input");
-        assert!(
-            tap.b + tap.k * NR <= reach.panel,
-            "tap reads past the weight panel"
-        );
-    }
-    assert!(
-        out_base + (m - 1) * out_step + n <= reach.out,
-        "tile writes past the output"
-    );
-}
-
 impl<T: FloatElement> Tile<'_, T> {
     /// Checks every index the tile will touch, so the SIMD tiles below may use unchecked pointers.
     fn check(&self, mr: usize) {
-        check_reach(
-            Reach {
-                input: self.input.len(),
-                panel: self.panel.len(),
-                bias: self.bias.len(),
-                out: self.out.len(),
-            },
-            self.taps,
-            (self.a_base, self.a_step),
-            (self.out_base, self.out_step),
-            (self.m, self.n, mr),
-        );
+        let reach = Reach::of(self.input, self.panel, self.bias, self.out);
+        check_reach(reach, self.taps, &self.rows, mr);
     }
 
     /// Runs the tile: `m` at most `rows_per_tile(isa)`, or any `m` where `tile_pixels` allows it (other
     /// ISAs then run it as register tiles one after another).
-    pub fn run(&mut self, isa: Isa) {
-        let mr = rows_per_tile(isa);
-        if self.m > mr && tile_pixels::<T>(isa) > mr {
+    pub fn run(&mut self, isa: IsaToken) {
+        let mr = rows_per_tile(isa.isa());
+        if self.rows.m > mr && tile_pixels::<T>(isa.isa()) > mr {
             self.check(usize::MAX);
-            match isa {
+            match isa.isa() {
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: as below; `check` bounded all `m` rows.
                 Isa::Avx512 | Isa::Vnni => unsafe { x86::wide_avx512(self) },
@@ -144,10 +69,9 @@ impl<T: FloatElement> Tile<'_, T> {
             return;
         }
         self.check(mr);
-        match isa {
+        match isa.isa() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: the session only selects AVX2 or AVX-512 after detecting them (F16C is checked
-            // here), and `check` bounded every pointer the tile dereferences.
+            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `check` bounded every pointer the tile dereferences.
             Isa::Avx2 if avx2_usable() => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
@@ -158,18 +82,18 @@ impl<T: FloatElement> Tile<'_, T> {
 
     fn run_scalar(&mut self) {
         let q = Quant::IDENTITY;
-        for i in 0..self.m {
-            let o = self.out_base + i * self.out_step;
+        for i in 0..self.rows.m {
+            let o = self.rows.out_base + i * self.rows.out_step;
             let mut acc = [0f32; NR];
             if self.accumulate {
-                for (acc_j, v) in acc.iter_mut().zip(&self.out[o..o + self.n]) {
+                for (acc_j, v) in acc.iter_mut().zip(&self.out[o..o + self.rows.n]) {
                     *acc_j = v.decode(q);
                 }
             } else {
                 acc.copy_from_slice(&self.bias[..NR]);
             }
             for tap in self.taps {
-                let a0 = (self.a_base + tap.a) as usize + i * self.a_step;
+                let a0 = (self.rows.a_base + tap.a) as usize + i * self.rows.a_step;
                 let a = &self.input[a0..a0 + tap.k];
                 let b = &self.panel[tap.b..tap.b + tap.k * NR];
                 for (av, row) in a.iter().zip(b.chunks_exact(NR)) {
@@ -179,141 +103,18 @@ impl<T: FloatElement> Tile<'_, T> {
                     }
                 }
             }
-            for (dst, v) in self.out[o..o + self.n].iter_mut().zip(acc) {
+            for (dst, v) in self.out[o..o + self.rows.n].iter_mut().zip(acc) {
                 *dst = T::encode(if self.relu { v.max(0.0) } else { v }, q);
             }
         }
     }
 }
 
-/// Vector loads and stores of the stored types, as f32 lanes. They are `inline(always)` without target
-/// features of their own so that they inline into the `target_feature` kernels calling them, which
-/// enable what the intrinsics need: AVX-512 F + BW for the 16-lane helpers, AVX2 + F16C for the 8-lane ones.
-pub(crate) mod simd {
-    use half::f16;
-    #[cfg(target_arch = "x86_64")]
-    use std::arch::x86_64::*;
-
-    /// f32 values a tile's row buffer holds (per row): f16 input rows are widened this many at a time.
-    pub const BUF: usize = 128;
-
-    pub trait Simd: Copy + Default {
-        /// How many reduction values of an input row are widened at once into a tile's f32 row buffer
-        /// (at most `BUF`, a multiple of 16); `usize::MAX` for f32, whose rows are read in place.
-        const CHUNK: usize;
-        /// Whether `conv_row` hands this type's AVX-512 tile whole runs of pixels (`tile_pixels`), so
-        /// that each weight block is widened to f32 once per run instead of once per register tile.
-        const WIDE: bool;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn load16(p: *const Self) -> __m512;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn load16_masked(p: *const Self, mask: __mmask16) -> __m512;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn store16_masked(p: *mut Self, mask: __mmask16, v: __m512);
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn load8(p: *const Self) -> __m256;
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn store8(p: *mut Self, v: __m256);
-        /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst` with
-        /// 8-lane F16C conversions (AVX-512 widens in `x86::rows16`).
-        #[cfg(target_arch = "x86_64")]
-        unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
-    }
-
-    impl Simd for f32 {
-        const CHUNK: usize = usize::MAX;
-        const WIDE: bool = false;
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16(p: *const f32) -> __m512 {
-            _mm512_loadu_ps(p)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16_masked(p: *const f32, mask: __mmask16) -> __m512 {
-            _mm512_maskz_loadu_ps(mask, p)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store16_masked(p: *mut f32, mask: __mmask16, v: __m512) {
-            _mm512_mask_storeu_ps(p, mask, v)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load8(p: *const f32) -> __m256 {
-            _mm256_loadu_ps(p)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store8(p: *mut f32, v: __m256) {
-            _mm256_storeu_ps(p, v)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn widen8(src: *const f32, _: usize, _: *mut f32) -> *const f32 {
-            src
-        }
-    }
-
-    /// Round to nearest even (as `f16::from_f32`), whatever MXCSR says.
-    #[cfg(target_arch = "x86_64")]
-    const ROUND: i32 = _MM_FROUND_TO_NEAREST_INT;
-
-    impl Simd for f16 {
-        const CHUNK: usize = BUF;
-        const WIDE: bool = true;
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16(p: *const f16) -> __m512 {
-            _mm512_cvtph_ps(_mm256_loadu_si256(p.cast()))
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load16_masked(p: *const f16, mask: __mmask16) -> __m512 {
-            // A 32-lane masked load (AVX-512 BW; the 16-lane form would need VL) of which 16 are used.
-            let h = _mm512_maskz_loadu_epi16(mask as __mmask32, p.cast());
-            _mm512_cvtph_ps(_mm512_castsi512_si256(h))
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store16_masked(p: *mut f16, mask: __mmask16, v: __m512) {
-            let h = _mm512_castsi256_si512(_mm512_cvtps_ph::<ROUND>(v));
-            _mm512_mask_storeu_epi16(p.cast(), mask as __mmask32, h)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn load8(p: *const f16) -> __m256 {
-            _mm256_cvtph_ps(_mm_loadu_si128(p.cast()))
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn store8(p: *mut f16, v: __m256) {
-            _mm_storeu_si128(p.cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v))
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[inline(always)]
-        unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
-            debug_assert!(len <= BUF);
-            for j in (0..len).step_by(8) {
-                let v = if j + 8 <= len {
-                    Self::load8(src.add(j))
-                } else {
-                    // AVX2 has no 16-bit masked load: copy the tail out first.
-                    let mut tail = [f16::ZERO; 8];
-                    core::ptr::copy_nonoverlapping(src.add(j), tail.as_mut_ptr(), len - j);
-                    Self::load8(tail.as_ptr())
-                };
-                _mm256_storeu_ps(dst.add(j), v);
-            }
-            dst
-        }
-    }
-}
-
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::simd::{Simd, BUF};
-    use super::{FloatElement, Tap, Tile, NR};
+    use super::{FloatElement, Tile};
+    use crate::kernels::shape::{lanes, Tap, NR};
+    use crate::kernels::simd::{Simd, BUF};
     use core::mem::MaybeUninit;
     use std::arch::x86_64::*;
 
@@ -328,12 +129,6 @@ mod x86 {
     /// Pieces one block may gather (a block closes early past this many).
     const MAXP: usize = 64;
 
-    /// Lane mask of the `n` valid channels among the 16 of vector `v`.
-    fn lanes(n: usize, v: usize) -> __mmask16 {
-        let valid = n.saturating_sub(16 * v).min(16);
-        ((1u32 << valid) - 1) as __mmask16
-    }
-
     /// f32 pointers to reduction values `k0..k0 + len` of the tile's `m` rows (`a_step` apart): in
     /// place for f32, widened into `buf` (a row per tile row) for f16, so the FMA loops broadcast f32
     /// scalars either way instead of converting one activation per multiply. Rows past `m` repeat the
@@ -347,15 +142,19 @@ mod x86 {
         len: usize,
         buf: *mut f32,
     ) -> [*const f32; MR] {
-        let mut rows = [core::ptr::null(); MR];
-        for i in 0..MR {
-            rows[i] = if i < m {
-                T::widen8(origin.add(i * a_step + k0), len, buf.add(i * BUF))
-            } else {
-                rows[m - 1]
-            };
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let mut rows = [core::ptr::null(); MR];
+            for i in 0..MR {
+                rows[i] = if i < m {
+                    T::widen8(origin.add(i * a_step + k0), len, buf.add(i * BUF))
+                } else {
+                    rows[m - 1]
+                };
+            }
+            rows
         }
-        rows
     }
 
     /// `rows` for AVX-512, widening the `MR` rows together (rows past `m` widen the last valid row
@@ -369,24 +168,29 @@ mod x86 {
         len: usize,
         buf: *mut f32,
     ) -> [*const f32; MR] {
-        let src: [*const T; MR] = core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step + k0));
-        if T::CHUNK == usize::MAX {
-            return src.map(|p| p.cast());
-        }
-        let full = len & !15;
-        for j in (0..full).step_by(16) {
-            for (i, p) in src.iter().enumerate() {
-                _mm512_storeu_ps(buf.add(i * BUF + j), T::load16(p.add(j)));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let src: [*const T; MR] =
+                core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step + k0));
+            if T::CHUNK == usize::MAX {
+                return src.map(|p| p.cast());
             }
-        }
-        if full < len {
-            let mask = ((1u32 << (len - full)) - 1) as __mmask16;
-            for (i, p) in src.iter().enumerate() {
-                let v = T::load16_masked(p.add(full), mask);
-                _mm512_storeu_ps(buf.add(i * BUF + full), v);
+            let full = len & !15;
+            for j in (0..full).step_by(16) {
+                for (i, p) in src.iter().enumerate() {
+                    _mm512_storeu_ps(buf.add(i * BUF + j), T::load16(p.add(j)));
+                }
             }
+            if full < len {
+                let mask = ((1u32 << (len - full)) - 1) as __mmask16;
+                for (i, p) in src.iter().enumerate() {
+                    let v = T::load16_masked(p.add(full), mask);
+                    _mm512_storeu_ps(buf.add(i * BUF + full), v);
+                }
+            }
+            core::array::from_fn(|i| buf.add(i * BUF).cast_const())
         }
-        core::array::from_fn(|i| buf.add(i * BUF).cast_const())
     }
 
     /// `acc[i] += Σ_taps Σ_k input[a_base + tap.a + i·a_step + k] · panel[tap.b + k·NR ..]` for the
@@ -403,20 +207,24 @@ mod x86 {
         panel: *const W,
         buf: *mut f32,
     ) {
-        for tap in taps {
-            let origin = input.offset(a_base + tap.a);
-            let mut b = panel.add(tap.b);
-            for k0 in (0..tap.k).step_by(T::CHUNK) {
-                let len = (tap.k - k0).min(T::CHUNK);
-                let rows = rows16::<T, MR>(origin, m, a_step, k0, len, buf);
-                for k in 0..len {
-                    // One conversion per 16 f16 weights, shared by the MR rows.
-                    let bv: [__m512; V] = core::array::from_fn(|v| W::load16(b.add(16 * v)));
-                    b = b.add(NR);
-                    for i in 0..MR {
-                        let a = _mm512_set1_ps(*rows[i].add(k));
-                        for v in 0..V {
-                            acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            for tap in taps {
+                let origin = input.offset(a_base + tap.a);
+                let mut b = panel.add(tap.b);
+                for k0 in (0..tap.k).step_by(T::CHUNK) {
+                    let len = (tap.k - k0).min(T::CHUNK);
+                    let rows = rows16::<T, MR>(origin, m, a_step, k0, len, buf);
+                    for k in 0..len {
+                        // One conversion per 16 f16 weights, shared by the MR rows.
+                        let bv: [__m512; V] = core::array::from_fn(|v| W::load16(b.add(16 * v)));
+                        b = b.add(NR);
+                        for i in 0..MR {
+                            let a = _mm512_set1_ps(*rows[i].add(k));
+                            for v in 0..V {
+                                acc[i][v] = _mm512_fmadd_ps(a, bv[v], acc[i][v]);
+                            }
                         }
                     }
                 }
@@ -433,9 +241,13 @@ mod x86 {
         m: usize,
         masks: &[__mmask16; V],
     ) {
-        for (i, row) in acc.iter_mut().enumerate().take(m) {
-            for v in 0..V {
-                row[v] = T::load16_masked(o.add(i * step + 16 * v), masks[v]);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            for (i, row) in acc.iter_mut().enumerate().take(m) {
+                for v in 0..V {
+                    row[v] = T::load16_masked(o.add(i * step + 16 * v), masks[v]);
+                }
             }
         }
     }
@@ -450,34 +262,51 @@ mod x86 {
         masks: &[__mmask16; V],
         relu: bool,
     ) {
-        let zero = _mm512_setzero_ps();
-        for (i, row) in acc.iter().enumerate().take(m) {
-            for v in 0..V {
-                let value = if relu {
-                    _mm512_max_ps(row[v], zero)
-                } else {
-                    row[v]
-                };
-                T::store16_masked(o.add(i * step + 16 * v), masks[v], value);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let zero = _mm512_setzero_ps();
+            for (i, row) in acc.iter().enumerate().take(m) {
+                for v in 0..V {
+                    let value = if relu {
+                        _mm512_max_ps(row[v], zero)
+                    } else {
+                        row[v]
+                    };
+                    T::store16_masked(o.add(i * step + 16 * v), masks[v], value);
+                }
             }
         }
     }
 
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
-        let out = t.out.as_mut_ptr().add(t.out_base);
-        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
-        let bias: [__m512; V] =
-            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
-        let mut acc = [bias; MR512];
-        if t.accumulate {
-            load_rows(&mut acc, out, t.out_step, t.m, &masks);
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let out = t.out.as_mut_ptr().add(t.rows.out_base);
+            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.rows.n, v));
+            let bias: [__m512; V] =
+                core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+            let mut acc = [bias; MR512];
+            if t.accumulate {
+                load_rows(&mut acc, out, t.rows.out_step, t.rows.m, &masks);
+            }
+            let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
+            let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
+            let buf = buf.as_mut_ptr().cast();
+            reduce512(
+                &mut acc,
+                input,
+                t.rows.a_base,
+                t.rows.a_step,
+                t.rows.m,
+                t.taps,
+                panel,
+                buf,
+            );
+            store_rows(&acc, out, t.rows.out_step, t.rows.m, &masks, t.relu);
         }
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
-        let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
-        let buf = buf.as_mut_ptr().cast();
-        reduce512(&mut acc, input, t.a_base, t.a_step, t.m, t.taps, panel, buf);
-        store_rows(&acc, out, t.out_step, t.m, &masks, t.relu);
     }
 
     /// A tile of any height `m` (a run of output pixels `a_step` apart), done as register tiles of
@@ -487,155 +316,175 @@ mod x86 {
     /// f32 buffer (never rounded to the stored type); the output is written once, after the last block.
     #[target_feature(enable = "avx512f,avx512bw")]
     pub unsafe fn wide_avx512<T: FloatElement>(t: &mut Tile<T>) {
-        let out = t.out.as_mut_ptr().add(t.out_base);
-        let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
-        let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.n, v));
-        let all = [!0 as __mmask16; V];
-        let bias: [__m512; V] =
-            core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
-        let buf: *mut f32 = buf.as_mut_ptr().cast();
-        let mut wbuf = MaybeUninit::<[f32; KC * NR]>::uninit();
-        let wbuf: *mut f32 = wbuf.as_mut_ptr().cast();
-        let mut part = MaybeUninit::<[f32; CP * NR]>::uninit();
-        let part: *mut f32 = part.as_mut_ptr().cast();
-        let total: usize = t.taps.iter().map(|tap| tap.k).sum();
-        // One block: its weights are widened once for the whole run and no partial sums are kept.
-        let chunk = if total <= KC && t.taps.len() <= MAXP {
-            t.m
-        } else {
-            CP
-        };
-        for c0 in (0..t.m).step_by(chunk) {
-            let cm = (t.m - c0).min(chunk);
-            let a_base = t.a_base + (c0 * t.a_step) as isize;
-            let o = out.add(c0 * t.out_step);
-            let (mut tap_i, mut done, mut first) = (0, 0, true);
-            loop {
-                // The next block: pieces of taps totalling at most KC, their panel rows widened into
-                // `wbuf` back to back (each piece's `b` now indexes `wbuf`).
-                let mut pieces = [Tap::default(); MAXP];
-                let (mut np, mut kb) = (0, 0);
-                while tap_i < t.taps.len() && kb < KC && np < MAXP {
-                    let tap = t.taps[tap_i];
-                    let k = (tap.k - done).min(KC - kb);
-                    if k > 0 {
-                        let src = panel.add(tap.b + done * NR);
-                        for j in (0..k * NR).step_by(16) {
-                            _mm512_storeu_ps(wbuf.add(kb * NR + j), T::load16(src.add(j)));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let out = t.out.as_mut_ptr().add(t.rows.out_base);
+            let (input, panel) = (t.input.as_ptr(), t.panel.as_ptr());
+            let masks: [__mmask16; V] = core::array::from_fn(|v| lanes(t.rows.n, v));
+            let all = [!0 as __mmask16; V];
+            let bias: [__m512; V] =
+                core::array::from_fn(|v| _mm512_loadu_ps(t.bias.as_ptr().add(16 * v)));
+            let mut buf = MaybeUninit::<[[f32; BUF]; MR512]>::uninit();
+            let buf: *mut f32 = buf.as_mut_ptr().cast();
+            let mut wbuf = MaybeUninit::<[f32; KC * NR]>::uninit();
+            let wbuf: *mut f32 = wbuf.as_mut_ptr().cast();
+            let mut part = MaybeUninit::<[f32; CP * NR]>::uninit();
+            let part: *mut f32 = part.as_mut_ptr().cast();
+            let total: usize = t.taps.iter().map(|tap| tap.k).sum();
+            // One block: its weights are widened once for the whole run and no partial sums are kept.
+            let chunk = if total <= KC && t.taps.len() <= MAXP {
+                t.rows.m
+            } else {
+                CP
+            };
+            for c0 in (0..t.rows.m).step_by(chunk) {
+                let cm = (t.rows.m - c0).min(chunk);
+                let a_base = t.rows.a_base + (c0 * t.rows.a_step) as isize;
+                let o = out.add(c0 * t.rows.out_step);
+                let (mut tap_i, mut done, mut first) = (0, 0, true);
+                loop {
+                    // The next block: pieces of taps totalling at most KC, their panel rows widened into
+                    // `wbuf` back to back (each piece's `b` now indexes `wbuf`).
+                    let mut pieces = [Tap::default(); MAXP];
+                    let (mut np, mut kb) = (0, 0);
+                    while tap_i < t.taps.len() && kb < KC && np < MAXP {
+                        let tap = t.taps[tap_i];
+                        let k = (tap.k - done).min(KC - kb);
+                        if k > 0 {
+                            let src = panel.add(tap.b + done * NR);
+                            for j in (0..k * NR).step_by(16) {
+                                _mm512_storeu_ps(wbuf.add(kb * NR + j), T::load16(src.add(j)));
+                            }
+                            pieces[np] = Tap {
+                                a: tap.a + done as isize,
+                                b: kb * NR,
+                                k,
+                            };
+                            np += 1;
                         }
-                        pieces[np] = Tap {
-                            a: tap.a + done as isize,
-                            b: kb * NR,
-                            k,
-                        };
-                        np += 1;
+                        kb += k;
+                        done += k;
+                        if done == tap.k {
+                            (tap_i, done) = (tap_i + 1, 0);
+                        }
                     }
-                    kb += k;
-                    done += k;
-                    if done == tap.k {
-                        (tap_i, done) = (tap_i + 1, 0);
+                    let last = tap_i == t.taps.len();
+                    let pieces = &pieces[..np];
+                    for g in (0..cm).step_by(MR512) {
+                        let m = (cm - g).min(MR512);
+                        let mut acc = [bias; MR512];
+                        if !first {
+                            load_rows(&mut acc, part.add(g * NR), NR, m, &all);
+                        } else if t.accumulate {
+                            load_rows(
+                                &mut acc,
+                                o.add(g * t.rows.out_step),
+                                t.rows.out_step,
+                                m,
+                                &masks,
+                            );
+                        }
+                        let a = a_base + (g * t.rows.a_step) as isize;
+                        reduce512(
+                            &mut acc,
+                            input,
+                            a,
+                            t.rows.a_step,
+                            m,
+                            pieces,
+                            wbuf.cast_const(),
+                            buf,
+                        );
+                        if last {
+                            let dst = o.add(g * t.rows.out_step);
+                            store_rows(&acc, dst, t.rows.out_step, m, &masks, t.relu);
+                        } else {
+                            store_rows(&acc, part.add(g * NR), NR, m, &all, false);
+                        }
                     }
-                }
-                let last = tap_i == t.taps.len();
-                let pieces = &pieces[..np];
-                for g in (0..cm).step_by(MR512) {
-                    let m = (cm - g).min(MR512);
-                    let mut acc = [bias; MR512];
-                    if !first {
-                        load_rows(&mut acc, part.add(g * NR), NR, m, &all);
-                    } else if t.accumulate {
-                        load_rows(&mut acc, o.add(g * t.out_step), t.out_step, m, &masks);
-                    }
-                    let a = a_base + (g * t.a_step) as isize;
-                    reduce512(
-                        &mut acc,
-                        input,
-                        a,
-                        t.a_step,
-                        m,
-                        pieces,
-                        wbuf.cast_const(),
-                        buf,
-                    );
                     if last {
-                        let dst = o.add(g * t.out_step);
-                        store_rows(&acc, dst, t.out_step, m, &masks, t.relu);
-                    } else {
-                        store_rows(&acc, part.add(g * NR), NR, m, &all, false);
+                        break;
                     }
+                    first = false;
                 }
-                if last {
-                    break;
-                }
-                first = false;
             }
         }
     }
 
     #[target_feature(enable = "avx2,fma,f16c")]
     pub unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
-        const MR: usize = 6;
-        let input = t.input.as_ptr();
-        let panel = t.panel.as_ptr();
-        let out = t.out.as_mut_ptr();
-        let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
-        // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
-        for part in 0..NR / 16 {
-            let col = part * 16;
-            if col >= t.n {
-                break;
-            }
-            let n_here = (t.n - col).min(16);
-            let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
-            let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
-            if t.accumulate {
-                for i in 0..t.m {
-                    let mut tmp = [T::default(); 16];
-                    core::ptr::copy_nonoverlapping(
-                        out.add(t.out_base + i * t.out_step + col),
-                        tmp.as_mut_ptr(),
-                        n_here,
-                    );
-                    acc_a[i] = T::load8(tmp.as_ptr());
-                    acc_b[i] = T::load8(tmp.as_ptr().add(8));
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            const MR: usize = 6;
+            let input = t.input.as_ptr();
+            let panel = t.panel.as_ptr();
+            let out = t.out.as_mut_ptr();
+            let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
+            // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
+            for part in 0..NR / 16 {
+                let col = part * 16;
+                if col >= t.rows.n {
+                    break;
                 }
-            }
-            for tap in t.taps {
-                let origin = input.offset(t.a_base + tap.a);
-                let mut b = panel.add(tap.b + col);
-                for k0 in (0..tap.k).step_by(T::CHUNK) {
-                    let len = (tap.k - k0).min(T::CHUNK);
-                    let rows =
-                        rows::<T, MR>(origin, t.m, t.a_step, k0, len, buf.as_mut_ptr().cast());
-                    for k in 0..len {
-                        let b_a = T::load8(b);
-                        let b_b = T::load8(b.add(8));
-                        b = b.add(NR);
-                        for i in 0..MR {
-                            let a = _mm256_broadcast_ss(&*rows[i].add(k));
-                            acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
-                            acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
+                let n_here = (t.rows.n - col).min(16);
+                let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
+                let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
+                if t.accumulate {
+                    for i in 0..t.rows.m {
+                        let mut tmp = [T::default(); 16];
+                        core::ptr::copy_nonoverlapping(
+                            out.add(t.rows.out_base + i * t.rows.out_step + col),
+                            tmp.as_mut_ptr(),
+                            n_here,
+                        );
+                        acc_a[i] = T::load8(tmp.as_ptr());
+                        acc_b[i] = T::load8(tmp.as_ptr().add(8));
+                    }
+                }
+                for tap in t.taps {
+                    let origin = input.offset(t.rows.a_base + tap.a);
+                    let mut b = panel.add(tap.b + col);
+                    for k0 in (0..tap.k).step_by(T::CHUNK) {
+                        let len = (tap.k - k0).min(T::CHUNK);
+                        let rows = rows::<T, MR>(
+                            origin,
+                            t.rows.m,
+                            t.rows.a_step,
+                            k0,
+                            len,
+                            buf.as_mut_ptr().cast(),
+                        );
+                        for k in 0..len {
+                            let b_a = T::load8(b);
+                            let b_b = T::load8(b.add(8));
+                            b = b.add(NR);
+                            for i in 0..MR {
+                                let a = _mm256_broadcast_ss(&*rows[i].add(k));
+                                acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
+                                acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
+                            }
                         }
                     }
                 }
-            }
-            let zero = _mm256_setzero_ps();
-            for i in 0..t.m {
-                let (mut va, mut vb) = (acc_a[i], acc_b[i]);
-                if t.relu {
-                    va = _mm256_max_ps(va, zero);
-                    vb = _mm256_max_ps(vb, zero);
-                }
-                let o = out.add(t.out_base + i * t.out_step + col);
-                if n_here == 16 {
-                    T::store8(o, va);
-                    T::store8(o.add(8), vb);
-                } else {
-                    let mut tmp = [T::default(); 16];
-                    T::store8(tmp.as_mut_ptr(), va);
-                    T::store8(tmp.as_mut_ptr().add(8), vb);
-                    core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
+                let zero = _mm256_setzero_ps();
+                for i in 0..t.rows.m {
+                    let (mut va, mut vb) = (acc_a[i], acc_b[i]);
+                    if t.relu {
+                        va = _mm256_max_ps(va, zero);
+                        vb = _mm256_max_ps(vb, zero);
+                    }
+                    let o = out.add(t.rows.out_base + i * t.rows.out_step + col);
+                    if n_here == 16 {
+                        T::store8(o, va);
+                        T::store8(o.add(8), vb);
+                    } else {
+                        let mut tmp = [T::default(); 16];
+                        T::store8(tmp.as_mut_ptr(), va);
+                        T::store8(tmp.as_mut_ptr().add(8), vb);
+                        core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
+                    }
                 }
             }
         }

@@ -1,5 +1,7 @@
 //! Numeric kernels. They take slices and `Layout`s, never model objects, and each compute-bound kernel
-//! has a scalar reference beside its AVX2 and AVX-512 versions (selected by `Isa`).
+//! has a scalar reference beside its AVX2 and AVX-512 versions, selected by an `IsaToken` (which only a
+//! CPU check makes). `element`, `isa` and `shape` are the bottom layer and import nothing else of the
+//! crate; see ARCHITECTURE.md for the order of the rest.
 
 pub mod conv;
 pub mod dot;
@@ -10,11 +12,17 @@ pub mod isa;
 pub mod layout;
 pub mod microkernel;
 pub mod ops;
+pub mod qdot;
+pub mod qpack;
 pub mod qtile;
+pub mod requant;
 pub mod sample;
+pub mod shape;
+pub mod simd;
 pub mod winograd;
 
-pub use conv::{conv2d, ConvShape, ConvWeights, PackedConv};
-pub use element::{Element, Quant};
-pub use isa::Isa;
+pub use conv::{conv2d, PackedConv};
+pub use element::{Element, Pod, Quant};
+pub use isa::{Isa, IsaToken};
 pub use layout::Layout;
+pub use shape::ConvShape;

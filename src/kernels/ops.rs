@@ -11,19 +11,7 @@ use rayon::prelude::*;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Activation {
     Relu,
-    Tanh,
     Sigmoid,
-}
-
-impl Activation {
-    #[inline]
-    pub fn apply(self, v: f32) -> f32 {
-        match self {
-            Activation::Relu => v.max(0.0),
-            Activation::Tanh => v.tanh(),
-            Activation::Sigmoid => 1.0 / (1.0 + (-v).exp()),
-        }
-    }
 }
 
 /// Applies `f(pixel index, channels)` to the channel range of every pixel, rows in parallel.
@@ -102,11 +90,11 @@ impl<T: Element, F: Fn(f32) -> f32> RealMap<T, F> {
 pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quant) {
     match act {
         Activation::Relu => map_in_place(data, l, to, |v: f32| v.max(0.0)),
-        Activation::Tanh => map_in_place(data, l, to, fastmath::tanh),
         Activation::Sigmoid => map_in_place(data, l, to, fastmath::sigmoid),
     }
 }
 
+/// `data ← f(data)` on the channel range `l`; generic over `f` so that float loops inline it.
 fn map_in_place<T: Element>(data: &mut [T], l: Layout, to: Quant, f: impl Fn(f32) -> f32 + Sync) {
     let unary = Unary::new(l.q, to, f);
     for_each_pixel(data, l, |_, px| {

@@ -7,11 +7,13 @@
 //! `U = G g Gᵀ` (`G g`) is computed once, in f64, when the weights are packed. The direct convolution
 //! stays the reference: the scalar path runs it, and the tests hold this one to it.
 
-use super::conv::{conv_row, ConvElement, ConvShape, PackedConv};
+use super::conv::{conv_row, ConvElement, PackedConv};
 use super::element::Quant;
-use super::isa::Isa;
+use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
-use super::microkernel::{rows_per_tile, FloatElement};
+use super::microkernel::rows_per_tile;
+use super::shape::ConvShape;
+use super::simd::FloatElement;
 use rayon::prelude::*;
 
 /// Elements of one task's buffers (transformed inputs and products of a run of tiles): 1 MiB in f32,
@@ -201,6 +203,9 @@ impl Scheme<6, 2> for F2K5x1 {
     }
 }
 
+/// `U` of one output–input channel pair's kernel, position by position.
+type KernelTransform = fn(&[f32]) -> Vec<f32>;
+
 /// The transformed kernels of one convolution and its bias.
 #[derive(Clone, Debug)]
 pub struct Winograd<T: ConvElement> {
@@ -212,11 +217,11 @@ pub struct Winograd<T: ConvElement> {
     bias: Vec<f32>,
 }
 
-impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> Winograd<T> {
+impl<T: FloatElement + ConvElement<Weight = T, Bias = f32, Stage = ()>> Winograd<T> {
     /// The transformed form of a convolution of `shape` (PyTorch weight order), when it has one.
     pub fn new(shape: &ConvShape, weight: &[f32], bias: &[f32]) -> Option<Winograd<T>> {
         let s = shape;
-        let (algorithm, positions, transform): (_, usize, fn(&[f32]) -> Vec<f32>) =
+        let (algorithm, positions, transform): (_, usize, KernelTransform) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
                 (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, transform_3x3),
                 (1, 5, 0, 2) => (Algorithm::F2K1x5, 6, transform_5),
@@ -246,9 +251,11 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32>> Winograd<T> {
         })
     }
 
-    /// Multiplies weights and bias by `factor` (as `PackedConv::scale`).
+    /// Multiplies weights and bias by `factor` (as `PackedConv::scale_weights`).
     pub fn scale(&mut self, factor: f32) {
-        self.products.iter_mut().for_each(|p| p.scale(factor));
+        self.products
+            .iter_mut()
+            .for_each(|p| p.scale_weights(factor));
         self.bias.iter_mut().for_each(|b| *b *= factor);
     }
 }
@@ -276,7 +283,7 @@ impl<T: ConvElement> Winograd<T> {
 /// `scratch` holds at least `SCRATCH` elements.
 #[allow(clippy::too_many_arguments)]
 pub fn winograd_conv2d<T: ConvElement>(
-    isa: Isa,
+    isa: IsaToken,
     w: &Winograd<T>,
     input: &[T],
     il: Layout,
@@ -309,7 +316,7 @@ pub fn winograd_conv2d<T: ConvElement>(
 
 /// What every task of one convolution shares.
 struct Job<'a, T: ConvElement> {
-    isa: Isa,
+    isa: IsaToken,
     w: &'a Winograd<T>,
     input: &'a [T],
     il: Layout,
@@ -329,7 +336,7 @@ fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     let rows_per_task = tile_rows.div_ceil(TASKS);
     let row_len = ol.w * ol.stride;
     // Whole register tiles of pixels per product, where the slot holds them.
-    let mr = rows_per_tile(job.isa);
+    let mr = rows_per_tile(job.isa.isa());
     let fit = SLOT / (P * (w.cin + w.cout));
     let tiles_per_run = if fit >= mr { fit / mr * mr } else { fit }.min(tile_cols);
     out[..ol.h * row_len]
@@ -377,10 +384,10 @@ fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     slot: &mut [T],
     target: Target<T>,
 ) {
-    match job.isa {
+    match job.isa.isa() {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: the session only selects AVX-512 after detecting it; the function has no other
-        // requirement (it is safe code compiled with more instructions available).
+        // SAFETY: an `IsaToken` is only made for an ISA the CPU was found to run; the function has
+        // no other requirement (it is safe code compiled with more instructions available).
         Isa::Avx512 | Isa::Vnni => unsafe {
             process_avx512::<T, S, P, O>(job, tiles, slot, target)
         },
@@ -650,7 +657,7 @@ mod tests {
     ) {
         let wino = conv.weights().winograd.expect("a Winograd form");
         let s = conv.shape;
-        for isa in Isa::available() {
+        for isa in IsaToken::available() {
             let mut direct = vec![7.0f32; ol.span()];
             conv2d(isa, conv.weights(), input, il, &mut direct, ol, relu);
             let mut fast = vec![-3.0f32; ol.span()];

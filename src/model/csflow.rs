@@ -4,9 +4,9 @@
 use super::build::{Builder, NetElement};
 use super::corr::{self, PyramidQuant, LOOKUP_CHANNELS, LOOKUP_POINTS};
 use super::cri::initial_flow;
+use super::ctx::{Ctx, FEATURES};
 use super::encoder::{Encoder, Norm};
 use super::padding::{normalise_padded, PadMode, Padding};
-use super::quant::{decoded, Observer};
 use super::strip_corr::{StripCorrelation, StripScratch};
 use super::update::{
     hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
@@ -15,99 +15,16 @@ use super::upsample::{convex_upsample, Crop};
 use super::warm_start::{self, WarmStart};
 use crate::arena::{footprint, Carver};
 use crate::budget::{Budget, Governor, RunReport};
-use crate::kernels::conv::ConvElement;
 use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, Activation};
-use crate::kernels::winograd::{self, winograd_conv2d};
-use crate::kernels::{conv2d, ConvWeights, Element, Isa, Layout, Quant};
-use crate::profile::{Stage, StageClock};
-use crate::yuv::Coefficients;
+use crate::kernels::winograd;
+use crate::kernels::{Element, Layout, Quant};
+use crate::profile::Stage;
 use crate::Image;
 use rayon::prelude::*;
-use std::sync::{Mutex, PoisonError};
 
-pub(super) const FEATURES: usize = 256;
 const FEATURES_POINT: &str = "fnet.conv2";
 const CONTEXT_POINT: &str = "cnet.conv2";
-
-/// What every step of one frame shares: the instruction set, how YUV input becomes RGB, whether the
-/// run was asked to stop (checked before each refinement iteration), and an observer of the
-/// quantization points (calibration for `csflow quantize`, error reports; none in normal runs).
-pub struct Ctx<'a> {
-    pub isa: Isa,
-    pub yuv: Coefficients,
-    pub cancelled: &'a (dyn Fn() -> bool + Sync),
-    pub observer: Option<&'a dyn Observer>,
-    /// Per-stage timing, when the session was asked for it.
-    pub(crate) clock: Option<&'a StageClock>,
-    /// The fast convolutions' scratch (none for int8). Convolutions run one at a time, each using all
-    /// the workers inside, so one convolution holds it at a time; the lock is never contended.
-    pub(crate) kernel_scratch: Option<&'a Mutex<&'a mut [f32]>>,
-}
-
-impl Ctx<'_> {
-    /// Runs `work` as part of `stage` (timed when stage timing is on).
-    #[inline]
-    pub fn stage<R>(&self, stage: Stage, work: impl FnOnce() -> R) -> R {
-        match self.clock {
-            Some(clock) => clock.time(stage, work),
-            None => work(),
-        }
-    }
-
-    /// Counts `macs` multiply-accumulates towards the stage running now (when timing).
-    #[inline]
-    pub fn count_macs(&self, macs: usize) {
-        if let Some(clock) = self.clock {
-            clock.add_macs(macs as u64);
-        }
-    }
-
-    /// `kernels::conv2d` on this frame's instruction set, its work counted towards the stage.
-    #[inline]
-    pub fn conv2d<T: ConvElement>(
-        &self,
-        conv: ConvWeights<T>,
-        input: &[T],
-        il: Layout,
-        out: &mut [T],
-        ol: Layout,
-        relu: bool,
-    ) {
-        let s = conv.shape;
-        self.count_macs(ol.pixels() * s.cout * s.cin * s.taps());
-        // The scalar path is the reference: it runs the direct convolution.
-        if let (Some(w), Some(scratch), false) =
-            (conv.winograd, self.kernel_scratch, self.isa == Isa::Scalar)
-        {
-            let mut words = scratch.lock().unwrap_or_else(PoisonError::into_inner);
-            let scratch = Carver::new(&mut words).take::<T>(winograd::SCRATCH);
-            return winograd_conv2d(self.isa, w, input, il, out, ol, relu, scratch);
-        }
-        conv2d(self.isa, conv, input, il, out, ol, relu);
-    }
-
-    #[inline]
-    pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
-        if let Some(o) = self.observer {
-            o.record(name, &decoded(data, l), 1);
-        }
-    }
-
-    /// `observe` for a point quantized per channel; `q` holds each channel's quantization.
-    #[inline]
-    pub fn observe_channels<T: Element>(&self, name: &str, data: &[T], l: Layout, q: &[Quant]) {
-        if let Some(o) = self.observer {
-            let values: Vec<f32> = (0..l.pixels())
-                .flat_map(|p| {
-                    let px = &data[p * l.stride + l.offset..][..l.c];
-                    px.iter().zip(q).map(|(v, q)| v.decode(*q))
-                })
-                .collect();
-            o.record(name, &values, l.c);
-        }
-    }
-}
 
 pub struct Net<T: NetElement> {
     image_q: Quant,
