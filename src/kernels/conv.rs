@@ -24,7 +24,8 @@ pub trait ConvElement: Element + Pod {
     /// Whether long reductions are split into blocks whose partial sums wait in the output: only where
     /// the output holds partial sums exactly (f32).
     const BLOCKED: bool;
-    /// Whether 3×3 convolutions get a Winograd form (floats: the transforms are real arithmetic).
+    /// Whether stride-1 3×3, 1×5 and 5×1 convolutions get a Winograd form (the float types: its
+    /// transforms and products are f32 arithmetic; not int8, which must stay exact across ISAs).
     const WINOGRAD: bool;
     /// What a packed convolution carries besides weights and bias: nothing for the float types; each
     /// panel's requantization and zero-point sums for int8 (`Int8Stage`).
@@ -97,7 +98,7 @@ pub struct PackedConv<T: ConvElement> {
     bias: Vec<T::Bias>,
     stage: T::Stage,
     /// The Winograd form of a float stride-1 convolution (see `winograd`), which the fast paths run.
-    winograd: Option<Box<Winograd<T>>>,
+    winograd: Option<Box<Winograd>>,
     /// Quantization of the output (identity for floats).
     pub out_q: Quant,
 }
@@ -109,7 +110,7 @@ pub struct ConvWeights<'a, T: ConvElement> {
     pub panels: &'a [T::Weight],
     pub bias: &'a [T::Bias],
     pub stage: &'a T::Stage,
-    pub winograd: Option<&'a Winograd<T>>,
+    pub winograd: Option<&'a Winograd>,
 }
 
 impl<T: ConvElement> Clone for ConvWeights<'_, T> {
@@ -202,7 +203,7 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32, Stage = ()>> PackedCo
             assert_eq!(b.len(), shape.cout);
             padded_bias[..shape.cout].copy_from_slice(b);
         }
-        let winograd = Winograd::new(&shape, weight, &padded_bias[..shape.cout]).map(Box::new);
+        let winograd = Winograd::new::<T>(&shape, weight, &padded_bias[..shape.cout]).map(Box::new);
         PackedConv {
             shape,
             panels: Panels::new(&panels),
@@ -374,9 +375,7 @@ macro_rules! float_conv_element {
             const CHANNEL_MULTIPLE: usize = 1;
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
-            // Not f16: measured 0.4-0.9x its direct convolution on the network's shapes (the products
-            // run on half inputs, which the tiles widen on every call) and less exact.
-            const WINOGRAD: bool = std::mem::size_of::<$t>() == 4;
+            const WINOGRAD: bool = true;
             fn rows_per_tile(isa: Isa) -> usize {
                 tile_pixels::<$t>(isa)
             }

@@ -13,7 +13,6 @@ use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
 use super::microkernel::rows_per_tile;
 use super::shape::ConvShape;
-use super::simd::FloatElement;
 use rayon::prelude::*;
 
 /// Elements of one task's buffers (transformed inputs and products of a run of tiles): 1 MiB in f32,
@@ -149,7 +148,7 @@ fn transform_5(g: &[f32]) -> Vec<f32> {
 fn f2k5_input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
     let mut v = [[0f32; N]; 6];
     for l in 0..N {
-        let [d0, d1, d2, d3, d4, d5] = [0, 1, 2, 3, 4, 5].map(|k| d[k][l]);
+        let (d0, d1, d2, d3, d4, d5) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l], d[5][l]);
         v[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
         v[1][l] = 4.0 * (d1 + d2) - (d3 + d4);
         v[2][l] = 4.0 * (d2 - d1) + (d3 - d4);
@@ -164,7 +163,7 @@ fn f2k5_input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
 fn f2k5_output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
     let mut y = [[0f32; N]; 2];
     for l in 0..N {
-        let [m0, m1, m2, m3, m4, m5] = [0, 1, 2, 3, 4, 5].map(|k| m[k][l]);
+        let (m0, m1, m2, m3, m4, m5) = (m[0][l], m[1][l], m[2][l], m[3][l], m[4][l], m[5][l]);
         y[0][l] = m0 + (m1 + m2) + (m3 + m4);
         y[1][l] = (m1 - m2) + 2.0 * (m3 - m4) + m5;
     }
@@ -208,18 +207,24 @@ type KernelTransform = fn(&[f32]) -> Vec<f32>;
 
 /// The transformed kernels of one convolution and its bias.
 #[derive(Clone, Debug)]
-pub struct Winograd<T: ConvElement> {
+pub struct Winograd {
     algorithm: Algorithm,
     cin: usize,
     cout: usize,
-    /// `U_ξ` for each position, as a 1×1 convolution `cin → cout` without bias.
-    products: Vec<PackedConv<T>>,
+    /// `U_ξ` for each position, as a 1×1 f32 convolution `cin → cout` without bias: the transformed
+    /// inputs and the products are f32 for every stored type.
+    products: Vec<PackedConv<f32>>,
     bias: Vec<f32>,
 }
 
-impl<T: FloatElement + ConvElement<Weight = T, Bias = f32, Stage = ()>> Winograd<T> {
-    /// The transformed form of a convolution of `shape` (PyTorch weight order), when it has one.
-    pub fn new(shape: &ConvShape, weight: &[f32], bias: &[f32]) -> Option<Winograd<T>> {
+impl Winograd {
+    /// The transformed form of a convolution of `shape` (PyTorch weight order) for stored type `T`,
+    /// when it has one.
+    pub fn new<T: ConvElement>(
+        shape: &ConvShape,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Option<Winograd> {
         let s = shape;
         let (algorithm, positions, transform): (_, usize, KernelTransform) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
@@ -260,10 +265,10 @@ impl<T: FloatElement + ConvElement<Weight = T, Bias = f32, Stage = ()>> Winograd
     }
 }
 
-impl<T: ConvElement> Winograd<T> {
+impl Winograd {
     /// `a`'s outputs followed by `b`'s (see `PackedConv::concat_outputs`), when both are the same
     /// algorithm on the same input.
-    pub fn concat(a: &Winograd<T>, b: &Winograd<T>) -> Option<Winograd<T>> {
+    pub fn concat(a: &Winograd, b: &Winograd) -> Option<Winograd> {
         (a.algorithm == b.algorithm && a.cin == b.cin).then(|| Winograd {
             algorithm: a.algorithm,
             cin: a.cin,
@@ -284,13 +289,13 @@ impl<T: ConvElement> Winograd<T> {
 #[allow(clippy::too_many_arguments)]
 pub fn winograd_conv2d<T: ConvElement>(
     isa: IsaToken,
-    w: &Winograd<T>,
+    w: &Winograd,
     input: &[T],
     il: Layout,
     out: &mut [T],
     ol: Layout,
     relu: bool,
-    scratch: &mut [T],
+    scratch: &mut [f32],
 ) {
     assert_eq!((il.c, ol.c), (w.cin, w.cout), "channels");
     assert_eq!(
@@ -317,7 +322,7 @@ pub fn winograd_conv2d<T: ConvElement>(
 /// What every task of one convolution shares.
 struct Job<'a, T: ConvElement> {
     isa: IsaToken,
-    w: &'a Winograd<T>,
+    w: &'a Winograd,
     input: &'a [T],
     il: Layout,
     ol: Layout,
@@ -329,7 +334,7 @@ struct Job<'a, T: ConvElement> {
 fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     out: &mut [T],
-    scratch: &mut [T],
+    scratch: &mut [f32],
 ) {
     let (w, ol) = (job.w, job.ol);
     let (tile_rows, tile_cols) = (ol.h.div_ceil(S::TILE.0), ol.w.div_ceil(S::TILE.1));
@@ -381,7 +386,7 @@ struct Target<'a, T> {
 fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
-    slot: &mut [T],
+    slot: &mut [f32],
     target: Target<T>,
 ) {
     match job.isa.isa() {
@@ -403,7 +408,7 @@ fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
 fn process_avx512<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
-    slot: &mut [T],
+    slot: &mut [f32],
     target: Target<T>,
 ) {
     process_generic::<T, S, P, O>(job, tiles, slot, target)
@@ -414,7 +419,7 @@ fn process_avx512<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usiz
 fn process_avx2<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
-    slot: &mut [T],
+    slot: &mut [f32],
     target: Target<T>,
 ) {
     process_generic::<T, S, P, O>(job, tiles, slot, target)
@@ -424,7 +429,7 @@ fn process_avx2<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>
 fn process_generic<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
-    slot: &mut [T],
+    slot: &mut [f32],
     target: Target<T>,
 ) {
     let w = job.w;
@@ -464,7 +469,7 @@ fn chunks(c: usize) -> impl Iterator<Item = (usize, usize)> {
 fn transform_input<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
-    v: &mut [T],
+    v: &mut [f32],
 ) {
     let il = job.il;
     for tile in 0..tiles.count {
@@ -495,21 +500,24 @@ fn input_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, 
     q: Quant,
     pixel: &[Option<usize>; P],
     start: usize,
-    v: &mut [T],
+    v: &mut [f32],
     at: impl Fn(usize) -> usize,
 ) {
     let mut d = [[0f32; N]; P];
     for (row, px) in d.iter_mut().zip(pixel) {
         if let Some(px) = px {
             let src: &[T; N] = input[px + start..][..N].try_into().expect("N values");
-            *row = src.map(|e| e.decode(q));
+            // Loops, not `array::map`: they inline into the ISA's compiled copy and vectorise.
+            for (r, &e) in row.iter_mut().zip(src) {
+                *r = e.decode(q);
+            }
         }
     }
     for (xi, row) in S::input(&d).iter().enumerate() {
-        let dst: &mut [T; N] = (&mut v[at(xi) + start..][..N])
+        let dst: &mut [f32; N] = (&mut v[at(xi) + start..][..N])
             .try_into()
             .expect("N values");
-        *dst = row.map(|value| T::encode(value, Quant::IDENTITY));
+        *dst = *row;
     }
 }
 
@@ -517,7 +525,7 @@ fn input_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, 
 #[inline(always)]
 fn transform_output<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
-    m: &[T],
+    m: &[f32],
     tiles: Tiles,
     mut target: Target<T>,
 ) {
@@ -542,16 +550,16 @@ fn transform_output<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: us
 #[inline(always)]
 fn output_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, const N: usize>(
     job: &Job<T>,
-    m: &[T],
+    m: &[f32],
     pixel: &[Option<usize>; O],
     start: usize,
     at: impl Fn(usize) -> usize,
     target: &mut Target<T>,
 ) {
-    let products: [[f32; N]; P] = std::array::from_fn(|xi| {
-        let src: &[T; N] = m[at(xi) + start..][..N].try_into().expect("N values");
-        src.map(|e| e.decode(Quant::IDENTITY))
-    });
+    let mut products = [[0f32; N]; P];
+    for (xi, row) in products.iter_mut().enumerate() {
+        row.copy_from_slice(&m[at(xi) + start..][..N]);
+    }
     let bias: &[f32; N] = job.w.bias[start..][..N].try_into().expect("N values");
     for (values, px) in S::output(&products).iter().zip(pixel) {
         if let Some(px) = px {
@@ -563,9 +571,13 @@ fn output_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize,
                 y[l] = values[l] + bias[l];
             }
             if job.relu {
-                y = y.map(|v| v.max(0.0));
+                for v in &mut y {
+                    *v = v.max(0.0);
+                }
             }
-            *dst = y.map(|v| T::encode(v, job.ol.q));
+            for (o, &v) in dst.iter_mut().zip(&y) {
+                *o = T::encode(v, job.ol.q);
+            }
         }
     }
 }
@@ -695,12 +707,47 @@ mod tests {
         assert!(!form(ConvShape::new(32, 8, 1, 1, 1, 0, 0)));
         assert!(!form(ConvShape::new(32, 8, 3, 3, 1, 0, 0)));
         assert!(!form(ConvShape::new(2, 8, 3, 3, 1, 1, 1)));
-        let n = 32 * 8 * 9;
-        let half = PackedConv::<half::f16>::pack(
-            ConvShape::new(32, 8, 3, 3, 1, 1, 1),
-            &vec![0.5; n],
-            None,
-        );
-        assert!(half.weights().winograd.is_none());
+    }
+
+    /// f16 tensors run the same f32 transforms and products: the result is the f32 convolution of
+    /// the same values, rounded once to half.
+    #[test]
+    fn f16_matches_the_f32_convolution_to_half_precision() {
+        use half::f16;
+        for (seed, (kh, kw)) in [(3, 3), (1, 5), (5, 1)].into_iter().enumerate() {
+            let shape = ConvShape::new(48, 40, kh, kw, 1, kh / 2, kw / 2);
+            let weight = noise(seed as u64, 48 * 40 * kh * kw);
+            let (il, ol) = (Layout::dense(7, 9, 40), Layout::dense(7, 9, 48));
+            let values: Vec<f32> = noise(seed as u64 + 50, il.span())
+                .into_iter()
+                .map(|v| f16::from_f32(v).to_f32())
+                .collect();
+            let halves: Vec<f16> = values.iter().map(|&v| f16::from_f32(v)).collect();
+            let reference = PackedConv::<f32>::pack(shape, &weight, None);
+            let conv = PackedConv::<f16>::pack(shape, &weight, None);
+            let wino = conv.weights().winograd.expect("f16 has a Winograd form");
+            for isa in IsaToken::available() {
+                let mut expected = vec![0f32; ol.span()];
+                conv2d(
+                    isa,
+                    reference.weights(),
+                    &values,
+                    il,
+                    &mut expected,
+                    ol,
+                    false,
+                );
+                let mut out = vec![f16::ZERO; ol.span()];
+                let mut scratch = vec![0f32; SCRATCH];
+                winograd_conv2d(isa, wino, &halves, il, &mut out, ol, false, &mut scratch);
+                let scale = expected.iter().fold(1f32, |m, v| m.max(v.abs()));
+                for (a, b) in out.iter().zip(&expected) {
+                    assert!(
+                        (a.to_f32() - b).abs() <= 1e-3 * scale,
+                        "{isa:?} {kh}x{kw}: {a} against {b}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -98,7 +98,7 @@ impl Plan {
     /// Words of the fast convolutions' scratch, at the end of the arena (see `Ctx::conv2d`).
     pub fn kernel_scratch_words<T: NetElement>() -> usize {
         if T::WINOGRAD {
-            footprint::<T>(&[winograd::SCRATCH])
+            footprint::<f32>(&[winograd::SCRATCH])
         } else {
             0
         }

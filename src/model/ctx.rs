@@ -67,7 +67,7 @@ impl Ctx<'_> {
             self.isa.isa() == Isa::Scalar,
         ) {
             let mut words = scratch.lock().unwrap_or_else(PoisonError::into_inner);
-            let scratch = Carver::new(&mut words).take::<T>(winograd::SCRATCH);
+            let scratch = Carver::new(&mut words).take::<f32>(winograd::SCRATCH);
             return winograd_conv2d(self.isa, w, input, il, out, ol, relu, scratch);
         }
         conv2d(self.isa, conv, input, il, out, ol, relu);
