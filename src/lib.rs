@@ -43,7 +43,10 @@ pub use model::consistency::{Consistency, PlaneMut, VALID};
 pub use model::padding::PadMode;
 pub use model::stream::PairReport;
 pub use model::warm_start::WarmStart;
-pub use quantize::{quantization_report, quantize, PointError, QuantizeOptions};
+pub use quantize::{
+    point_group, quantization_report, quantize, sensitivity, FlowError, PointError, QuantReport,
+    QuantizeOptions,
+};
 pub use session::{
     CancelHandle, FlowOutput, Session, SessionOptions, Stream, StreamOptions, StreamOutput,
 };

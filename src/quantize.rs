@@ -3,13 +3,14 @@
 //! bytes (the file is written with sorted keys; calibration records exact minima and maxima).
 
 use crate::error::{invalid, Result};
+use crate::kernels::Quant;
 use crate::model::build::{Builder, QuantSource};
 use crate::model::csflow::Net;
-use crate::model::quant::{Calibrator, Int8Section, Recorder, PREFIX};
+use crate::model::quant::{Calibrator, Int8Section, Observer, Recorder, Simulator, PREFIX};
 use crate::weights::WeightFile;
 use crate::{FlowOutput, Image, Isa, Model, PadMode, Session, SessionOptions};
 use safetensors::{Dtype, SafeTensors};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// How calibration runs.
 #[derive(Clone, Debug)]
@@ -24,7 +25,13 @@ pub struct QuantizeOptions {
     pub clip: f64,
     /// Recorded in the file's metadata (`int8_calibration`), e.g. the calibration file names.
     pub description: String,
+    /// The flow error against f32 on the calibration pairs (mean over pairs of the mean EPE, and the
+    /// largest 99th percentile, px) the sensitivity search keeps layers out of int8 to meet.
+    pub target: (f64, f64),
 }
+
+/// Layers the int8 runtime can compute in float, which the search may keep out of int8.
+const FLOAT_CANDIDATES: [&str; 1] = [crate::model::update::CONVF1];
 
 /// Calibrates `model_bytes` (a csflow model file) on `pairs` and returns the quantized model file.
 pub fn quantize(
@@ -54,29 +61,103 @@ pub fn quantize(
         },
     )?;
     let calibrator = Calibrator::default();
+    let mut reference = Vec::new();
     for (a, b) in pairs {
         let mut flow = vec![0f32; a.width * a.height * 2];
         let mut out = FlowOutput::dense(&mut flow, a.width);
         session.run_observed(a, b, &mut out, Some(&calibrator))?;
+        reference.push(flow);
     }
     let weights = WeightFile::parse(model_bytes)?;
     let ranges = calibrator.ranges(options.clip);
-    let builder = Builder::new(&weights, QuantSource::Quantize(&ranges));
-    let _: Net<u8> = Net::load(&builder);
-    let section = builder.finish()?;
+    let build =
+        |float: &BTreeSet<String>, metadata: &BTreeMap<String, String>| -> Result<Vec<u8>> {
+            let builder = Builder::new(&weights, QuantSource::Quantize(&ranges, float));
+            let _: Net<u8> = Net::load(&builder);
+            write_model(model_bytes, &builder.finish()?, metadata)
+        };
+    let evaluate = |float: &BTreeSet<String>| -> Result<FlowError> {
+        let model =
+            Model::from_bytes_for(&build(float, &weights.metadata)?, &[crate::Precision::Int8])?;
+        let mut session = Session::new(
+            &model,
+            SessionOptions {
+                precision: crate::Precision::Int8,
+                ..*session.options()
+            },
+        )?;
+        let mut total = FlowError {
+            mean: 0.0,
+            p99: 0.0,
+            max: 0.0,
+        };
+        for ((a, b), f) in pairs.iter().zip(&reference) {
+            let mut flow = vec![0f32; a.width * a.height * 2];
+            session.run(a, b, &mut FlowOutput::dense(&mut flow, a.width))?;
+            let e = FlowError::between(f, &flow);
+            total.mean += e.mean / pairs.len() as f64;
+            total.p99 = total.p99.max(e.p99);
+            total.max = total.max.max(e.max);
+        }
+        Ok(total)
+    };
     let mut metadata = weights.metadata.clone();
+    let (float, search) = search_float_layers(evaluate, options.target)?;
     metadata.insert("int8_calibration".into(), options.description.clone());
+    metadata.insert("int8_float_layers".into(), search);
     metadata.insert(
         "int8_method".into(),
         format!(
             "per-tensor asymmetric uint8 activations over {} pairs at {} iterations, clipping {} of the values at each end; \
-             symmetric per-output-channel int8 weights; int32 bias; requantization by 31-bit multiplier and shift",
+             symmetric per-output-channel int8 weights; int32 bias; requantization by 31-bit multiplier and shift; \
+             layers kept in f32 where int8_float_layers says",
             pairs.len(),
             options.clip,
             session.iters()
         ),
     );
-    write_model(model_bytes, &section, &metadata)
+    build(&float, &metadata)
+}
+
+/// Greedy search: while the int8 flow error on the calibration pairs misses `target`, keeps out of int8
+/// the candidate layer whose float computation lowers the mean error most. Returns the layers kept and
+/// a description of each step (for the file's metadata).
+fn search_float_layers(
+    evaluate: impl Fn(&BTreeSet<String>) -> Result<FlowError>,
+    target: (f64, f64),
+) -> Result<(BTreeSet<String>, String)> {
+    let describe = |e: FlowError| format!("mean {:.4} px, p99 {:.4} px", e.mean, e.p99);
+    let mut float = BTreeSet::new();
+    let mut error = evaluate(&float)?;
+    let mut log = vec![format!("all int8: {}", describe(error))];
+    let mut remaining: Vec<&str> = FLOAT_CANDIDATES.to_vec();
+    while (error.mean > target.0 || error.p99 > target.1) && !remaining.is_empty() {
+        let mut best: Option<(usize, FlowError)> = None;
+        for (i, layer) in remaining.iter().enumerate() {
+            let mut trial = float.clone();
+            trial.insert(layer.to_string());
+            let e = evaluate(&trial)?;
+            if best.is_none_or(|(_, b)| e.mean < b.mean) {
+                best = Some((i, e));
+            }
+        }
+        let Some((i, e)) = best else { break };
+        let layer = remaining.remove(i);
+        float.insert(layer.to_string());
+        log.push(format!("+ {layer} in f32: {}", describe(e)));
+        error = e;
+    }
+    log.push(format!(
+        "target mean {} px, p99 {} px on the calibration pairs: {}",
+        target.0,
+        target.1,
+        if error.mean <= target.0 && error.p99 <= target.1 {
+            "met"
+        } else {
+            "not met"
+        }
+    ));
+    Ok((float, log.join("; ")))
 }
 
 /// The float tensors of `model_bytes` (dtypes unchanged, any old int8 section dropped) and `section`.
@@ -159,13 +240,53 @@ pub struct PointError {
     pub last: f64,
 }
 
+/// Endpoint error of a profile's full-resolution flow against the f32 flow of the same frames, px.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlowError {
+    pub mean: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl FlowError {
+    /// The endpoint errors of interleaved `(u, v)` flows `value` against `reference`.
+    pub fn between(reference: &[f32], value: &[f32]) -> FlowError {
+        let mut epe: Vec<f64> = reference
+            .chunks_exact(2)
+            .zip(value.chunks_exact(2))
+            .map(|(f, q)| ((f[0] - q[0]) as f64).hypot((f[1] - q[1]) as f64))
+            .collect();
+        if epe.is_empty() {
+            return FlowError {
+                mean: 0.0,
+                p99: 0.0,
+                max: 0.0,
+            };
+        }
+        epe.sort_by(f64::total_cmp);
+        let p99 = epe[((epe.len() - 1) as f64 * 0.99).round() as usize];
+        FlowError {
+            mean: epe.iter().sum::<f64>() / epe.len() as f64,
+            p99,
+            max: epe[epe.len() - 1],
+        }
+    }
+}
+
+/// What `quantization_report` finds: every point's error and the flow's.
+#[derive(Clone, Debug)]
+pub struct QuantReport {
+    pub points: Vec<PointError>,
+    pub flow: FlowError,
+}
+
 /// Runs `precision` and f32 on one pair with the same options and compares every quantization point.
 pub fn quantization_report(
     model: &Model,
     frame1: &Image,
     frame2: &Image,
     options: SessionOptions,
-) -> Result<Vec<PointError>> {
+) -> Result<QuantReport> {
     let record = |precision| -> Result<Vec<(String, Vec<f32>)>> {
         let mut session = Session::new(
             model,
@@ -203,7 +324,11 @@ pub fn quantization_report(
             }),
         }
     }
-    Ok(report)
+    let flow = |t: &[(String, Vec<f32>)]| t.last().map(|(_, f)| f.clone()).unwrap_or_default();
+    Ok(QuantReport {
+        points: report,
+        flow: FlowError::between(&flow(&reference), &flow(&quantized)),
+    })
 }
 
 fn relative_rms(reference: &[f32], value: &[f32]) -> f64 {
@@ -213,4 +338,72 @@ fn relative_rms(reference: &[f32], value: &[f32]) -> f64 {
         norm += (f as f64).powi(2);
     }
     (diff / norm.max(f64::MIN_POSITIVE)).sqrt()
+}
+
+/// The group a quantization point belongs to for the sensitivity search: one group per encoder, per
+/// strip-correlation convolution, per pyramid level, and per part of the update block.
+pub fn point_group(name: &str) -> String {
+    let parts: Vec<&str> = name.split('.').collect();
+    match parts.as_slice() {
+        ["fnet", ..] => "fnet".into(),
+        ["cnet", ..] => "cnet".into(),
+        ["corr", level, ..] => format!("corr.{level}"),
+        ["update_block", "flow_head", layer, ..] => format!("update_block.flow_head.{layer}"),
+        ["update_block", part, ..] => format!("update_block.{part}"),
+        [first, second, ..] => format!("{first}.{second}"),
+        _ => name.into(),
+    }
+}
+
+/// How much simulating int8 at one group of points alone (an f32 run whose tensors at those points are
+/// rounded to the int8 codes of the model file's int8 section) moves the flow away from the f32 flow,
+/// on each pair; the group `all` simulates every point. Groups in name order, then `all`.
+pub fn sensitivity(
+    model_bytes: &[u8],
+    pairs: &[(Image, Image)],
+    options: SessionOptions,
+) -> Result<Vec<(String, Vec<FlowError>)>> {
+    let weights = WeightFile::parse(model_bytes)?;
+    let section = weights.int8.clone().ok_or_else(|| {
+        invalid("the model has no int8 section to measure: make one with `csflow quantize`")
+    })?;
+    let model = Model::from_bytes_for(model_bytes, &[crate::Precision::F32])?;
+    let mut session = Session::new(
+        &model,
+        SessionOptions {
+            precision: crate::Precision::F32,
+            ..options
+        },
+    )?;
+    let mut run = |pair: &(Image, Image), simulator: Option<&Simulator>| -> Result<Vec<f32>> {
+        let (a, b) = pair;
+        let mut flow = vec![0f32; a.width * a.height * 2];
+        let mut out = FlowOutput::dense(&mut flow, a.width);
+        session.run_observed(a, b, &mut out, simulator.map(|s| s as &dyn Observer))?;
+        Ok(flow)
+    };
+    let reference: Vec<Vec<f32>> = pairs.iter().map(|p| run(p, None)).collect::<Result<_>>()?;
+    let mut groups: BTreeMap<String, BTreeMap<String, Vec<Quant>>> = BTreeMap::new();
+    for (name, q) in &section.points {
+        groups
+            .entry(point_group(name))
+            .or_default()
+            .insert(name.clone(), q.clone());
+    }
+    let mut all = groups.clone().into_iter();
+    groups.insert(
+        "~all".into(),
+        all.by_ref().flat_map(|(_, points)| points).collect(),
+    );
+    let mut out = Vec::new();
+    for (group, points) in groups {
+        let simulator = Simulator { points };
+        let errors = pairs
+            .iter()
+            .zip(&reference)
+            .map(|(p, f)| Ok(FlowError::between(f, &run(p, Some(&simulator))?)))
+            .collect::<Result<_>>()?;
+        out.push((group.trim_start_matches('~').to_string(), errors));
+    }
+    Ok(out)
 }

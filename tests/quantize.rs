@@ -119,6 +119,7 @@ fn quantize_is_deterministic_and_its_output_runs_int8() {
         max_isa: None,
         clip: 1e-4,
         description: "small".into(),
+        target: (0.3, 3.0),
     };
     let model_bytes = csflow::bundled_model_bytes().unwrap();
     let pairs = [(image(&frames.0), image(&frames.1))];

@@ -10,6 +10,7 @@ use crate::kernels::{ConvShape, Element, PackedConv, Quant};
 use crate::weights::WeightFile;
 use half::f16;
 use std::cell::RefCell;
+use std::collections::BTreeSet;
 
 const BN_EPS: f64 = 1e-5;
 
@@ -19,8 +20,9 @@ pub enum QuantSource<'a> {
     Float,
     /// An int8 model file's section.
     Load(&'a Int8Section),
-    /// Quantizing: points from calibrated ranges, convolutions from the float weights.
-    Quantize(&'a Ranges),
+    /// Quantizing: points from calibrated ranges, convolutions from the float weights, and the layers
+    /// kept out of int8.
+    Quantize(&'a Ranges, &'a BTreeSet<String>),
 }
 
 /// What a network is built from. Problems (a missing int8 tensor, an uncalibrated point) are collected
@@ -68,7 +70,7 @@ impl<'a> Builder<'a> {
         let q = match self.source {
             QuantSource::Float => return vec![Quant::IDENTITY; channels],
             QuantSource::Load(section) => section.points.get(name).cloned(),
-            QuantSource::Quantize(ranges) => ranges
+            QuantSource::Quantize(ranges, _) => ranges
                 .get(name)
                 .map(|r| r.iter().map(|&(lo, hi)| Quant::covering(lo, hi)).collect()),
         };
@@ -99,6 +101,20 @@ impl<'a> Builder<'a> {
             Some((name, _)) => format!("`{}point.{name}`", super::quant::PREFIX),
             None => "(a fixed-range point)".into(),
         }
+    }
+
+    /// Whether the int8 network computes layer `name` in float (see `Int8Section::float`); never in
+    /// the float profiles, which have no choice to make.
+    pub fn keeps_float(&self, name: &str) -> bool {
+        let keep = match self.source {
+            QuantSource::Float => return false,
+            QuantSource::Load(section) => section.float.contains(name),
+            QuantSource::Quantize(_, float) => float.contains(name),
+        };
+        if keep {
+            self.made.borrow_mut().float.insert(name.to_string());
+        }
+        keep
     }
 
     /// A point whose range the network fixes (tanh and sigmoid outputs, the normalised image).

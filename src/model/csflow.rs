@@ -36,16 +36,21 @@ pub struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
+    /// Shows the point `name` (view `l` of `data`) to the observer, which may round it to its own
+    /// quantization (an f32 run simulating int8 at chosen points).
     #[inline]
-    pub fn observe<T: Element>(&self, name: &str, data: &[T], l: Layout) {
+    pub fn observe<T: Element>(&self, name: &str, data: &mut [T], l: Layout) {
         if let Some(o) = self.observer {
             o.record(name, &decoded(data, l), 1);
+            if let Some(q) = o.simulated(name) {
+                round_to(data, l, &[l.q], &q);
+            }
         }
     }
 
     /// `observe` for a point quantized per channel; `q` holds each channel's quantization.
     #[inline]
-    pub fn observe_channels<T: Element>(&self, name: &str, data: &[T], l: Layout, q: &[Quant]) {
+    pub fn observe_channels<T: Element>(&self, name: &str, data: &mut [T], l: Layout, q: &[Quant]) {
         if let Some(o) = self.observer {
             let values: Vec<f32> = (0..l.pixels())
                 .flat_map(|p| {
@@ -54,6 +59,24 @@ impl Ctx<'_> {
                 })
                 .collect();
             o.record(name, &values, l.c);
+            if let Some(target) = o.simulated(name) {
+                round_to(data, l, q, &target);
+            }
+        }
+    }
+}
+
+/// Rounds every value of view `l` of `data` (stored with `stored`, one quantization or one per channel)
+/// to the nearest code of `target` (likewise), as the int8 profile would store it.
+fn round_to<T: Element>(data: &mut [T], l: Layout, stored: &[Quant], target: &[Quant]) {
+    let pick = |q: &[Quant], k: usize| q[if q.len() == 1 { 0 } else { k }];
+    for p in 0..l.pixels() {
+        for (k, v) in data[p * l.stride + l.offset..][..l.c]
+            .iter_mut()
+            .enumerate()
+        {
+            let (s, t) = (pick(stored, k), pick(target, k));
+            *v = T::encode(u8::encode(v.decode(s), t).decode(t), s);
         }
     }
 }
@@ -385,9 +408,8 @@ impl<T: NetElement> Net<T> {
             }
             flow_from_coords(coords, w, flow);
             encode_flow(flow, s.flow, flow_l);
-            ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
             self.update
-                .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, delta);
+                .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, flow, delta);
             coords
                 .par_iter_mut()
                 .zip(&delta[..2 * n])

@@ -13,6 +13,7 @@ pub mod csflow;
 pub mod encoder;
 pub mod padding;
 pub mod quant;
+pub mod real_flow_conv;
 pub mod stream;
 pub mod strip_corr;
 pub mod update;

@@ -5,7 +5,7 @@
 use crate::error::{format_error, Result};
 use crate::kernels::{Element, Layout, Quant};
 use safetensors::{Dtype, SafeTensors};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Mutex;
 
 /// Tensor names of the int8 section start with this.
@@ -35,6 +35,9 @@ pub struct Int8Section {
     /// One quantization per point, or one per channel (pre-normalisation convolution outputs).
     pub points: BTreeMap<String, Vec<Quant>>,
     pub convs: BTreeMap<String, QuantizedConv>,
+    /// Layers the int8 network computes in f32 (chosen by `csflow quantize`'s sensitivity search),
+    /// stored as `int8.float.LAYER` (F32 `[1]`, the precision's bits: 32).
+    pub float: BTreeSet<String>,
 }
 
 /// Real value ranges seen at each quantization point (one, or one per channel).
@@ -79,6 +82,24 @@ pub trait Observer: Sync {
     /// `values`: the real values of the point's channel range, pixel by pixel, `channels` per pixel
     /// when the point is quantized per channel, else 1.
     fn record(&self, name: &str, values: &[f32], channels: usize);
+    /// The quantization (one, or one per channel) to round the point's values to, when this observer
+    /// simulates int8 at that point in a float run.
+    fn simulated(&self, _name: &str) -> Option<Vec<Quant>> {
+        None
+    }
+}
+
+/// Simulates int8 at some points of an f32 run (rounding their values to the points' codes), to
+/// measure how much each point alone adds to the flow error.
+pub struct Simulator {
+    pub points: BTreeMap<String, Vec<Quant>>,
+}
+
+impl Observer for Simulator {
+    fn record(&self, _: &str, _: &[f32], _: usize) {}
+    fn simulated(&self, name: &str) -> Option<Vec<Quant>> {
+        self.points.get(name).cloned()
+    }
 }
 
 /// The real values of view `l` of `data`, pixel by pixel.
@@ -231,6 +252,12 @@ impl Int8Section {
                     quants.push(Quant { scale: v[0], zero });
                 }
                 section.points.insert(point.to_string(), quants);
+            } else if let Some(layer) = key.strip_prefix("float.") {
+                if view.dtype() != Dtype::F32 || view.shape() != [1] || f32s(view.data()) != [32.0]
+                {
+                    return Err(bad("must be F32 [1] holding 32"));
+                }
+                section.float.insert(layer.to_string());
             } else if let Some(conv) = key.strip_suffix(".codes") {
                 if view.dtype() != Dtype::I8 || view.shape().len() != 4 {
                     return Err(bad("must be I8 with 4 dimensions"));
@@ -277,7 +304,9 @@ impl Int8Section {
                 )));
             }
         }
-        Ok((!section.points.is_empty() || !section.convs.is_empty()).then_some(section))
+        let empty =
+            section.points.is_empty() && section.convs.is_empty() && section.float.is_empty();
+        Ok((!empty).then_some(section))
     }
 
     /// Fails on an entry of this section that building the network (which made `used`) did not read:
@@ -287,6 +316,11 @@ impl Int8Section {
         if let Some(name) = unused_point {
             return Err(format_error(format!(
                 "int8 tensor `{PREFIX}point.{name}` is not a quantization point of the network"
+            )));
+        }
+        if let Some(name) = self.float.iter().find(|k| !used.float.contains(*k)) {
+            return Err(format_error(format!(
+                "int8 tensor `{PREFIX}float.{name}` names a layer the int8 network cannot compute in float"
             )));
         }
         match self.convs.keys().find(|k| !used.convs.contains_key(*k)) {
@@ -311,6 +345,10 @@ impl Int8Section {
                 c => vec![c, 2],
             };
             out.push((format!("{PREFIX}point.{name}"), Dtype::F32, shape, bytes));
+        }
+        for name in &self.float {
+            let bytes = 32f32.to_le_bytes().to_vec();
+            out.push((format!("{PREFIX}float.{name}"), Dtype::F32, vec![1], bytes));
         }
         for (name, c) in &self.convs {
             let codes = c.codes.iter().map(|&v| v as u8).collect();

@@ -8,6 +8,7 @@
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
+use super::real_flow_conv::RealFlowConv;
 use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
@@ -31,6 +32,25 @@ const MOTION_IN: &str = "update_block.encoder.cor_flo";
 pub fn hidden_q(b: &Builder) -> Quant {
     b.fixed(-1.0, 1.0)
 }
+
+/// `convf1`: on the flow as stored (the profile's element), or on the real flow when the int8
+/// calibration keeps it out of int8.
+enum FlowFeatures<T: NetElement> {
+    Stored(PackedConv<T>),
+    Real(RealFlowConv),
+}
+
+impl<T: NetElement> FlowFeatures<T> {
+    fn out_q(&self) -> Quant {
+        match self {
+            FlowFeatures::Stored(c) => c.out_q,
+            FlowFeatures::Real(c) => c.out_q,
+        }
+    }
+}
+
+/// The layer the int8 calibration may keep out of int8 (see `real_flow_conv`).
+pub const CONVF1: &str = "update_block.encoder.convf1";
 
 struct GruPass<T: NetElement> {
     /// `convz` and `convr` as one convolution (256 outputs: z then r).
@@ -64,7 +84,7 @@ impl StateQuant {
 pub struct UpdateBlock<T: NetElement> {
     convc1: PackedConv<T>,
     convc2: PackedConv<T>,
-    convf1: PackedConv<T>,
+    convf1: FlowFeatures<T>,
     convf2: PackedConv<T>,
     conv: PackedConv<T>,
     gru: [GruPass<T>; 2],
@@ -153,7 +173,17 @@ impl<T: NetElement> UpdateBlock<T> {
         UpdateBlock {
             convc1: conv("encoder.convc1", 256, 648, 1, 1, &corr_groups, c1),
             convc2: conv("encoder.convc2", 192, 256, 3, 3, &[(c1, 256)], motion_in),
-            convf1: conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1),
+            convf1: if b.keeps_float(CONVF1) {
+                let spec = ConvSpec {
+                    name: CONVF1,
+                    shape: ConvShape::new(128, 2, 7, 7, 1, 3, 3),
+                    has_bias: true,
+                    bn: None,
+                };
+                FlowFeatures::Real(RealFlowConv::load(b, &spec, f1))
+            } else {
+                FlowFeatures::Stored(conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1))
+            },
             convf2: conv("encoder.convf2", 64, 128, 3, 3, &[(f1, 128)], motion_in),
             conv: conv(
                 "encoder.conv",
@@ -193,7 +223,7 @@ impl<T: NetElement> UpdateBlock<T> {
 
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
-    /// `delta`.
+    /// `delta`. `real_flow` is the same flow as reals (`h × w × 2`).
     // The step reads and writes the whole recurrent state; bundling it would only rename it.
     #[allow(clippy::too_many_arguments)]
     pub fn step(
@@ -204,6 +234,7 @@ impl<T: NetElement> UpdateBlock<T> {
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
         corr: Layout,
+        real_flow: &[f32],
         delta: &mut [f32],
     ) {
         let (h, w) = grid;
@@ -241,16 +272,14 @@ impl<T: NetElement> UpdateBlock<T> {
             MOTION_IN,
         );
         let flow_l = dense(UpdateScratch::<T>::CHANNELS[4]).with_q(self.q.flow);
-        conv(
-            &self.convf1,
-            s.flow,
-            flow_l,
-            s.flow_features,
-            dense(128),
-            true,
-            "update_block.encoder.convf1",
-        );
-        let ffl = dense(128).with_q(self.convf1.out_q);
+        let ffl = dense(128).with_q(self.convf1.out_q());
+        match &self.convf1 {
+            FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, s.flow_features, ffl, true, CONVF1),
+            FlowFeatures::Real(c) => {
+                c.run(real_flow, h, w, s.flow_features, ffl);
+                ctx.observe(CONVF1, s.flow_features, ffl);
+            }
+        }
         conv(
             &self.convf2,
             s.flow_features,
@@ -270,12 +299,10 @@ impl<T: NetElement> UpdateBlock<T> {
             true,
             "update_block.encoder.conv",
         );
-        copy(
-            s.flow,
-            flow_l.channels(0, 2),
-            hx,
-            hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow),
-        );
+        let gru_flow = hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow);
+        copy(s.flow, flow_l.channels(0, 2), hx, gru_flow);
+        // Observed where the GRU reads it: an f32 run simulating int8 here leaves `convf1`'s input real.
+        ctx.observe(FLOW, hx, gru_flow);
         let x = hxl.channels(HIDDEN, 256);
         copy(hx, x, s.rhx, x);
         for pass in &self.gru {

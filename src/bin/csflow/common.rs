@@ -46,6 +46,16 @@ pub fn load_model(path: &Option<PathBuf>) -> CliResult<Model> {
     .map_err(|e| e.to_string())
 }
 
+/// The bytes of the model file `path`, or of the bundled model.
+pub fn model_bytes(path: &Option<PathBuf>) -> CliResult<Vec<u8>> {
+    match path {
+        Some(p) => std::fs::read(p).map_err(|e| format!("cannot read model {}: {e}", p.display())),
+        None => csflow::bundled_model_bytes()
+            .map(<[u8]>::to_vec)
+            .ok_or_else(|| "this build has no bundled model: pass --model".into()),
+    }
+}
+
 /// What a session needs beyond the common options.
 pub struct Run {
     pub threads: usize,

@@ -12,6 +12,9 @@ pub struct Args {
     precision: Precision,
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Also measure each group of int8 points alone: f32 runs with int8 simulated at that group only.
+    #[arg(long)]
+    sensitivity: bool,
     #[command(flatten)]
     common: Common,
 }
@@ -34,11 +37,31 @@ pub fn run(args: &Args) -> CliResult<()> {
         "{:<44} {:>5} {:>12} {:>12}",
         "point", "times", "rel RMS 1st", "rel RMS last"
     );
-    for p in report {
+    for p in &report.points {
         println!(
             "{:<44} {:>5} {:>12.5} {:>12.5}",
             p.name, p.occurrences, p.first, p.last
         );
+    }
+    let f = report.flow;
+    println!(
+        "flow EPE against f32: mean {:.4} px, p99 {:.4} px, max {:.3} px",
+        f.mean, f.p99, f.max
+    );
+    if args.sensitivity {
+        let bytes = common::model_bytes(&args.common.model)?;
+        let groups =
+            csflow::sensitivity(&bytes, &[(f1, f2)], options).map_err(|e| e.to_string())?;
+        println!(
+            "\nint8 simulated at one group of points only (f32 elsewhere), flow EPE against f32:"
+        );
+        println!("{:<32} {:>10} {:>10}", "group", "mean px", "p99 px");
+        for (group, errors) in groups {
+            println!(
+                "{:<32} {:>10.4} {:>10.4}",
+                group, errors[0].mean, errors[0].p99
+            );
+        }
     }
     Ok(())
 }

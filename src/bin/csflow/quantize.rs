@@ -19,6 +19,13 @@ pub struct Args {
     /// Fraction of each tensor's values left outside its int8 range at each end.
     #[arg(long, default_value_t = 1e-4)]
     clip: f64,
+    /// Flow error against f32 on the calibration pairs (mean EPE px) that the sensitivity search keeps
+    /// layers out of int8 to meet.
+    #[arg(long, default_value_t = 0.3)]
+    target_mean: f64,
+    /// Likewise, the largest 99th-percentile EPE (px).
+    #[arg(long, default_value_t = 3.0)]
+    target_p99: f64,
     #[command(flatten)]
     common: Common,
 }
@@ -69,14 +76,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         .iter()
         .map(|(a, b)| common::frames(a, b))
         .collect::<CliResult<_>>()?;
-    let model_bytes = match &args.common.model {
-        Some(p) => {
-            std::fs::read(p).map_err(|e| format!("cannot read model {}: {e}", p.display()))?
-        }
-        None => csflow::bundled_model_bytes()
-            .ok_or("this build has no bundled model: pass --model")?
-            .to_vec(),
-    };
+    let model_bytes = common::model_bytes(&args.common.model)?;
     let name = |p: &Path| {
         p.file_name()
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
@@ -94,6 +94,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         max_isa: args.common.max_isa,
         clip: args.clip,
         description,
+        target: (args.target_mean, args.target_p99),
     };
     let start = Instant::now();
     let bytes = csflow::quantize(&model_bytes, &frames, &options).map_err(|e| e.to_string())?;
