@@ -31,7 +31,7 @@ pub struct QuantizeOptions {
 }
 
 /// Layers the int8 runtime can compute in float, which the search may keep out of int8.
-const FLOAT_CANDIDATES: [&str; 1] = [crate::model::update::CONVF1];
+const FLOAT_CANDIDATES: [&str; 2] = [crate::model::update::CONVF1, crate::model::update::GRU_FLOW];
 
 /// Calibrates `model_bytes` (a csflow model file) on `pairs` and returns the quantized model file.
 pub fn quantize(

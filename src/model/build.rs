@@ -10,7 +10,7 @@ use crate::kernels::{ConvShape, Element, PackedConv, Quant};
 use crate::weights::WeightFile;
 use half::f16;
 use std::cell::RefCell;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 const BN_EPS: f64 = 1e-5;
 
@@ -32,6 +32,8 @@ pub struct Builder<'a> {
     source: QuantSource<'a>,
     made: RefCell<Int8Section>,
     error: RefCell<Option<String>>,
+    /// Input channels whose weights `folded` zeroes, by convolution (their part is computed in float).
+    excluded: RefCell<BTreeMap<String, std::ops::Range<usize>>>,
 }
 
 /// One convolution of the architecture: its state_dict name, geometry, and BatchNorm to fold.
@@ -49,6 +51,7 @@ impl<'a> Builder<'a> {
             source,
             made: RefCell::default(),
             error: RefCell::default(),
+            excluded: RefCell::default(),
         }
     }
 
@@ -117,6 +120,14 @@ impl<'a> Builder<'a> {
         keep
     }
 
+    /// From now on, `folded` gives convolution `conv` zero weights on input `channels` (the int8
+    /// network computes their part in float).
+    pub fn exclude_inputs(&self, conv: &str, channels: std::ops::Range<usize>) {
+        self.excluded
+            .borrow_mut()
+            .insert(conv.to_string(), channels);
+    }
+
     /// A point whose range the network fixes (tanh and sigmoid outputs, the normalised image).
     pub fn fixed(&self, lo: f32, hi: f32) -> Quant {
         match self.source {
@@ -150,6 +161,12 @@ impl<'a> Builder<'a> {
                     .iter_mut()
                     .for_each(|v| *v = (*v as f64 * scale) as f32);
                 bias[o] = ((bias[o] as f64 - mean[o] as f64) * scale + beta[o] as f64) as f32;
+            }
+        }
+        if let Some(channels) = self.excluded.borrow().get(spec.name) {
+            let (cin, taps) = (spec.shape.cin, spec.shape.taps());
+            for filter in weight.chunks_exact_mut(cin * taps) {
+                filter[channels.start * taps..channels.end * taps].fill(0.0);
             }
         }
         (weight, bias)

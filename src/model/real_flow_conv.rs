@@ -92,3 +92,90 @@ impl RealFlowConv {
             });
     }
 }
+
+/// The flow's part of a GRU convolution (its two flow input channels, `hx` channels 382–383), computed
+/// on the real flow and added to the convolution's int8 output, whose own weights for those channels
+/// are zero: the GRU then sees the flow unclipped and unrounded; only the sum is rounded, to the output
+/// point's step.
+pub struct FlowTerm {
+    shape: ConvShape,
+    /// `[kh][kw][2][cout]`.
+    weights: Vec<f32>,
+}
+
+impl FlowTerm {
+    /// The flow channels `first..first + 2` of `weight` (`shape`, PyTorch order, BatchNorm folded).
+    pub fn new(shape: ConvShape, weight: &[f32], first: usize) -> FlowTerm {
+        let (cin, cout, taps) = (shape.cin, shape.cout, shape.taps());
+        let mut weights = vec![0f32; taps * 2 * cout];
+        for o in 0..cout {
+            for i in 0..2 {
+                for t in 0..taps {
+                    weights[(t * 2 + i) * cout + o] = weight[(o * cin + first + i) * taps + t];
+                }
+            }
+        }
+        FlowTerm { shape, weights }
+    }
+
+    /// Stacks terms of convolutions with the same geometry whose outputs are concatenated.
+    pub fn concat(a: FlowTerm, b: FlowTerm) -> FlowTerm {
+        let s = a.shape;
+        let (ca, cb) = (s.cout, b.shape.cout);
+        let mut weights = Vec::with_capacity(a.weights.len() + b.weights.len());
+        for (wa, wb) in a.weights.chunks_exact(ca).zip(b.weights.chunks_exact(cb)) {
+            weights.extend_from_slice(wa);
+            weights.extend_from_slice(wb);
+        }
+        FlowTerm {
+            shape: ConvShape { cout: ca + cb, ..s },
+            weights,
+        }
+    }
+
+    /// Adds the term of the real flow (`h × w × 2`, dense) to the values in view `ol` of `out`.
+    pub fn add_to<T: Element + Send>(
+        &self,
+        flow: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [T],
+        ol: Layout,
+    ) {
+        let s = self.shape;
+        let cout = s.cout;
+        out[..ol.span()]
+            .par_chunks_mut(w * ol.stride)
+            .enumerate()
+            .for_each(|(y, row)| {
+                let mut full = [0f32; 2 * MAX_OUTPUTS];
+                let acc = &mut full[..cout];
+                for x in 0..w {
+                    acc.fill(0.0);
+                    for ky in 0..s.kh {
+                        let sy = y as isize + ky as isize - s.pad_h as isize;
+                        if sy < 0 || sy >= h as isize {
+                            continue;
+                        }
+                        for kx in 0..s.kw {
+                            let sx = x as isize + kx as isize - s.pad_w as isize;
+                            if sx < 0 || sx >= w as isize {
+                                continue;
+                            }
+                            let px = &flow[(sy as usize * w + sx as usize) * 2..][..2];
+                            let tap = &self.weights[(ky * s.kw + kx) * 2 * cout..][..2 * cout];
+                            for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
+                                for (a, wo) in acc.iter_mut().zip(wc) {
+                                    *a += v * wo;
+                                }
+                            }
+                        }
+                    }
+                    let dst = &mut row[x * ol.stride + ol.offset..][..cout];
+                    for (d, a) in dst.iter_mut().zip(acc.iter()) {
+                        *d = T::encode(d.decode(ol.q) + a, ol.q);
+                    }
+                }
+            });
+    }
+}

@@ -8,7 +8,7 @@
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::csflow::Ctx;
-use super::real_flow_conv::RealFlowConv;
+use super::real_flow_conv::{FlowTerm, RealFlowConv};
 use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
 use crate::kernels::{conv2d, ConvShape, Layout, PackedConv, Quant};
@@ -51,12 +51,17 @@ impl<T: NetElement> FlowFeatures<T> {
 
 /// The layer the int8 calibration may keep out of int8 (see `real_flow_conv`).
 pub const CONVF1: &str = "update_block.encoder.convf1";
+/// The GRU convolutions' flow inputs (`hx` channels 382–383), which the calibration may keep in float.
+pub const GRU_FLOW: &str = "update_block.gru.flow_input";
+const FLOW_CHANNEL: usize = HX_CHANNELS - 2;
 
 struct GruPass<T: NetElement> {
     /// `convz` and `convr` as one convolution (256 outputs: z then r).
     zr: PackedConv<T>,
     q: PackedConv<T>,
     names: [&'static str; 2],
+    /// The flow's part of `zr` and `q`, in float, when the int8 calibration keeps it out of int8.
+    flow_terms: Option<[FlowTerm; 2]>,
 }
 
 /// Quantizations of the block's inputs and state.
@@ -154,10 +159,28 @@ impl<T: NetElement> UpdateBlock<T> {
             gate: b.fixed(0.0, 1.0),
         };
         let hx = q.hx_groups();
+        let float_flow = b.keeps_float(GRU_FLOW);
         let gru = |i: usize, kh, kw| {
             let [zr_name, q_name] = GRU_POINTS[i];
             let suffix = i + 1;
             let (zr_q, q_q) = (b.point(zr_name), b.point(q_name));
+            let flow_terms = float_flow.then(|| {
+                let shape = ConvShape::new(128, 384, kh, kw, 1, kh / 2, kw / 2);
+                let term = |gate: &str| {
+                    let name = format!("update_block.gru.conv{gate}{suffix}");
+                    let spec = ConvSpec {
+                        name: &name,
+                        shape,
+                        has_bias: true,
+                        bn: None,
+                    };
+                    let term = FlowTerm::new(shape, &b.folded(&spec).0, FLOW_CHANNEL);
+                    b.exclude_inputs(&name, FLOW_CHANNEL..HX_CHANNELS);
+                    term
+                };
+                let (z, r, q) = (term("z"), term("r"), term("q"));
+                [FlowTerm::concat(z, r), q]
+            });
             GruPass {
                 zr: PackedConv::concat_outputs(
                     &conv(&format!("gru.convz{suffix}"), 128, 384, kh, kw, &hx, zr_q),
@@ -165,6 +188,7 @@ impl<T: NetElement> UpdateBlock<T> {
                 ),
                 q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw, &hx, q_q),
                 names: GRU_POINTS[i],
+                flow_terms,
             }
         };
         let h = [(hidden, HIDDEN)];
@@ -306,7 +330,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let x = hxl.channels(HIDDEN, 256);
         copy(hx, x, s.rhx, x);
         for pass in &self.gru {
-            self.gru_pass(ctx, pass, grid, hidden, hx, s);
+            self.gru_pass(ctx, pass, grid, hidden, hx, s, real_flow);
         }
         let hl = hxl.channels(0, HIDDEN).with_q(self.q.hidden);
         let wide = dense(256).with_q(self.flow_head1.out_q);
@@ -352,6 +376,7 @@ impl<T: NetElement> UpdateBlock<T> {
     }
 
     /// `z = σ(convz[h, x])`, `r = σ(convr[h, x])`, `q = tanh(convq[r⊙h, x])`, `h ← (1 − z)⊙h + z⊙q`.
+    #[allow(clippy::too_many_arguments)]
     fn gru_pass(
         &self,
         ctx: &Ctx,
@@ -360,6 +385,7 @@ impl<T: NetElement> UpdateBlock<T> {
         hidden: &mut [f32],
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
+        real_flow: &[f32],
     ) {
         let (h, w) = grid;
         let sq = self.q;
@@ -367,6 +393,9 @@ impl<T: NetElement> UpdateBlock<T> {
         let zrl = Layout::dense(h, w, 2 * HIDDEN).with_q(pass.zr.out_q);
         conv2d(ctx.isa, pass.zr.weights(), hx, hxl, s.wide, zrl, false);
         ctx.observe(pass.names[0], s.wide, zrl);
+        if let Some([zr, _]) = &pass.flow_terms {
+            zr.add_to(real_flow, h, w, s.wide, zrl);
+        }
         activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
         for_each_pixel(s.rhx, hxl.channels(0, HIDDEN), |p, out| {
@@ -380,6 +409,9 @@ impl<T: NetElement> UpdateBlock<T> {
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         conv2d(ctx.isa, pass.q.weights(), s.rhx, hxl, candidate, ql, false);
         ctx.observe(pass.names[1], candidate, ql);
+        if let Some([_, q]) = &pass.flow_terms {
+            q.add_to(real_flow, h, w, candidate, ql);
+        }
         let tanh = RealMap::<T>::new(ql.q, f32::tanh);
         let wide: &[T] = s.wide;
         let candidate: &[T] = candidate;
