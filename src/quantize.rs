@@ -340,13 +340,12 @@ fn relative_rms(reference: &[f32], value: &[f32]) -> f64 {
     (diff / norm.max(f64::MIN_POSITIVE)).sqrt()
 }
 
-/// The group a quantization point belongs to for the sensitivity search: one group per encoder, per
+/// The group a quantization point belongs to for the sensitivity search: one group per encoder layer, per
 /// strip-correlation convolution, per pyramid level, and per part of the update block.
 pub fn point_group(name: &str) -> String {
     let parts: Vec<&str> = name.split('.').collect();
     match parts.as_slice() {
-        ["fnet", ..] => "fnet".into(),
-        ["cnet", ..] => "cnet".into(),
+        ["fnet" | "cnet", layer, ..] => format!("{}.{layer}", parts[0]),
         ["corr", level, ..] => format!("corr.{level}"),
         ["update_block", "flow_head", layer, ..] => format!("update_block.flow_head.{layer}"),
         ["update_block", part, ..] => format!("update_block.{part}"),

@@ -1,7 +1,8 @@
 //! End-to-end tolerances of the reduced-precision profiles: `F16` and `Int8` on every ISA this CPU has,
 //! against the `F32` flow of the same session settings (computed once per input, on the widest ISA), on a
-//! crop of the sample frames and on the procedural pairs of `tests/fixtures/pairs/` (exact ground truth,
-//! `tools/make_profile_fixtures.py`). Run with `--nocapture` to see the measured numbers.
+//! crop of the sample frames, on the procedural pairs of `tests/fixtures/pairs/` (exact ground truth,
+//! `tools/make_profile_fixtures.py`) and on a crop of real video frames held out of the int8 calibration
+//! (`tests/fixtures/real/`). Run with `--nocapture` to see the measured numbers.
 
 mod common;
 
@@ -30,10 +31,12 @@ const F32_ISA_MAX_EPE: f64 = 1e-3;
 /// Crop (width, height) from the middle of the 1024x436 sample frames; keeps the test time low.
 const CROP: (usize, usize) = (320, 256);
 const PAIRS: [&str; 3] = ["small", "medium", "large"];
+/// Real frame pairs of `tests/fixtures/real/` (never calibration pairs; see its README).
+const REAL_PAIRS: [&str; 1] = ["vtest"];
 const ITERS: usize = 12;
 const THREADS: usize = 2;
-/// The scalar kernels are about 15x slower than AVX-512, so on `Isa::Scalar` only this many fixture pairs
-/// run (and not the sample crop), unless `CSFLOW_PROFILES_FULL=1`.
+/// The scalar kernels are about 15x slower than AVX-512, so on `Isa::Scalar` only this many procedural
+/// pairs run, and the real pairs (not the sample crop), unless `CSFLOW_PROFILES_FULL=1`.
 const SCALAR_PAIRS: usize = 1;
 
 struct Input {
@@ -107,6 +110,20 @@ fn inputs() -> Vec<Input> {
             ground_truth: Some(gt),
         });
     }
+    for name in REAL_PAIRS {
+        let (a, b) = (
+            load_rgb(&format!("tests/fixtures/real/{name}_1.png")),
+            load_rgb(&format!("tests/fixtures/real/{name}_2.png")),
+        );
+        inputs.push(Input {
+            name: format!("real {name} {}x{}", a.width(), a.height()),
+            width: a.width() as usize,
+            height: a.height() as usize,
+            frame1: a.into_raw(),
+            frame2: b.into_raw(),
+            ground_truth: None,
+        });
+    }
     inputs
 }
 
@@ -165,12 +182,20 @@ fn max(values: &[f64]) -> f64 {
 }
 
 /// The cases a run on `isa` covers (see `SCALAR_PAIRS`).
-fn cases(setup: &Setup, isa: Isa) -> &[Case] {
+fn cases(setup: &Setup, isa: Isa) -> Vec<&Case> {
     let full = std::env::var("CSFLOW_PROFILES_FULL").is_ok_and(|v| v == "1");
+    let procedural = setup
+        .cases
+        .iter()
+        .filter(|c| c.input.name.starts_with("pair "));
     if isa == Isa::Scalar && !full {
-        &setup.cases[1..1 + SCALAR_PAIRS] // case 0 is the sample crop
+        let real = setup
+            .cases
+            .iter()
+            .filter(|c| c.input.name.starts_with("real "));
+        procedural.take(SCALAR_PAIRS).chain(real).collect()
     } else {
-        &setup.cases
+        setup.cases.iter().collect()
     }
 }
 

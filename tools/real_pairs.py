@@ -8,7 +8,10 @@ repository: the sources' licences and sizes keep them out). Two strictly separat
 * calib/ (calibration only) -- tree.avi frames 20,21 and 50,51 and Megamind.avi frames 100,101 and
   250,251, resized to 1024x436. `csflow quantize --calib DIR/calib ...` takes them.
 
-    python tools/real_pairs.py --opencv-doc DIR --out /tmp/real
+    python tools/real_pairs.py --opencv-doc DIR --out /tmp/real [--fixture tests/fixtures/real]
+
+--fixture: also writes the committed test fixture `vtest_{1,2}.png`, the 256x192 crop at x=160, y=128 of
+vtest.avi frames 300 and 301 (native size; the crop with the most change between the two frames).
 
 --opencv-doc: where `opencv-doc` is unpacked (`apt-get download opencv-doc && dpkg-deb -x opencv-doc_*.deb
 DIR`). Needs numpy, opencv-python-headless and scikit-image (or --skimage-data, a directory holding
@@ -78,6 +81,7 @@ def main():
     ap.add_argument("--opencv-doc", required=True)
     ap.add_argument("--skimage-data")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--fixture")
     args = ap.parse_args()
     data = os.path.join(args.opencv_doc, "usr/share/doc/opencv-doc/examples/data")
     test, calib = os.path.join(args.out, "test"), os.path.join(args.out, "calib")
@@ -85,7 +89,11 @@ def main():
     for name in ("rubberwhale", "basketball"):
         a, b = (cv2.imread(os.path.join(data, f"{name}{i}.png")) for i in (1, 2))
         save(test, name, a, b)
-    save(test, "vtest", *video_frames(os.path.join(data, "vtest.avi"), [300, 301]))
+    vtest = video_frames(os.path.join(data, "vtest.avi"), [300, 301])
+    save(test, "vtest", *vtest)
+    if args.fixture:
+        for k, frame in enumerate(vtest, 1):
+            cv2.imwrite(os.path.join(args.fixture, f"vtest_{k}.png"), frame[128:320, 160:416])
     for video, starts in (("tree.avi", (20, 50)), ("Megamind.avi", (100, 250))):
         frames = video_frames(os.path.join(data, video), sorted(s + k for s in starts for k in (0, 1)))
         for j, s in enumerate(starts):
