@@ -44,8 +44,8 @@ pub use model::padding::PadMode;
 pub use model::stream::PairReport;
 pub use model::warm_start::WarmStart;
 pub use quantize::{
-    point_group, quantization_report, quantize, sensitivity, FlowError, PointError, QuantReport,
-    QuantizeOptions,
+    point_group, quantization_report, quantize, quantize_with_log, sensitivity, FlowError,
+    PointError, QuantReport, QuantizeOptions,
 };
 pub use session::{
     CancelHandle, FlowOutput, Session, SessionOptions, Stream, StreamOptions, StreamOutput,

@@ -39,6 +39,16 @@ pub fn quantize(
     pairs: &[(Image, Image)],
     options: &QuantizeOptions,
 ) -> Result<Vec<u8>> {
+    quantize_with_log(model_bytes, pairs, options).map(|(bytes, _)| bytes)
+}
+
+/// `quantize`, also returning the sensitivity search's steps with the int8 time per calibration pass
+/// of each (kept out of the file, whose bytes must not depend on timing).
+pub fn quantize_with_log(
+    model_bytes: &[u8],
+    pairs: &[(Image, Image)],
+    options: &QuantizeOptions,
+) -> Result<(Vec<u8>, Vec<String>)> {
     if pairs.is_empty() {
         return Err(invalid("quantize needs at least one calibration pair"));
     }
@@ -76,7 +86,7 @@ pub fn quantize(
             let _: Net<u8> = Net::load(&builder);
             write_model(model_bytes, &builder.finish()?, metadata)
         };
-    let evaluate = |float: &BTreeSet<String>| -> Result<FlowError> {
+    let evaluate = |float: &BTreeSet<String>| -> Result<(FlowError, f64)> {
         let model =
             Model::from_bytes_for(&build(float, &weights.metadata)?, &[crate::Precision::Int8])?;
         let mut session = Session::new(
@@ -91,18 +101,21 @@ pub fn quantize(
             p99: 0.0,
             max: 0.0,
         };
+        let mut seconds = 0.0;
         for ((a, b), f) in pairs.iter().zip(&reference) {
             let mut flow = vec![0f32; a.width * a.height * 2];
+            let start = std::time::Instant::now();
             session.run(a, b, &mut FlowOutput::dense(&mut flow, a.width))?;
+            seconds += start.elapsed().as_secs_f64();
             let e = FlowError::between(f, &flow);
             total.mean += e.mean / pairs.len() as f64;
             total.p99 = total.p99.max(e.p99);
             total.max = total.max.max(e.max);
         }
-        Ok(total)
+        Ok((total, seconds))
     };
     let mut metadata = weights.metadata.clone();
-    let (float, search) = search_float_layers(evaluate, options.target)?;
+    let (float, search, timed) = search_float_layers(evaluate, options.target)?;
     metadata.insert("int8_calibration".into(), options.description.clone());
     metadata.insert("int8_float_layers".into(), search);
     metadata.insert(
@@ -116,35 +129,37 @@ pub fn quantize(
             session.iters()
         ),
     );
-    build(&float, &metadata)
+    Ok((build(&float, &metadata)?, timed))
 }
 
 /// Greedy search: while the int8 flow error on the calibration pairs misses `target`, keeps out of int8
 /// the candidate layer whose float computation lowers the mean error most. Returns the layers kept and
-/// a description of each step (for the file's metadata).
+/// a description of each step (for the file's metadata), and the steps with their int8 time.
 fn search_float_layers(
-    evaluate: impl Fn(&BTreeSet<String>) -> Result<FlowError>,
+    evaluate: impl Fn(&BTreeSet<String>) -> Result<(FlowError, f64)>,
     target: (f64, f64),
-) -> Result<(BTreeSet<String>, String)> {
+) -> Result<(BTreeSet<String>, String, Vec<String>)> {
     let describe = |e: FlowError| format!("mean {:.4} px, p99 {:.4} px", e.mean, e.p99);
     let mut float = BTreeSet::new();
-    let mut error = evaluate(&float)?;
+    let (mut error, seconds) = evaluate(&float)?;
     let mut log = vec![format!("all int8: {}", describe(error))];
+    let mut timed = vec![format!("{}; int8 {seconds:.3} s", log[0])];
     let mut remaining: Vec<&str> = FLOAT_CANDIDATES.to_vec();
     while (error.mean > target.0 || error.p99 > target.1) && !remaining.is_empty() {
-        let mut best: Option<(usize, FlowError)> = None;
+        let mut best: Option<(usize, FlowError, f64)> = None;
         for (i, layer) in remaining.iter().enumerate() {
             let mut trial = float.clone();
             trial.insert(layer.to_string());
-            let e = evaluate(&trial)?;
-            if best.is_none_or(|(_, b)| e.mean < b.mean) {
-                best = Some((i, e));
+            let (e, t) = evaluate(&trial)?;
+            if best.is_none_or(|(_, b, _)| e.mean < b.mean) {
+                best = Some((i, e, t));
             }
         }
-        let Some((i, e)) = best else { break };
+        let Some((i, e, t)) = best else { break };
         let layer = remaining.remove(i);
         float.insert(layer.to_string());
         log.push(format!("+ {layer} in f32: {}", describe(e)));
+        timed.push(format!("{}; int8 {t:.3} s", log[log.len() - 1]));
         error = e;
     }
     log.push(format!(
@@ -157,7 +172,8 @@ fn search_float_layers(
             "not met"
         }
     ));
-    Ok((float, log.join("; ")))
+    timed.push(log[log.len() - 1].clone());
+    Ok((float, log.join("; "), timed))
 }
 
 /// The float tensors of `model_bytes` (dtypes unchanged, any old int8 section dropped) and `section`.

@@ -97,7 +97,12 @@ pub fn run(args: &Args) -> CliResult<()> {
         target: (args.target_mean, args.target_p99),
     };
     let start = Instant::now();
-    let bytes = csflow::quantize(&model_bytes, &frames, &options).map_err(|e| e.to_string())?;
+    let (bytes, search) =
+        csflow::quantize_with_log(&model_bytes, &frames, &options).map_err(|e| e.to_string())?;
+    eprintln!("sensitivity search (int8 time: all calibration pairs, one pass; noisy):");
+    for step in search {
+        eprintln!("  {step}");
+    }
     std::fs::write(&args.output, &bytes)
         .map_err(|e| format!("cannot write {}: {e}", args.output.display()))?;
     eprintln!(
