@@ -392,10 +392,10 @@ impl<T: NetElement> UpdateBlock<T> {
         let hxl = Layout::dense(h, w, HX_CHANNELS);
         let zrl = Layout::dense(h, w, 2 * HIDDEN).with_q(pass.zr.out_q);
         conv2d(ctx.isa, pass.zr.weights(), hx, hxl, s.wide, zrl, false);
-        ctx.observe(pass.names[0], s.wide, zrl);
         if let Some([zr, _]) = &pass.flow_terms {
             zr.add_to(real_flow, h, w, s.wide, zrl);
         }
+        ctx.observe(pass.names[0], s.wide, zrl);
         activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
         for_each_pixel(s.rhx, hxl.channels(0, HIDDEN), |p, out| {
@@ -408,10 +408,10 @@ impl<T: NetElement> UpdateBlock<T> {
         let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         conv2d(ctx.isa, pass.q.weights(), s.rhx, hxl, candidate, ql, false);
-        ctx.observe(pass.names[1], candidate, ql);
         if let Some([_, q]) = &pass.flow_terms {
             q.add_to(real_flow, h, w, candidate, ql);
         }
+        ctx.observe(pass.names[1], candidate, ql);
         let tanh = RealMap::<T>::new(ql.q, f32::tanh);
         let wide: &[T] = s.wide;
         let candidate: &[T] = candidate;
