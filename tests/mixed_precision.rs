@@ -121,3 +121,16 @@ fn a_damaged_float_entry_is_rejected_by_name() {
     let err = Model::from_bytes(&damaged).err().expect("accepted");
     assert!(err.to_string().contains(&name), "{err}");
 }
+
+/// Found by fuzzing: a bias near i32::MIN overflowed when a convolution subtracted its zero-point sums.
+#[test]
+fn an_int8_bias_beyond_the_limit_is_rejected_by_name() {
+    let bytes = csflow::bundled_model_bytes().unwrap();
+    let name = "int8.cnet.conv1.bias";
+    let file = SafeTensors::deserialize(bytes).unwrap();
+    let start = file.tensor(name).unwrap().data().as_ptr() as usize - bytes.as_ptr() as usize;
+    let mut damaged = bytes.to_vec();
+    damaged[start..start + 4].copy_from_slice(&i32::MIN.to_le_bytes());
+    let err = Model::from_bytes(&damaged).err().expect("accepted");
+    assert!(err.to_string().contains(name), "{err}");
+}

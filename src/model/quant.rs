@@ -15,6 +15,10 @@ pub const PREFIX: &str = "int8.";
 /// input scale folded in); a scale outside is taken for damage, named, and the file rejected.
 pub const SCALE_RANGE: std::ops::RangeInclusive<f32> = 1e-12..=1e7;
 
+/// The largest int32 bias magnitude a file may hold: with the zero-point corrections and products a
+/// convolution adds (below 2^28 for the largest layer), sums then stay inside i32.
+pub const BIAS_LIMIT: i32 = 1 << 30;
+
 fn plausible(scale: f32) -> bool {
     SCALE_RANGE.contains(&scale)
 }
@@ -67,7 +71,7 @@ pub fn quantize_conv(
         scale[o] = s as f32;
         bias_q[o] = (bias[o] as f64 / s as f32 as f64)
             .round()
-            .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+            .clamp(-BIAS_LIMIT as f64, BIAS_LIMIT as f64) as i32;
     }
     QuantizedConv {
         shape,
@@ -283,15 +287,19 @@ impl Int8Section {
                 if view.dtype() != Dtype::I32 || view.shape().len() != 1 {
                     return Err(bad("must be I32 with 1 dimension"));
                 }
-                section
-                    .convs
-                    .entry(conv.to_string())
-                    .or_insert_with(empty)
-                    .bias = view
+                let bias: Vec<i32> = view
                     .data()
                     .chunks_exact(4)
                     .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                     .collect();
+                if let Some(b) = bias.iter().find(|b| b.unsigned_abs() > BIAS_LIMIT as u32) {
+                    return Err(bad(&format!("holds a bias {b} beyond ±{BIAS_LIMIT}")));
+                }
+                section
+                    .convs
+                    .entry(conv.to_string())
+                    .or_insert_with(empty)
+                    .bias = bias;
             } else {
                 return Err(bad("is not a point, codes, scale or bias"));
             }
