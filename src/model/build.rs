@@ -11,6 +11,7 @@ use crate::kernels::{ConvShape, Element, PackedConv, Quant};
 use crate::weights::WeightFile;
 use half::f16;
 use std::cell::RefCell;
+use std::collections::{BTreeMap, BTreeSet};
 
 const BN_EPS: f64 = 1e-5;
 
@@ -20,8 +21,9 @@ pub enum QuantSource<'a> {
     Float,
     /// An int8 model file's section.
     Load(&'a Int8Section),
-    /// Quantizing: points from calibrated ranges, convolutions from the float weights.
-    Quantize(&'a Ranges),
+    /// Quantizing: points from calibrated ranges, convolutions from the float weights, and the layers
+    /// kept out of int8.
+    Quantize(&'a Ranges, &'a BTreeSet<String>),
 }
 
 /// What a network is built from. Problems (a missing int8 tensor, an uncalibrated point) are collected
@@ -31,6 +33,8 @@ pub struct Builder<'a> {
     source: QuantSource<'a>,
     made: RefCell<Int8Section>,
     error: RefCell<Option<String>>,
+    /// Input channels whose weights `folded` zeroes, by convolution (their part is computed in float).
+    excluded: RefCell<BTreeMap<String, std::ops::Range<usize>>>,
 }
 
 /// One convolution of the architecture: its state_dict name, geometry, and BatchNorm to fold.
@@ -48,6 +52,7 @@ impl<'a> Builder<'a> {
             source,
             made: RefCell::default(),
             error: RefCell::default(),
+            excluded: RefCell::default(),
         }
     }
 
@@ -69,7 +74,7 @@ impl<'a> Builder<'a> {
         let q = match self.source {
             QuantSource::Float => return vec![Quant::IDENTITY; channels],
             QuantSource::Load(section) => section.points.get(name).cloned(),
-            QuantSource::Quantize(ranges) => ranges
+            QuantSource::Quantize(ranges, _) => ranges
                 .get(name)
                 .map(|r| r.iter().map(|&(lo, hi)| Quant::covering(lo, hi)).collect()),
         };
@@ -100,6 +105,28 @@ impl<'a> Builder<'a> {
             Some((name, _)) => format!("`{}point.{name}`", super::quant::PREFIX),
             None => "(a fixed-range point)".into(),
         }
+    }
+
+    /// Whether the int8 network computes layer `name` in float (see `Int8Section::float`); never in
+    /// the float profiles, which have no choice to make.
+    pub fn keeps_float(&self, name: &str) -> bool {
+        let keep = match self.source {
+            QuantSource::Float => return false,
+            QuantSource::Load(section) => section.float.contains(name),
+            QuantSource::Quantize(_, float) => float.contains(name),
+        };
+        if keep {
+            self.made.borrow_mut().float.insert(name.to_string());
+        }
+        keep
+    }
+
+    /// From now on, `folded` gives convolution `conv` zero weights on input `channels` (the int8
+    /// network computes their part in float).
+    pub fn exclude_inputs(&self, conv: &str, channels: std::ops::Range<usize>) {
+        self.excluded
+            .borrow_mut()
+            .insert(conv.to_string(), channels);
     }
 
     /// A point whose range the network fixes (tanh and sigmoid outputs, the normalised image).
@@ -135,6 +162,12 @@ impl<'a> Builder<'a> {
                     .iter_mut()
                     .for_each(|v| *v = (*v as f64 * scale) as f32);
                 bias[o] = ((bias[o] as f64 - mean[o] as f64) * scale + beta[o] as f64) as f32;
+            }
+        }
+        if let Some(channels) = self.excluded.borrow().get(spec.name) {
+            let (cin, taps) = (spec.shape.cin, spec.shape.taps());
+            for filter in weight.chunks_exact_mut(cin * taps) {
+                filter[channels.start * taps..channels.end * taps].fill(0.0);
             }
         }
         (weight, bias)

@@ -373,9 +373,8 @@ impl<T: NetElement> Net<T> {
             ctx.stage(Stage::Update, || {
                 flow_from_coords(coords, w, flow);
                 encode_flow(flow, s.flow, flow_l);
-                ctx.observe(super::update::FLOW, s.flow, flow_l.channels(0, 2));
                 self.update
-                    .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, delta);
+                    .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, flow, delta);
                 coords
                     .par_iter_mut()
                     .zip(&delta[..2 * n])

@@ -14,6 +14,7 @@ pub mod ctx;
 pub mod encoder;
 pub mod padding;
 pub mod quant;
+pub mod real_flow_conv;
 pub mod stream;
 pub mod strip_corr;
 pub mod update;

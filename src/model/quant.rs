@@ -5,7 +5,7 @@
 use crate::error::{format_error, Result};
 use crate::kernels::{Element, Layout, Quant};
 use safetensors::{Dtype, SafeTensors};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Mutex;
 
 /// Tensor names of the int8 section start with this.
@@ -14,6 +14,10 @@ pub const PREFIX: &str = "int8.";
 /// The scales a calibrated network can have (a code step of an activation, or a weight unit with the
 /// input scale folded in); a scale outside is taken for damage, named, and the file rejected.
 pub const SCALE_RANGE: std::ops::RangeInclusive<f32> = 1e-12..=1e7;
+
+/// The largest int32 bias magnitude a file may hold: with the zero-point corrections and products a
+/// convolution adds (below 2^28 for the largest layer), sums then stay inside i32.
+pub const BIAS_LIMIT: i32 = 1 << 30;
 
 fn plausible(scale: f32) -> bool {
     SCALE_RANGE.contains(&scale)
@@ -35,6 +39,9 @@ pub struct Int8Section {
     /// One quantization per point, or one per channel (pre-normalisation convolution outputs).
     pub points: BTreeMap<String, Vec<Quant>>,
     pub convs: BTreeMap<String, QuantizedConv>,
+    /// Layers the int8 network computes in f32 (chosen by `csflow quantize`'s sensitivity search),
+    /// stored as `int8.float.LAYER` (F32 `[1]`, the precision's bits: 32).
+    pub float: BTreeSet<String>,
 }
 
 /// Real value ranges seen at each quantization point (one, or one per channel).
@@ -64,7 +71,7 @@ pub fn quantize_conv(
         scale[o] = s as f32;
         bias_q[o] = (bias[o] as f64 / s as f32 as f64)
             .round()
-            .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+            .clamp(-BIAS_LIMIT as f64, BIAS_LIMIT as f64) as i32;
     }
     QuantizedConv {
         shape,
@@ -79,6 +86,24 @@ pub trait Observer: Sync {
     /// `values`: the real values of the point's channel range, pixel by pixel, `channels` per pixel
     /// when the point is quantized per channel, else 1.
     fn record(&self, name: &str, values: &[f32], channels: usize);
+    /// The quantization (one, or one per channel) to round the point's values to, when this observer
+    /// simulates int8 at that point in a float run.
+    fn simulated(&self, _name: &str) -> Option<Vec<Quant>> {
+        None
+    }
+}
+
+/// Simulates int8 at some points of an f32 run (rounding their values to the points' codes), to
+/// measure how much each point alone adds to the flow error.
+pub struct Simulator {
+    pub points: BTreeMap<String, Vec<Quant>>,
+}
+
+impl Observer for Simulator {
+    fn record(&self, _: &str, _: &[f32], _: usize) {}
+    fn simulated(&self, name: &str) -> Option<Vec<Quant>> {
+        self.points.get(name).cloned()
+    }
 }
 
 /// The real values of view `l` of `data`, pixel by pixel.
@@ -231,6 +256,12 @@ impl Int8Section {
                     quants.push(Quant { scale: v[0], zero });
                 }
                 section.points.insert(point.to_string(), quants);
+            } else if let Some(layer) = key.strip_prefix("float.") {
+                if view.dtype() != Dtype::F32 || view.shape() != [1] || f32s(view.data()) != [32.0]
+                {
+                    return Err(bad("must be F32 [1] holding 32"));
+                }
+                section.float.insert(layer.to_string());
             } else if let Some(conv) = key.strip_suffix(".codes") {
                 if view.dtype() != Dtype::I8 || view.shape().len() != 4 {
                     return Err(bad("must be I8 with 4 dimensions"));
@@ -256,15 +287,19 @@ impl Int8Section {
                 if view.dtype() != Dtype::I32 || view.shape().len() != 1 {
                     return Err(bad("must be I32 with 1 dimension"));
                 }
-                section
-                    .convs
-                    .entry(conv.to_string())
-                    .or_insert_with(empty)
-                    .bias = view
+                let bias: Vec<i32> = view
                     .data()
                     .chunks_exact(4)
                     .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                     .collect();
+                if let Some(b) = bias.iter().find(|b| b.unsigned_abs() > BIAS_LIMIT as u32) {
+                    return Err(bad(&format!("holds a bias {b} beyond ±{BIAS_LIMIT}")));
+                }
+                section
+                    .convs
+                    .entry(conv.to_string())
+                    .or_insert_with(empty)
+                    .bias = bias;
             } else {
                 return Err(bad("is not a point, codes, scale or bias"));
             }
@@ -277,7 +312,9 @@ impl Int8Section {
                 )));
             }
         }
-        Ok((!section.points.is_empty() || !section.convs.is_empty()).then_some(section))
+        let empty =
+            section.points.is_empty() && section.convs.is_empty() && section.float.is_empty();
+        Ok((!empty).then_some(section))
     }
 
     /// Fails on an entry of this section that building the network (which made `used`) did not read:
@@ -287,6 +324,11 @@ impl Int8Section {
         if let Some(name) = unused_point {
             return Err(format_error(format!(
                 "int8 tensor `{PREFIX}point.{name}` is not a quantization point of the network"
+            )));
+        }
+        if let Some(name) = self.float.iter().find(|k| !used.float.contains(*k)) {
+            return Err(format_error(format!(
+                "int8 tensor `{PREFIX}float.{name}` names a layer the int8 network cannot compute in float"
             )));
         }
         match self.convs.keys().find(|k| !used.convs.contains_key(*k)) {
@@ -311,6 +353,10 @@ impl Int8Section {
                 c => vec![c, 2],
             };
             out.push((format!("{PREFIX}point.{name}"), Dtype::F32, shape, bytes));
+        }
+        for name in &self.float {
+            let bytes = 32f32.to_le_bytes().to_vec();
+            out.push((format!("{PREFIX}float.{name}"), Dtype::F32, vec![1], bytes));
         }
         for (name, c) in &self.convs {
             let codes = c.codes.iter().map(|&v| v as u8).collect();

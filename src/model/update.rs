@@ -8,6 +8,7 @@
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
 use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::ctx::Ctx;
+use super::real_flow_conv::{FlowTerm, RealFlowConv};
 use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
@@ -33,11 +34,35 @@ pub fn hidden_q(b: &Builder) -> Quant {
     b.fixed(-1.0, 1.0)
 }
 
+/// `convf1`: on the flow as stored (the profile's element), or on the real flow when the int8
+/// calibration keeps it out of int8.
+enum FlowFeatures<T: NetElement> {
+    Stored(PackedConv<T>),
+    Real(RealFlowConv),
+}
+
+impl<T: NetElement> FlowFeatures<T> {
+    fn out_q(&self) -> Quant {
+        match self {
+            FlowFeatures::Stored(c) => c.out_q,
+            FlowFeatures::Real(c) => c.out_q,
+        }
+    }
+}
+
+/// The layer the int8 calibration may keep out of int8 (see `real_flow_conv`).
+pub const CONVF1: &str = "update_block.encoder.convf1";
+/// The GRU convolutions' flow inputs (`hx` channels 382–383), which the calibration may keep in float.
+pub const GRU_FLOW: &str = "update_block.gru.flow_input";
+const FLOW_CHANNEL: usize = HX_CHANNELS - 2;
+
 struct GruPass<T: NetElement> {
     /// `convz` and `convr` as one convolution (256 outputs: z then r).
     zr: PackedConv<T>,
     q: PackedConv<T>,
     names: [&'static str; 2],
+    /// The flow's part of `zr` and `q`, in float, when the int8 calibration keeps it out of int8.
+    flow_terms: Option<[FlowTerm; 2]>,
 }
 
 /// Quantizations of the block's inputs and state.
@@ -65,7 +90,7 @@ impl StateQuant {
 pub struct UpdateBlock<T: NetElement> {
     convc1: PackedConv<T>,
     convc2: PackedConv<T>,
-    convf1: PackedConv<T>,
+    convf1: FlowFeatures<T>,
     convf2: PackedConv<T>,
     conv: PackedConv<T>,
     gru: [GruPass<T>; 2],
@@ -135,10 +160,28 @@ impl<T: NetElement> UpdateBlock<T> {
             gate: b.fixed(0.0, 1.0),
         };
         let hx = q.hx_groups();
+        let float_flow = b.keeps_float(GRU_FLOW);
         let gru = |i: usize, kh, kw| {
             let [zr_name, q_name] = GRU_POINTS[i];
             let suffix = i + 1;
             let (zr_q, q_q) = (b.point(zr_name), b.point(q_name));
+            let flow_terms = float_flow.then(|| {
+                let shape = ConvShape::new(128, 384, kh, kw, 1, kh / 2, kw / 2);
+                let term = |gate: &str| {
+                    let name = format!("update_block.gru.conv{gate}{suffix}");
+                    let spec = ConvSpec {
+                        name: &name,
+                        shape,
+                        has_bias: true,
+                        bn: None,
+                    };
+                    let term = FlowTerm::new(shape, &b.folded(&spec).0, FLOW_CHANNEL);
+                    b.exclude_inputs(&name, FLOW_CHANNEL..HX_CHANNELS);
+                    term
+                };
+                let (z, r, q) = (term("z"), term("r"), term("q"));
+                [FlowTerm::concat(z, r), q]
+            });
             GruPass {
                 zr: PackedConv::concat_outputs(
                     &conv(&format!("gru.convz{suffix}"), 128, 384, kh, kw, &hx, zr_q),
@@ -146,6 +189,7 @@ impl<T: NetElement> UpdateBlock<T> {
                 ),
                 q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw, &hx, q_q),
                 names: GRU_POINTS[i],
+                flow_terms,
             }
         };
         let h = [(hidden, HIDDEN)];
@@ -154,7 +198,17 @@ impl<T: NetElement> UpdateBlock<T> {
         UpdateBlock {
             convc1: conv("encoder.convc1", 256, 648, 1, 1, &corr_groups, c1),
             convc2: conv("encoder.convc2", 192, 256, 3, 3, &[(c1, 256)], motion_in),
-            convf1: conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1),
+            convf1: if b.keeps_float(CONVF1) {
+                let spec = ConvSpec {
+                    name: CONVF1,
+                    shape: ConvShape::new(128, 2, 7, 7, 1, 3, 3),
+                    has_bias: true,
+                    bn: None,
+                };
+                FlowFeatures::Real(RealFlowConv::load(b, &spec, f1))
+            } else {
+                FlowFeatures::Stored(conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1))
+            },
             convf2: conv("encoder.convf2", 64, 128, 3, 3, &[(f1, 128)], motion_in),
             conv: conv(
                 "encoder.conv",
@@ -194,7 +248,7 @@ impl<T: NetElement> UpdateBlock<T> {
 
     /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
     /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
-    /// `delta`.
+    /// `delta`. `real_flow` is the same flow as reals (`h × w × 2`).
     // The step reads and writes the whole recurrent state; bundling it would only rename it.
     #[allow(clippy::too_many_arguments)]
     pub fn step(
@@ -205,6 +259,7 @@ impl<T: NetElement> UpdateBlock<T> {
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
         corr: Layout,
+        real_flow: &[f32],
         delta: &mut [f32],
     ) {
         let (h, w) = grid;
@@ -242,16 +297,14 @@ impl<T: NetElement> UpdateBlock<T> {
             MOTION_IN,
         );
         let flow_l = dense(UpdateScratch::<T>::CHANNELS[4]).with_q(self.q.flow);
-        conv(
-            &self.convf1,
-            s.flow,
-            flow_l,
-            s.flow_features,
-            dense(128),
-            true,
-            "update_block.encoder.convf1",
-        );
-        let ffl = dense(128).with_q(self.convf1.out_q);
+        let ffl = dense(128).with_q(self.convf1.out_q());
+        match &self.convf1 {
+            FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, s.flow_features, ffl, true, CONVF1),
+            FlowFeatures::Real(c) => {
+                c.run(real_flow, h, w, s.flow_features, ffl);
+                ctx.observe(CONVF1, s.flow_features, ffl);
+            }
+        }
         conv(
             &self.convf2,
             s.flow_features,
@@ -271,16 +324,14 @@ impl<T: NetElement> UpdateBlock<T> {
             true,
             "update_block.encoder.conv",
         );
-        copy(
-            s.flow,
-            flow_l.channels(0, 2),
-            hx,
-            hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow),
-        );
+        let gru_flow = hxl.channels(2 * HIDDEN + MOTION, 2).with_q(self.q.flow);
+        copy(s.flow, flow_l.channels(0, 2), hx, gru_flow);
+        // Observed where the GRU reads it: an f32 run simulating int8 here leaves `convf1`'s input real.
+        ctx.observe(FLOW, hx, gru_flow);
         let x = hxl.channels(HIDDEN, 256);
         copy(hx, x, s.rhx, x);
         for pass in &self.gru {
-            self.gru_pass(ctx, pass, grid, hidden, hx, s);
+            self.gru_pass(ctx, pass, grid, hidden, hx, s, real_flow);
         }
         let hl = hxl.channels(0, HIDDEN).with_q(self.q.hidden);
         let wide = dense(256).with_q(self.flow_head1.out_q);
@@ -318,6 +369,7 @@ impl<T: NetElement> UpdateBlock<T> {
     }
 
     /// `z = σ(convz[h, x])`, `r = σ(convr[h, x])`, `q = tanh(convq[r⊙h, x])`, `h ← (1 − z)⊙h + z⊙q`.
+    #[allow(clippy::too_many_arguments)]
     fn gru_pass(
         &self,
         ctx: &Ctx,
@@ -326,12 +378,16 @@ impl<T: NetElement> UpdateBlock<T> {
         hidden: &mut [f32],
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
+        real_flow: &[f32],
     ) {
         let (h, w) = grid;
         let sq = self.q;
         let hxl = Layout::dense(h, w, HX_CHANNELS);
         let zrl = Layout::dense(h, w, 2 * HIDDEN).with_q(pass.zr.out_q);
         ctx.conv2d(pass.zr.weights(), hx, hxl, s.wide, zrl, false);
+        if let Some([zr, _]) = &pass.flow_terms {
+            zr.add_to(real_flow, h, w, s.wide, zrl);
+        }
         ctx.observe(pass.names[0], s.wide, zrl);
         activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
@@ -345,6 +401,9 @@ impl<T: NetElement> UpdateBlock<T> {
         let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         ctx.conv2d(pass.q.weights(), s.rhx, hxl, candidate, ql, false);
+        if let Some([_, q]) = &pass.flow_terms {
+            q.add_to(real_flow, h, w, candidate, ql);
+        }
         ctx.observe(pass.names[1], candidate, ql);
         let tanh = RealMap::<T, _>::new(ql.q, fastmath::tanh);
         let wide: &[T] = s.wide;
