@@ -128,6 +128,36 @@ impl IsaToken {
     pub const fn isa(self) -> Isa {
         self.0
     }
+
+    /// Runs `work` compiled for this ISA's vector width: plain loops inlined into it vectorise with
+    /// AVX2 or AVX-512 instead of baseline SSE2. The arithmetic is the same IEEE operations in the
+    /// same order in every copy (Rust never fuses a multiply and an add by itself), so the results
+    /// are identical whichever copy runs.
+    #[inline(always)]
+    pub fn vectorised<R>(self, work: impl FnOnce() -> R) -> R {
+        match self.0 {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: a token is only made for an ISA this CPU runs, and `with_avx512` has no other
+            // requirement (it is safe code compiled with more instructions available).
+            Isa::Avx512 | Isa::Vnni => unsafe { with_avx512(work) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX2 and FMA.
+            Isa::Avx2 => unsafe { with_avx2(work) },
+            _ => work(),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
+fn with_avx512<R>(work: impl FnOnce() -> R) -> R {
+    work()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn with_avx2<R>(work: impl FnOnce() -> R) -> R {
+    work()
 }
 
 impl fmt::Display for IsaToken {

@@ -9,7 +9,7 @@
 
 use super::conv::{conv_row, ConvElement, PackedConv};
 use super::element::Quant;
-use super::isa::{Isa, IsaToken};
+use super::isa::IsaToken;
 use super::layout::Layout;
 use super::microkernel::rows_per_tile;
 use super::shape::ConvShape;
@@ -340,10 +340,15 @@ fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     let (tile_rows, tile_cols) = (ol.h.div_ceil(S::TILE.0), ol.w.div_ceil(S::TILE.1));
     let rows_per_task = tile_rows.div_ceil(TASKS);
     let row_len = ol.w * ol.stride;
-    // Whole register tiles of pixels per product, where the slot holds them.
+    // As few runs as the slot allows, of even lengths, in whole register tiles of pixels where the
+    // slot holds them (a short last run would waste most of its tiles).
     let mr = rows_per_tile(job.isa.isa());
     let fit = SLOT / (P * (w.cin + w.cout));
-    let tiles_per_run = if fit >= mr { fit / mr * mr } else { fit }.min(tile_cols);
+    let balanced = tile_cols.div_ceil(tile_cols.div_ceil(fit));
+    let tiles_per_run = match balanced.next_multiple_of(mr) {
+        whole if whole <= fit => whole,
+        _ => balanced,
+    };
     out[..ol.h * row_len]
         .par_chunks_mut(S::TILE.0 * rows_per_task * row_len)
         .zip(scratch[..SCRATCH].par_chunks_mut(SLOT))
@@ -381,48 +386,16 @@ struct Target<'a, T> {
     origin: usize,
 }
 
-/// One run of tiles with the transforms compiled for the ISA: they are plain loops, and the target
-/// features let the compiler use the ISA's vector width for them (the products run the ISA's tiles).
+/// One run of tiles with the transforms compiled for the ISA (`IsaToken::vectorised`); the
+/// products run the ISA's tiles.
 fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
     slot: &mut [f32],
     target: Target<T>,
 ) {
-    match job.isa.isa() {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `IsaToken` is only made for an ISA the CPU was found to run; the function has
-        // no other requirement (it is safe code compiled with more instructions available).
-        Isa::Avx512 | Isa::Vnni => unsafe {
-            process_avx512::<T, S, P, O>(job, tiles, slot, target)
-        },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above, for AVX2 and FMA.
-        Isa::Avx2 => unsafe { process_avx2::<T, S, P, O>(job, tiles, slot, target) },
-        _ => process_generic::<T, S, P, O>(job, tiles, slot, target),
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-fn process_avx512<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
-    job: &Job<T>,
-    tiles: Tiles,
-    slot: &mut [f32],
-    target: Target<T>,
-) {
-    process_generic::<T, S, P, O>(job, tiles, slot, target)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn process_avx2<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
-    job: &Job<T>,
-    tiles: Tiles,
-    slot: &mut [f32],
-    target: Target<T>,
-) {
-    process_generic::<T, S, P, O>(job, tiles, slot, target)
+    job.isa
+        .vectorised(|| process_generic::<T, S, P, O>(job, tiles, slot, target))
 }
 
 #[inline(always)]

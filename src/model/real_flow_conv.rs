@@ -2,11 +2,12 @@
 //! reals, for an int8 profile whose calibration keeps that layer out of int8: an int8 flow has a range
 //! fixed at calibration (larger motions clip) and steps of 1/255 of it (0.5 px at full resolution for
 //! the bundled model), and the sensitivity search found it the point that costs int8 the most on real
-//! frames. The layer is small (98 weights per output), so it runs as a plain f32 loop: the same code on
-//! every ISA path, hence bit-identical results across them.
+//! frames. The layer is small (98 weights per output), so it runs as a plain f32 loop over the outputs,
+//! compiled for the ISA's vector width (`IsaToken::vectorised`): the same operations in the same order
+//! on every ISA path, hence bit-identical results across them.
 
 use super::build::{Builder, ConvSpec};
-use crate::kernels::{ConvShape, Element, Layout, Quant};
+use crate::kernels::{ConvShape, Element, IsaToken, Layout, Quant};
 use rayon::prelude::*;
 
 /// Outputs per pixel the layer may have (a stack buffer: running a frame allocates nothing).
@@ -49,6 +50,7 @@ impl RealFlowConv {
     /// `relu(conv(flow))` of the real flow (`h × w × cin`, dense), stored as `T` in view `ol`.
     pub fn run<T: Element + Send>(
         &self,
+        isa: IsaToken,
         flow: &[f32],
         h: usize,
         w: usize,
@@ -61,34 +63,37 @@ impl RealFlowConv {
             .par_chunks_mut(w * ol.stride)
             .enumerate()
             .for_each(|(y, row)| {
-                let mut full = [0f32; MAX_OUTPUTS];
-                let acc = &mut full[..cout];
-                for x in 0..w {
-                    acc.copy_from_slice(&self.bias);
-                    for ky in 0..s.kh {
-                        let sy = y as isize + ky as isize - s.pad_h as isize;
-                        if sy < 0 || sy >= h as isize {
-                            continue;
-                        }
-                        for kx in 0..s.kw {
-                            let sx = x as isize + kx as isize - s.pad_w as isize;
-                            if sx < 0 || sx >= w as isize {
+                isa.vectorised(|| {
+                    let mut full = [0f32; MAX_OUTPUTS];
+                    let acc = &mut full[..cout];
+                    for x in 0..w {
+                        acc.copy_from_slice(&self.bias);
+                        for ky in 0..s.kh {
+                            let sy = y as isize + ky as isize - s.pad_h as isize;
+                            if sy < 0 || sy >= h as isize {
                                 continue;
                             }
-                            let px = &flow[(sy as usize * w + sx as usize) * cin..][..cin];
-                            let tap = &self.weights[(ky * s.kw + kx) * cin * cout..][..cin * cout];
-                            for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
-                                for (a, wo) in acc.iter_mut().zip(wc) {
-                                    *a += v * wo;
+                            for kx in 0..s.kw {
+                                let sx = x as isize + kx as isize - s.pad_w as isize;
+                                if sx < 0 || sx >= w as isize {
+                                    continue;
+                                }
+                                let px = &flow[(sy as usize * w + sx as usize) * cin..][..cin];
+                                let tap =
+                                    &self.weights[(ky * s.kw + kx) * cin * cout..][..cin * cout];
+                                for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
+                                    for (a, wo) in acc.iter_mut().zip(wc) {
+                                        *a += v * wo;
+                                    }
                                 }
                             }
                         }
+                        let dst = &mut row[x * ol.stride + ol.offset..][..cout];
+                        for (d, a) in dst.iter_mut().zip(acc.iter()) {
+                            *d = T::encode(a.max(0.0), self.out_q);
+                        }
                     }
-                    let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                    for (d, a) in dst.iter_mut().zip(acc.iter()) {
-                        *d = T::encode(a.max(0.0), self.out_q);
-                    }
-                }
+                })
             });
     }
 }
@@ -136,6 +141,7 @@ impl FlowTerm {
     /// Adds the term of the real flow (`h × w × 2`, dense) to the values in view `ol` of `out`.
     pub fn add_to<T: Element + Send>(
         &self,
+        isa: IsaToken,
         flow: &[f32],
         h: usize,
         w: usize,
@@ -148,34 +154,36 @@ impl FlowTerm {
             .par_chunks_mut(w * ol.stride)
             .enumerate()
             .for_each(|(y, row)| {
-                let mut full = [0f32; 2 * MAX_OUTPUTS];
-                let acc = &mut full[..cout];
-                for x in 0..w {
-                    acc.fill(0.0);
-                    for ky in 0..s.kh {
-                        let sy = y as isize + ky as isize - s.pad_h as isize;
-                        if sy < 0 || sy >= h as isize {
-                            continue;
-                        }
-                        for kx in 0..s.kw {
-                            let sx = x as isize + kx as isize - s.pad_w as isize;
-                            if sx < 0 || sx >= w as isize {
+                isa.vectorised(|| {
+                    let mut full = [0f32; 2 * MAX_OUTPUTS];
+                    let acc = &mut full[..cout];
+                    for x in 0..w {
+                        acc.fill(0.0);
+                        for ky in 0..s.kh {
+                            let sy = y as isize + ky as isize - s.pad_h as isize;
+                            if sy < 0 || sy >= h as isize {
                                 continue;
                             }
-                            let px = &flow[(sy as usize * w + sx as usize) * 2..][..2];
-                            let tap = &self.weights[(ky * s.kw + kx) * 2 * cout..][..2 * cout];
-                            for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
-                                for (a, wo) in acc.iter_mut().zip(wc) {
-                                    *a += v * wo;
+                            for kx in 0..s.kw {
+                                let sx = x as isize + kx as isize - s.pad_w as isize;
+                                if sx < 0 || sx >= w as isize {
+                                    continue;
+                                }
+                                let px = &flow[(sy as usize * w + sx as usize) * 2..][..2];
+                                let tap = &self.weights[(ky * s.kw + kx) * 2 * cout..][..2 * cout];
+                                for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
+                                    for (a, wo) in acc.iter_mut().zip(wc) {
+                                        *a += v * wo;
+                                    }
                                 }
                             }
                         }
+                        let dst = &mut row[x * ol.stride + ol.offset..][..cout];
+                        for (d, a) in dst.iter_mut().zip(acc.iter()) {
+                            *d = T::encode(d.decode(ol.q) + a, ol.q);
+                        }
                     }
-                    let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                    for (d, a) in dst.iter_mut().zip(acc.iter()) {
-                        *d = T::encode(d.decode(ol.q) + a, ol.q);
-                    }
-                }
+                })
             });
     }
 }

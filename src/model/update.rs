@@ -301,7 +301,7 @@ impl<T: NetElement> UpdateBlock<T> {
         match &self.convf1 {
             FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, s.flow_features, ffl, true, CONVF1),
             FlowFeatures::Real(c) => {
-                c.run(real_flow, h, w, s.flow_features, ffl);
+                c.run(ctx.isa, real_flow, h, w, s.flow_features, ffl);
                 ctx.observe(CONVF1, s.flow_features, ffl);
             }
         }
@@ -386,7 +386,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let zrl = Layout::dense(h, w, 2 * HIDDEN).with_q(pass.zr.out_q);
         ctx.conv2d(pass.zr.weights(), hx, hxl, s.wide, zrl, false);
         if let Some([zr, _]) = &pass.flow_terms {
-            zr.add_to(real_flow, h, w, s.wide, zrl);
+            zr.add_to(ctx.isa, real_flow, h, w, s.wide, zrl);
         }
         ctx.observe(pass.names[0], s.wide, zrl);
         activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
@@ -402,7 +402,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         ctx.conv2d(pass.q.weights(), s.rhx, hxl, candidate, ql, false);
         if let Some([_, q]) = &pass.flow_terms {
-            q.add_to(real_flow, h, w, candidate, ql);
+            q.add_to(ctx.isa, real_flow, h, w, candidate, ql);
         }
         ctx.observe(pass.names[1], candidate, ql);
         let tanh = RealMap::<T, _>::new(ql.q, fastmath::tanh);

@@ -2,9 +2,11 @@
 //! `__metadata__` naming the format version and architecture. Loading validates every name, shape and
 //! dtype against the architecture and reports the first wrong tensor by name.
 
+pub mod int8;
+
 use crate::error::{format_error, Result};
-use crate::model::quant::{self, Int8Section};
 use half::slice::HalfFloatSliceExt;
+use int8::Int8Section;
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, HashMap};
 
@@ -206,7 +208,7 @@ impl WeightFile {
             .names()
             .into_iter()
             .map(String::as_str)
-            .filter(|n| !n.starts_with(quant::PREFIX) && !specs.iter().any(|s| s.name == *n))
+            .filter(|n| !n.starts_with(int8::PREFIX) && !specs.iter().any(|s| s.name == *n))
             .collect();
         extra.sort_unstable();
         if let Some(name) = extra.first() {
