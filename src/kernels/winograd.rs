@@ -144,61 +144,39 @@ fn transform_5(g: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-#[inline(always)]
-fn f2k5_input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
-    let mut v = [[0f32; N]; 6];
-    for l in 0..N {
-        let (d0, d1, d2, d3, d4, d5) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l], d[5][l]);
-        v[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
-        v[1][l] = 4.0 * (d1 + d2) - (d3 + d4);
-        v[2][l] = 4.0 * (d2 - d1) + (d3 - d4);
-        v[3][l] = 2.0 * (d3 - d1) + (d4 - d2);
-        v[4][l] = 2.0 * (d1 - d3) + (d4 - d2);
-        v[5][l] = 4.0 * d1 - 5.0 * d3 + d5;
-    }
-    v
-}
+/// F(2, 5) along rows (1×5 kernel, padding (0, 2)) or, `ALONG_COLUMNS`, along columns (5×1, (2, 0)):
+/// the same 1-D transforms over the six patch positions in order.
+struct F2K5<const ALONG_COLUMNS: bool>;
 
-#[inline(always)]
-fn f2k5_output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
-    let mut y = [[0f32; N]; 2];
-    for l in 0..N {
-        let (m0, m1, m2, m3, m4, m5) = (m[0][l], m[1][l], m[2][l], m[3][l], m[4][l], m[5][l]);
-        y[0][l] = m0 + (m1 + m2) + (m3 + m4);
-        y[1][l] = (m1 - m2) + 2.0 * (m3 - m4) + m5;
-    }
-    y
-}
+impl<const ALONG_COLUMNS: bool> Scheme<6, 2> for F2K5<ALONG_COLUMNS> {
+    const TILE: (usize, usize) = if ALONG_COLUMNS { (2, 1) } else { (1, 2) };
+    const PATCH: (usize, usize) = if ALONG_COLUMNS { (6, 1) } else { (1, 6) };
+    const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
 
-struct F2K1x5;
-
-impl Scheme<6, 2> for F2K1x5 {
-    const TILE: (usize, usize) = (1, 2);
-    const PATCH: (usize, usize) = (1, 6);
-    const PAD: (usize, usize) = (0, 2);
     #[inline(always)]
     fn input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
-        f2k5_input(d)
+        let mut v = [[0f32; N]; 6];
+        for l in 0..N {
+            let (d0, d1, d2, d3, d4, d5) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l], d[5][l]);
+            v[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
+            v[1][l] = 4.0 * (d1 + d2) - (d3 + d4);
+            v[2][l] = 4.0 * (d2 - d1) + (d3 - d4);
+            v[3][l] = 2.0 * (d3 - d1) + (d4 - d2);
+            v[4][l] = 2.0 * (d1 - d3) + (d4 - d2);
+            v[5][l] = 4.0 * d1 - 5.0 * d3 + d5;
+        }
+        v
     }
+
     #[inline(always)]
     fn output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
-        f2k5_output(m)
-    }
-}
-
-struct F2K5x1;
-
-impl Scheme<6, 2> for F2K5x1 {
-    const TILE: (usize, usize) = (2, 1);
-    const PATCH: (usize, usize) = (6, 1);
-    const PAD: (usize, usize) = (2, 0);
-    #[inline(always)]
-    fn input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
-        f2k5_input(d)
-    }
-    #[inline(always)]
-    fn output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
-        f2k5_output(m)
+        let mut y = [[0f32; N]; 2];
+        for l in 0..N {
+            let (m0, m1, m2, m3, m4, m5) = (m[0][l], m[1][l], m[2][l], m[3][l], m[4][l], m[5][l]);
+            y[0][l] = m0 + (m1 + m2) + (m3 + m4);
+            y[1][l] = (m1 - m2) + 2.0 * (m3 - m4) + m5;
+        }
+        y
     }
 }
 
@@ -314,8 +292,8 @@ pub fn winograd_conv2d<T: ConvElement>(
     };
     match w.algorithm {
         Algorithm::F2x2K3x3 => run::<T, F2x2K3x3, 16, 4>(&job, out, scratch),
-        Algorithm::F2K1x5 => run::<T, F2K1x5, 6, 2>(&job, out, scratch),
-        Algorithm::F2K5x1 => run::<T, F2K5x1, 6, 2>(&job, out, scratch),
+        Algorithm::F2K1x5 => run::<T, F2K5<false>, 6, 2>(&job, out, scratch),
+        Algorithm::F2K5x1 => run::<T, F2K5<true>, 6, 2>(&job, out, scratch),
     }
 }
 

@@ -68,26 +68,7 @@ impl RealFlowConv {
                     let acc = &mut full[..cout];
                     for x in 0..w {
                         acc.copy_from_slice(&self.bias);
-                        for ky in 0..s.kh {
-                            let sy = y as isize + ky as isize - s.pad_h as isize;
-                            if sy < 0 || sy >= h as isize {
-                                continue;
-                            }
-                            for kx in 0..s.kw {
-                                let sx = x as isize + kx as isize - s.pad_w as isize;
-                                if sx < 0 || sx >= w as isize {
-                                    continue;
-                                }
-                                let px = &flow[(sy as usize * w + sx as usize) * cin..][..cin];
-                                let tap =
-                                    &self.weights[(ky * s.kw + kx) * cin * cout..][..cin * cout];
-                                for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
-                                    for (a, wo) in acc.iter_mut().zip(wc) {
-                                        *a += v * wo;
-                                    }
-                                }
-                            }
-                        }
+                        accumulate(&s, cin, &self.weights, flow, (h, w), (y, x), acc);
                         let dst = &mut row[x * ol.stride + ol.offset..][..cout];
                         for (d, a) in dst.iter_mut().zip(acc.iter()) {
                             *d = T::encode(a.max(0.0), self.out_q);
@@ -159,25 +140,7 @@ impl FlowTerm {
                     let acc = &mut full[..cout];
                     for x in 0..w {
                         acc.fill(0.0);
-                        for ky in 0..s.kh {
-                            let sy = y as isize + ky as isize - s.pad_h as isize;
-                            if sy < 0 || sy >= h as isize {
-                                continue;
-                            }
-                            for kx in 0..s.kw {
-                                let sx = x as isize + kx as isize - s.pad_w as isize;
-                                if sx < 0 || sx >= w as isize {
-                                    continue;
-                                }
-                                let px = &flow[(sy as usize * w + sx as usize) * 2..][..2];
-                                let tap = &self.weights[(ky * s.kw + kx) * 2 * cout..][..2 * cout];
-                                for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
-                                    for (a, wo) in acc.iter_mut().zip(wc) {
-                                        *a += v * wo;
-                                    }
-                                }
-                            }
-                        }
+                        accumulate(&s, 2, &self.weights, flow, (h, w), (y, x), acc);
                         let dst = &mut row[x * ol.stride + ol.offset..][..cout];
                         for (d, a) in dst.iter_mut().zip(acc.iter()) {
                             *d = T::encode(d.decode(ol.q) + a, ol.q);
@@ -185,5 +148,39 @@ impl FlowTerm {
                     }
                 })
             });
+    }
+}
+
+/// `acc += Σ_taps weights[tap] · flow[pixel + tap]` at output pixel `(y, x)` of an `h × w` flow with
+/// `cin` channels, `weights` laid out `[kh][kw][cin][s.cout]` (taps outside the flow read zero).
+#[inline(always)]
+fn accumulate(
+    s: &ConvShape,
+    cin: usize,
+    weights: &[f32],
+    flow: &[f32],
+    (h, w): (usize, usize),
+    (y, x): (usize, usize),
+    acc: &mut [f32],
+) {
+    let cout = s.cout;
+    for ky in 0..s.kh {
+        let sy = y as isize + ky as isize - s.pad_h as isize;
+        if sy < 0 || sy >= h as isize {
+            continue;
+        }
+        for kx in 0..s.kw {
+            let sx = x as isize + kx as isize - s.pad_w as isize;
+            if sx < 0 || sx >= w as isize {
+                continue;
+            }
+            let px = &flow[(sy as usize * w + sx as usize) * cin..][..cin];
+            let tap = &weights[(ky * s.kw + kx) * cin * cout..][..cin * cout];
+            for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
+                for (a, wo) in acc.iter_mut().zip(wc) {
+                    *a += v * wo;
+                }
+            }
+        }
     }
 }
