@@ -133,6 +133,10 @@ impl IsaToken {
     /// AVX2 or AVX-512 instead of baseline SSE2. The arithmetic is the same IEEE operations in the
     /// same order in every copy (Rust never fuses a multiply and an add by itself), so the results
     /// are identical whichever copy runs.
+    ///
+    /// Pass an `#[inline(always)]` closure: otherwise LLVM may keep the closure as a function of its
+    /// own, compiled for baseline x86-64, and only the call sits in the ISA's copy (the Winograd
+    /// transforms and the int8 profile's real-flow layers ran as SSE2 code that way).
     #[inline(always)]
     pub fn vectorised<R>(self, work: impl FnOnce() -> R) -> R {
         match self.0 {

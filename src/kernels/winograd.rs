@@ -372,8 +372,10 @@ fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     slot: &mut [f32],
     target: Target<T>,
 ) {
-    job.isa
-        .vectorised(|| process_generic::<T, S, P, O>(job, tiles, slot, target))
+    job.isa.vectorised(
+        #[inline(always)]
+        || process_generic::<T, S, P, O>(job, tiles, slot, target),
+    )
 }
 
 #[inline(always)]

@@ -63,18 +63,21 @@ impl RealFlowConv {
             .par_chunks_mut(w * ol.stride)
             .enumerate()
             .for_each(|(y, row)| {
-                isa.vectorised(|| {
-                    let mut full = [0f32; MAX_OUTPUTS];
-                    let acc = &mut full[..cout];
-                    for x in 0..w {
-                        acc.copy_from_slice(&self.bias);
-                        accumulate(&s, cin, &self.weights, flow, (h, w), (y, x), acc);
-                        let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                        for (d, a) in dst.iter_mut().zip(acc.iter()) {
-                            *d = T::encode(a.max(0.0), self.out_q);
+                isa.vectorised(
+                    #[inline(always)]
+                    || {
+                        let mut full = [0f32; MAX_OUTPUTS];
+                        let acc = &mut full[..cout];
+                        for x in 0..w {
+                            acc.copy_from_slice(&self.bias);
+                            accumulate(&s, cin, &self.weights, flow, (h, w), (y, x), acc);
+                            let dst = &mut row[x * ol.stride + ol.offset..][..cout];
+                            for (d, a) in dst.iter_mut().zip(acc.iter()) {
+                                *d = T::encode(a.max(0.0), self.out_q);
+                            }
                         }
-                    }
-                })
+                    },
+                )
             });
     }
 }
@@ -135,18 +138,21 @@ impl FlowTerm {
             .par_chunks_mut(w * ol.stride)
             .enumerate()
             .for_each(|(y, row)| {
-                isa.vectorised(|| {
-                    let mut full = [0f32; 2 * MAX_OUTPUTS];
-                    let acc = &mut full[..cout];
-                    for x in 0..w {
-                        acc.fill(0.0);
-                        accumulate(&s, 2, &self.weights, flow, (h, w), (y, x), acc);
-                        let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                        for (d, a) in dst.iter_mut().zip(acc.iter()) {
-                            *d = T::encode(d.decode(ol.q) + a, ol.q);
+                isa.vectorised(
+                    #[inline(always)]
+                    || {
+                        let mut full = [0f32; 2 * MAX_OUTPUTS];
+                        let acc = &mut full[..cout];
+                        for x in 0..w {
+                            acc.fill(0.0);
+                            accumulate(&s, 2, &self.weights, flow, (h, w), (y, x), acc);
+                            let dst = &mut row[x * ol.stride + ol.offset..][..cout];
+                            for (d, a) in dst.iter_mut().zip(acc.iter()) {
+                                *d = T::encode(d.decode(ol.q) + a, ol.q);
+                            }
                         }
-                    }
-                })
+                    },
+                )
             });
     }
 }
