@@ -432,7 +432,7 @@ pub mod testing {
     /// The kernels, for their tests against the scalar references. Every instruction set is reached
     /// through an [`IsaToken`](kernels::IsaToken), which only a CPU check makes.
     pub mod kernels {
-        pub use crate::kernels::conv::{conv2d, PackedConv};
+        pub use crate::kernels::conv::{conv2d, conv2d_rows, PackedConv};
         pub use crate::kernels::dot::dot;
         pub use crate::kernels::dotconv::{channels_last, dot_conv, DotConv};
         pub use crate::kernels::element::{Element, Quant};

@@ -13,6 +13,7 @@ use super::simd::FloatElement;
 use super::winograd::Winograd;
 use half::f16;
 use rayon::prelude::*;
+use std::ops::Range;
 use tinyvec::ArrayVec;
 
 /// A stored element type the convolutions run on, with what its weights, biases and output stage are.
@@ -468,17 +469,39 @@ pub fn conv2d<T: ConvElement>(
     ol: Layout,
     relu: bool,
 ) {
+    conv2d_rows(isa, conv, input, il, out, ol, 0..ol.h, relu);
+}
+
+/// `conv2d` for the output rows `rows` of view `ol` only, written to `out` from its start (output row
+/// `rows.start` first): a convolution run a band of rows at a time, each output exactly as `conv2d`
+/// computes it.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_rows<T: ConvElement>(
+    isa: IsaToken,
+    conv: ConvWeights<T>,
+    input: &[T],
+    il: Layout,
+    out: &mut [T],
+    ol: Layout,
+    rows: Range<usize>,
+    relu: bool,
+) {
     let s = conv.shape;
     assert_eq!(il.c, s.cin, "input channels");
     assert_eq!(s.cin % T::CHANNEL_MULTIPLE, 0, "input channels");
     assert_eq!(ol.c, s.cout, "output channels");
     assert_eq!((ol.h, ol.w), s.output_size(il.h, il.w), "output size");
-    assert!(input.len() >= il.span() && out.len() >= ol.span());
+    assert!(rows.start <= rows.end && rows.end <= ol.h, "output rows");
     let row_len = ol.w * ol.stride;
-    out[..ol.h * row_len]
+    let band = rows.len() * row_len;
+    assert!(
+        input.len() >= il.span() && out.len() >= band,
+        "buffer lengths"
+    );
+    out[..band]
         .par_chunks_mut(row_len)
-        .enumerate()
-        .for_each(|(oy, row)| {
+        .zip(rows)
+        .for_each(|(row, oy)| {
             conv_row(isa, conv, input, il, row, ol, oy, relu);
         });
 }

@@ -21,7 +21,7 @@ pub mod shape;
 pub mod simd;
 pub mod winograd;
 
-pub use conv::{conv2d, PackedConv};
+pub use conv::{conv2d_rows, PackedConv};
 pub use element::{Element, Pod, Quant};
 pub use isa::{Isa, IsaToken};
 pub use layout::Layout;

@@ -14,6 +14,7 @@ use super::layout::Layout;
 use super::microkernel::rows_per_tile;
 use super::shape::ConvShape;
 use rayon::prelude::*;
+use std::ops::Range;
 
 /// Elements of one task's buffers (transformed inputs and products of a run of tiles): 1 MiB in f32,
 /// so that they stay in a core's L2 (2 MiB here) between being written and being read.
@@ -262,8 +263,9 @@ impl Winograd {
     }
 }
 
-/// `out = act(conv(input))` for the convolution `w` was made from (same contract as `conv2d`);
-/// `scratch` holds at least `SCRATCH` elements.
+/// `out = act(conv(input))` for the convolution `w` was made from, output rows `rows` only (same
+/// contract as `conv2d_rows`; `rows.start` a multiple of the tile height, so that every output comes
+/// from the same tile as in the whole convolution); `scratch` holds at least `SCRATCH` elements.
 #[allow(clippy::too_many_arguments)]
 pub fn winograd_conv2d<T: ConvElement>(
     isa: IsaToken,
@@ -272,6 +274,7 @@ pub fn winograd_conv2d<T: ConvElement>(
     il: Layout,
     out: &mut [T],
     ol: Layout,
+    rows: Range<usize>,
     relu: bool,
     scratch: &mut [f32],
 ) {
@@ -281,19 +284,23 @@ pub fn winograd_conv2d<T: ConvElement>(
         (ol.h, ol.w),
         "a stride-1 convolution padded to keep the size"
     );
-    assert!(input.len() >= il.span() && out.len() >= ol.span() && scratch.len() >= SCRATCH);
+    assert!(rows.start <= rows.end && rows.end <= ol.h, "output rows");
+    let band = rows.len() * ol.w * ol.stride;
+    assert!(input.len() >= il.span() && out.len() >= band && scratch.len() >= SCRATCH);
     let job = Job {
         isa,
         w,
         input,
         il,
-        ol,
+        // Outputs past the band are not written.
+        ol: Layout { h: rows.end, ..ol },
         relu,
     };
+    let first = rows.start;
     match w.algorithm {
-        Algorithm::F2x2K3x3 => run::<T, F2x2K3x3, 16, 4>(&job, out, scratch),
-        Algorithm::F2K1x5 => run::<T, F2K5<false>, 6, 2>(&job, out, scratch),
-        Algorithm::F2K5x1 => run::<T, F2K5<true>, 6, 2>(&job, out, scratch),
+        Algorithm::F2x2K3x3 => run::<T, F2x2K3x3, 16, 4>(&job, first, out, scratch),
+        Algorithm::F2K1x5 => run::<T, F2K5<false>, 6, 2>(&job, first, out, scratch),
+        Algorithm::F2K5x1 => run::<T, F2K5<true>, 6, 2>(&job, first, out, scratch),
     }
 }
 
@@ -307,16 +314,19 @@ struct Job<'a, T: ConvElement> {
     relu: bool,
 }
 
-/// Splits the tile rows into `TASKS` tasks, each with its own output rows and slot, working through
-/// its tiles a run at a time.
+/// Splits the tile rows from output row `first_row` to the end of `job.ol` into `TASKS` tasks, each
+/// with its own output rows and slot, working through its tiles a run at a time.
 fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
+    first_row: usize,
     out: &mut [T],
     scratch: &mut [f32],
 ) {
     let (w, ol) = (job.w, job.ol);
-    let (tile_rows, tile_cols) = (ol.h.div_ceil(S::TILE.0), ol.w.div_ceil(S::TILE.1));
-    let rows_per_task = tile_rows.div_ceil(TASKS);
+    assert_eq!(first_row % S::TILE.0, 0, "a band starts on a tile row");
+    let (first_tile_row, tile_cols) = (first_row / S::TILE.0, ol.w.div_ceil(S::TILE.1));
+    let end_tile_row = ol.h.div_ceil(S::TILE.0);
+    let rows_per_task = (end_tile_row - first_tile_row).div_ceil(TASKS).max(1);
     let row_len = ol.w * ol.stride;
     // As few runs as the slot allows, of even lengths, in whole register tiles of pixels where the
     // slot holds them (a short last run would waste most of its tiles).
@@ -327,13 +337,13 @@ fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
         whole if whole <= fit => whole,
         _ => balanced,
     };
-    out[..ol.h * row_len]
+    out[..(ol.h - first_row) * row_len]
         .par_chunks_mut(S::TILE.0 * rows_per_task * row_len)
         .zip(scratch[..SCRATCH].par_chunks_mut(SLOT))
         .enumerate()
         .for_each(|(task, (out_rows, slot))| {
-            let first = task * rows_per_task;
-            for ty in first..(first + rows_per_task).min(tile_rows) {
+            let first = first_tile_row + task * rows_per_task;
+            for ty in first..(first + rows_per_task).min(end_tile_row) {
                 for tx in (0..tile_cols).step_by(tiles_per_run) {
                     let tiles = Tiles {
                         ty,
@@ -538,7 +548,7 @@ fn output_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize,
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::conv2d;
+    use crate::kernels::conv::conv2d;
 
     /// A deterministic pseudo-random sequence in [-1, 1).
     fn noise(seed: u64, len: usize) -> Vec<f32> {
@@ -627,7 +637,17 @@ mod tests {
             conv2d(isa, conv.weights(), input, il, &mut direct, ol, relu);
             let mut fast = vec![-3.0f32; ol.span()];
             let mut scratch = vec![0f32; SCRATCH];
-            winograd_conv2d(isa, wino, input, il, &mut fast, ol, relu, &mut scratch);
+            winograd_conv2d(
+                isa,
+                wino,
+                input,
+                il,
+                &mut fast,
+                ol,
+                0..ol.h,
+                relu,
+                &mut scratch,
+            );
             let scale = direct.iter().fold(1f32, |m, v| m.max(v.abs()));
             for (i, (a, b)) in fast.iter().zip(&direct).enumerate() {
                 let in_view = (i % ol.stride).wrapping_sub(ol.offset) < ol.c;
@@ -692,7 +712,17 @@ mod tests {
                 );
                 let mut out = vec![f16::ZERO; ol.span()];
                 let mut scratch = vec![0f32; SCRATCH];
-                winograd_conv2d(isa, wino, &halves, il, &mut out, ol, false, &mut scratch);
+                winograd_conv2d(
+                    isa,
+                    wino,
+                    &halves,
+                    il,
+                    &mut out,
+                    ol,
+                    0..ol.h,
+                    false,
+                    &mut scratch,
+                );
                 let scale = expected.iter().fold(1f32, |m, v| m.max(v.abs()));
                 for (a, b) in out.iter().zip(&expected) {
                     assert!(

@@ -71,14 +71,14 @@ impl Plan {
         corr::sums_len::<T>(h, w)
     }
 
-    /// Image, then the encoders' three working buffers.
+    /// Image, then the encoders' two working buffers and their band buffers.
     fn encoder_scratch<T: NetElement>(&self) -> [usize; 4] {
-        let e = Encoder::<T>::scratch_len(self.height, self.width);
+        let [buffer, bands] = Encoder::<T>::scratch_len(self.height, self.width);
         [
             self.height * self.width * Encoder::<T>::IMAGE_CHANNELS,
-            e,
-            e,
-            e,
+            buffer,
+            buffer,
+            bands,
         ]
     }
 
@@ -104,28 +104,44 @@ impl Plan {
         }
     }
 
-    /// Words (4 bytes) of the arena for precision `T`.
+    /// Words (4 bytes) of the arena for precision `T`. The encoders run before the reals exist, so
+    /// their scratch overlaps the reals and the refinement's scratch.
     pub fn arena_words<T: NetElement>(&self) -> usize {
-        let scratch = footprint::<T>(&self.encoder_scratch::<T>())
-            .max(self.strip_words::<T>())
-            .max(footprint::<T>(&self.update_scratch::<T>()));
-        footprint::<T>(&self.persistent())
-            + footprint::<f32>(&self.reals())
+        let refinement = footprint::<f32>(&self.reals())
             + footprint::<i32>(&[self.feature_sums::<T>()])
-            + scratch
+            + self
+                .strip_words::<T>()
+                .max(footprint::<T>(&self.update_scratch::<T>()));
+        footprint::<T>(&self.persistent())
+            + refinement.max(footprint::<T>(&self.encoder_scratch::<T>()))
             + Self::kernel_scratch_words::<T>()
     }
 
-    pub(super) fn carve<'a, T: NetElement>(&self, arena: &'a mut [f32]) -> Buffers<'a, T> {
+    /// The tensors that live for the whole frame, and the rest of the arena: the encoders' scratch,
+    /// then (`refinement`) the reals and the refinement's scratch.
+    pub(super) fn carve<'a, T: NetElement>(
+        &self,
+        arena: &'a mut [f32],
+    ) -> (Encodings<'a, T>, &'a mut [f32]) {
         let mut carver = Carver::new(arena);
         let [f1, features, hx] = carver.take_array::<T, 3>(self.persistent());
+        (Encodings { f1, features, hx }, carver.rest())
+    }
+
+    /// The frame's buffers once the encoders are done with `rest`.
+    pub(super) fn refinement<'a, T: NetElement>(
+        &self,
+        e: Encodings<'a, T>,
+        rest: &'a mut [f32],
+    ) -> Buffers<'a, T> {
+        let mut carver = Carver::new(rest);
         let [columns, rows, coords, v0, flow, delta, hidden] =
             carver.take_array::<f32, 7>(self.reals());
         let sums = carver.take::<i32>(self.feature_sums::<T>());
         Buffers {
-            f1,
-            features,
-            hx,
+            f1: e.f1,
+            features: e.features,
+            hx: e.hx,
             columns,
             rows,
             coords,
@@ -137,6 +153,13 @@ impl Plan {
             scratch: carver.rest(),
         }
     }
+}
+
+/// The encoders' outputs: frame 1's features, frame 2's (level 0 of the pyramid) and the context.
+pub struct Encodings<'a, T> {
+    pub f1: &'a mut [T],
+    pub features: &'a mut [T],
+    pub hx: &'a mut [T],
 }
 
 /// What one frame pair asks for and where its results go.
@@ -208,7 +231,7 @@ impl<T: NetElement> Net<T> {
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
     pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) -> RunReport {
         let pad = Padding::new(job.frame1.height, job.frame1.width, job.pad);
-        let mut b = plan.carve::<T>(arena);
+        let (e, rest) = plan.carve::<T>(arena);
         let hxl = Self::hx_layout(pad);
         ctx.stage(Stage::Encoders, || {
             self.encode(
@@ -216,21 +239,22 @@ impl<T: NetElement> Net<T> {
                 plan,
                 job.frame1,
                 pad,
-                b.scratch,
-                Some(&mut *b.f1),
-                Some((&mut *b.hx, hxl.channels(0, 2 * HIDDEN))),
+                rest,
+                Some(&mut *e.f1),
+                Some((&mut *e.hx, hxl.channels(0, 2 * HIDDEN))),
             );
-            self.start_hidden(ctx, pad, &mut b);
             self.encode(
                 ctx,
                 plan,
                 job.frame2,
                 pad,
-                b.scratch,
-                Some(&mut *b.features),
+                rest,
+                Some(&mut *e.features),
                 None,
             );
         });
+        let mut b = plan.refinement(e, rest);
+        self.start_hidden(ctx, pad, &mut b);
         let target = Target {
             height: job.frame1.height,
             width: job.frame1.width,

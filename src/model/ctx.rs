@@ -4,9 +4,11 @@ use super::quant::{decoded, Observer};
 use crate::arena::Carver;
 use crate::kernels::conv::{ConvElement, ConvWeights};
 use crate::kernels::winograd::{self, winograd_conv2d};
-use crate::kernels::{conv2d, Element, Isa, IsaToken, Layout, Quant};
+use crate::kernels::{conv2d_rows, Element, Isa, IsaToken, Layout, Quant};
 use crate::profile::{Stage, StageClock};
 use crate::yuv::Coefficients;
+use rayon::prelude::*;
+use std::ops::Range;
 use std::sync::{Mutex, PoisonError};
 
 /// Channels of the feature encoder's output: the correlations' vector length and the strip
@@ -59,8 +61,23 @@ impl Ctx<'_> {
         ol: Layout,
         relu: bool,
     ) {
+        self.conv2d_rows(conv, input, il, out, ol, 0..ol.h, relu);
+    }
+
+    /// `conv2d` for output rows `rows` only, written to `out` from its start (`kernels::conv2d_rows`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv2d_rows<T: ConvElement>(
+        &self,
+        conv: ConvWeights<T>,
+        input: &[T],
+        il: Layout,
+        out: &mut [T],
+        ol: Layout,
+        rows: Range<usize>,
+        relu: bool,
+    ) {
         let s = conv.shape;
-        self.count_macs(ol.pixels() * s.cout * s.cin * s.taps());
+        self.count_macs(rows.len() * ol.w * s.cout * s.cin * s.taps());
         if let (Some(w), Some(scratch), false) = (
             conv.winograd,
             self.kernel_scratch,
@@ -68,9 +85,51 @@ impl Ctx<'_> {
         ) {
             let mut words = scratch.lock().unwrap_or_else(PoisonError::into_inner);
             let scratch = Carver::new(&mut words).take::<f32>(winograd::SCRATCH);
-            return winograd_conv2d(self.isa, w, input, il, out, ol, relu, scratch);
+            return winograd_conv2d(self.isa, w, input, il, out, ol, rows, relu, scratch);
         }
-        conv2d(self.isa, conv, input, il, out, ol, relu);
+        conv2d_rows(self.isa, conv, input, il, out, ol, rows, relu);
+    }
+
+    /// A same-size, stride-1 convolution from view `il` of `data` into view `ol` of `data` itself,
+    /// with the same results as `conv2d` into another buffer: bands of output rows go to the two
+    /// halves of `bands` in turn, and each band is copied back once the next one is computed, when
+    /// no later output reads its input rows any more. Saves a whole tensor for two bands.
+    pub fn conv2d_in_place<T: ConvElement>(
+        &self,
+        conv: ConvWeights<T>,
+        data: &mut [T],
+        il: Layout,
+        ol: Layout,
+        relu: bool,
+        bands: &mut [T],
+    ) {
+        let s = conv.shape;
+        assert!(
+            s.stride == 1 && (il.h, il.w) == (ol.h, ol.w),
+            "a same-size convolution"
+        );
+        assert!(
+            il.is_dense() && ol.is_dense() && il.c == ol.c,
+            "one dense buffer"
+        );
+        let row_len = ol.w * ol.stride;
+        // Even, so that every band starts on a Winograd tile row; at least the kernel's reach.
+        let band_rows = (bands.len() / (2 * row_len.max(1))) & !1;
+        assert!(band_rows >= s.pad_h.max(2), "band buffers too small");
+        let (first, second) = bands.split_at_mut(band_rows * row_len);
+        let slots = [first, second];
+        let mut pending: Option<Range<usize>> = None;
+        for (k, start) in (0..ol.h).step_by(band_rows).enumerate() {
+            let rows = start..(start + band_rows).min(ol.h);
+            self.conv2d_rows(conv, data, il, &mut *slots[k % 2], ol, rows.clone(), relu);
+            if let Some(done) = pending.replace(rows) {
+                copy_rows(&*slots[(k + 1) % 2], data, done, row_len);
+            }
+        }
+        if let Some(done) = pending {
+            let last = (ol.h - 1) / band_rows;
+            copy_rows(&*slots[last % 2], data, done, row_len);
+        }
     }
 
     /// Shows the point `name` (view `l` of `data`) to the observer, which may round it to its own
@@ -114,6 +173,82 @@ fn round_to<T: Element>(data: &mut [T], l: Layout, stored: &[Quant], target: &[Q
         {
             let (s, t) = (pick(stored, k), pick(target, k));
             *v = T::encode(u8::encode(v.decode(s), t).decode(t), s);
+        }
+    }
+}
+
+/// Output rows `rows` (held from the start of `band`) into their place in `data`.
+fn copy_rows<T: Copy + Send + Sync>(
+    band: &[T],
+    data: &mut [T],
+    rows: Range<usize>,
+    row_len: usize,
+) {
+    data[rows.start * row_len..rows.end * row_len]
+        .par_chunks_mut(row_len)
+        .zip(band.par_chunks(row_len))
+        .for_each(|(dst, src)| dst.copy_from_slice(src));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::{ConvShape, PackedConv};
+    use crate::yuv::YuvEncoding;
+
+    fn noise(seed: u64, len: usize) -> Vec<f32> {
+        let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+        (0..len)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// In place, band by band, gives exactly what the convolution into another buffer gives, on
+    /// every ISA (Winograd where the ISA runs it): heights that are and are not whole bands, bands
+    /// of the minimum two rows, ReLU on and off.
+    #[test]
+    fn in_place_convolution_matches_the_plain_one_exactly() {
+        let mut words = vec![0f32; winograd::SCRATCH];
+        let kernel_scratch = Mutex::new(words.as_mut_slice());
+        let cases = [
+            (37, 23, 64, 16, true),
+            (16, 9, 32, 4, false),
+            (5, 40, 16, 2, true),
+            (1, 3, 8, 2, false),
+        ];
+        for (seed, &(h, w, c, band_rows, relu)) in cases.iter().enumerate() {
+            let seed = seed as u64;
+            let shape = ConvShape::new(c, c, 3, 3, 1, 1, 1);
+            let conv =
+                PackedConv::<f32>::pack(shape, &noise(seed, c * c * 9), Some(&noise(seed + 1, c)));
+            let l = Layout::dense(h, w, c);
+            let input = noise(seed + 2, l.span());
+            for isa in IsaToken::available() {
+                let ctx = Ctx {
+                    isa,
+                    yuv: Coefficients::of(YuvEncoding::default()),
+                    cancelled: &|| false,
+                    observer: None,
+                    clock: None,
+                    kernel_scratch: Some(&kernel_scratch),
+                };
+                let mut plain = vec![0f32; l.span()];
+                ctx.conv2d(conv.weights(), &input, l, &mut plain, l, relu);
+                let mut data = input.clone();
+                let mut bands = vec![f32::NAN; 2 * band_rows * w * c + 5];
+                ctx.conv2d_in_place(conv.weights(), &mut data, l, l, relu, &mut bands);
+                assert!(
+                    data.iter()
+                        .zip(&plain)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{isa}: {h}x{w}x{c}, bands of {band_rows} rows"
+                );
+            }
         }
     }
 }

@@ -11,6 +11,9 @@ use crate::weights::ENCODER_BLOCKS;
 
 const EPS: f32 = 1e-5;
 
+/// Output rows per band of an in-place convolution (`Ctx::conv2d_in_place`).
+const BAND_ROWS: usize = 16;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Norm {
     /// Per-image, per-channel statistics at run time (`fnet`).
@@ -139,16 +142,17 @@ impl<T: NetElement> Encoder<T> {
         }
     }
 
-    /// Elements of each of the three scratch buffers `run` needs for a padded `h × w` image.
-    pub fn scratch_len(h: usize, w: usize) -> usize {
-        (h / 2) * (w / 2) * 64
+    /// Elements of the two working buffers and of the band buffers `run` needs for a padded `h × w`
+    /// image.
+    pub fn scratch_len(h: usize, w: usize) -> [usize; 2] {
+        let widest_row = (w / 2) * 64;
+        [(h / 2) * widest_row, 2 * BAND_ROWS * widest_row]
     }
 
     /// Channels of the image buffer the encoder reads.
     pub const IMAGE_CHANNELS: usize = stored_channels::<T>(3);
 
-    /// Convolution, then normalisation: with BatchNorm the affine part is in the weights and ReLU is
-    /// fused; instance norm runs on the convolution's output in place.
+    /// Convolution, then normalisation.
     fn stage(
         &self,
         ctx: &Ctx,
@@ -159,14 +163,38 @@ impl<T: NetElement> Encoder<T> {
         relu: bool,
     ) -> Layout {
         let ol = s.conv.output_layout(il.h, il.w);
+        ctx.conv2d(s.conv.weights(), input, il, out, ol, self.fused_relu(relu));
+        self.normalise(ctx, s, out, ol, relu)
+    }
+
+    /// `stage` for a same-size convolution whose output replaces its input in `data`.
+    fn stage_in_place(
+        &self,
+        ctx: &Ctx,
+        s: &Stage<T>,
+        data: &mut [T],
+        l: Layout,
+        relu: bool,
+        bands: &mut [T],
+    ) -> Layout {
+        let ol = s.conv.output_layout(l.h, l.w);
+        ctx.conv2d_in_place(s.conv.weights(), data, l, ol, self.fused_relu(relu), bands);
+        self.normalise(ctx, s, data, ol, relu)
+    }
+
+    /// With BatchNorm the affine part is in the weights and ReLU is fused into the convolution.
+    fn fused_relu(&self, relu: bool) -> bool {
+        relu && self.norm == Norm::Batch
+    }
+
+    /// The normalisation of a convolution's output `out` (`ol`): with instance norm, in place.
+    fn normalise(&self, ctx: &Ctx, s: &Stage<T>, out: &mut [T], ol: Layout, relu: bool) -> Layout {
         match self.norm {
             Norm::Batch => {
-                ctx.conv2d(s.conv.weights(), input, il, out, ol, relu);
                 ctx.observe(&s.name, out, ol);
                 ol
             }
             Norm::Instance => {
-                ctx.conv2d(s.conv.weights(), input, il, out, ol, false);
                 ctx.observe_channels(&s.name, out, ol, &s.conv_q);
                 instance_norm(&mut out[..ol.span()], ol, &s.conv_q, EPS, relu, s.norm_q);
                 let nl = ol.with_q(s.norm_q);
@@ -176,7 +204,9 @@ impl<T: NetElement> Encoder<T> {
         }
     }
 
-    /// Encodes a normalised, padded image (`il`) into `out` (`ol`: 256 channels at 1/8 size).
+    /// Encodes a normalised, padded image (`il`) into `out` (`ol`: 256 channels at 1/8 size), with
+    /// two working buffers: a block's second convolution runs in place, and a downsampling block's
+    /// two branches share the second buffer (each at most 3/8 of it).
     pub fn run(
         &self,
         ctx: &Ctx,
@@ -186,18 +216,19 @@ impl<T: NetElement> Encoder<T> {
         out: &mut [T],
         ol: Layout,
     ) {
-        let [mut x, mut t1, t2] = scratch;
+        let [mut x, mut t, bands] = scratch;
         let mut xl = self.stage(ctx, &self.stem, image, il, x, true);
         for block in &self.blocks {
-            let yl = self.stage(ctx, &block.conv1, x, xl, t1, true);
-            let yl = self.stage(ctx, &block.conv2, t1, yl, t2, true);
+            let yl = self.stage(ctx, &block.conv1, x, xl, t, true);
+            let (y, rest) = t.split_at_mut(yl.span());
+            let yl = self.stage_in_place(ctx, &block.conv2, y, yl, true, bands);
             let out_l = yl.with_q(block.out_q);
             match &block.downsample {
-                None => add_relu(x, xl, t2, yl, block.out_q),
+                None => add_relu(x, xl, y, yl, block.out_q),
                 Some(down) => {
-                    let dl = self.stage(ctx, down, x, xl, t1, false);
-                    add_relu(t1, dl, t2, yl, block.out_q);
-                    std::mem::swap(&mut x, &mut t1);
+                    let dl = self.stage(ctx, down, x, xl, rest, false);
+                    add_relu(y, yl, rest, dl, block.out_q);
+                    std::mem::swap(&mut x, &mut t);
                 }
             }
             ctx.observe(&block.name, x, out_l);

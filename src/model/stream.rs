@@ -121,29 +121,30 @@ impl<T: NetElement> Net<T> {
         let plan = &sp.plan;
         let (h, w) = (pad.height / 8, pad.width / 8);
         let n = h * w;
-        let mut b = plan.carve::<T>(arena);
+        let (e, rest) = plan.carve::<T>(arena);
         let m = sp.carve::<T>(extra);
         let hxl = Self::hx_layout(pad).channels(0, CONTEXT);
         if job.has_previous {
-            copy_channels(&m.context[..n * CONTEXT], b.hx, hxl);
+            copy_channels(&m.context[..n * CONTEXT], e.hx, hxl);
         }
         self.encode(
             ctx,
             plan,
             job.frame,
             pad,
-            b.scratch,
-            Some(&mut *b.features),
+            rest,
+            Some(&mut *e.features),
             Some((&mut *m.context, Layout::dense(h, w, CONTEXT))),
         );
         let len = n * FEATURES;
         if job.has_previous {
-            b.f1[..len].copy_from_slice(&m.features[..len]);
+            e.f1[..len].copy_from_slice(&m.features[..len]);
         }
-        m.features[..len].copy_from_slice(&b.features[..len]);
+        m.features[..len].copy_from_slice(&e.features[..len]);
         if !job.has_previous {
             return None;
         }
+        let mut b = plan.refinement(e, rest);
         self.start_hidden(ctx, pad, &mut b);
         let warm = match job.warm {
             WarmStart::Off => None,
