@@ -1,4 +1,5 @@
-//! Kernel throughput: f32 against f16 `conv2d` on the network's main shapes, one thread.
+//! Kernel throughput, one thread: f32 against f16 `conv2d` on the network's main shapes, and single
+//! register tiles (f32, f16, int8).
 //!
 //!     cargo bench --bench kernels
 //!
@@ -9,10 +10,16 @@ mod conv_problem;
 
 use conv_problem::Problem;
 use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, PackedConv};
+use csflow::testing::kernels::{
+    q_rows_per_tile, quantize_multiplier, rows_per_tile, FloatElement, QTile, Quant, Requant, Tap,
+    Tile, TileRows, NR,
+};
 use half::f16;
+use std::time::Instant;
 
 fn main() {
     conv_throughput();
+    tile_throughput();
 }
 
 /// GMAC/s of f32 and f16 `conv2d` on the network's main shapes (widths and channels; a band of rows),
@@ -113,4 +120,114 @@ fn conv_throughput() {
         sum16 * 1e3,
         sum32 / sum16
     );
+}
+
+/// Single-thread throughput of one register tile (m = the ISA's rows per tile, n = 32, one tap of
+/// `k`), f32 and f16 float tiles and the int8 tile, best of alternating repetitions.
+fn tile_throughput() {
+    for isa in IsaToken::available().filter(|isa| *isa != IsaToken::SCALAR) {
+        let (mut a, mut b) = (0f64, 0f64);
+        for _ in 0..15 {
+            a = a.max(float_tile_gmacs::<f32>(isa));
+            b = b.max(float_tile_gmacs::<f16>(isa));
+        }
+        println!(
+            "{isa} tile m={} n=32 k=2304: f32 {a:.1} GMAC/s, f16 {b:.1} GMAC/s",
+            rows_per_tile(isa.isa())
+        );
+    }
+    for isa in IsaToken::available() {
+        for k in [2304, 576] {
+            let m = q_rows_per_tile(isa.isa());
+            let (aligned, unaligned) = (int8_tile_gmacs(isa, k, 0), int8_tile_gmacs(isa, k, 16));
+            println!(
+                "{isa} int8 tile m={m} n=32 k={k}: {aligned:.1} GMAC/s (panel 64-byte aligned), {unaligned:.1} (16 bytes past)"
+            );
+        }
+    }
+}
+
+fn float_tile_gmacs<T: FloatElement>(isa: IsaToken) -> f64 {
+    let (m, k) = (rows_per_tile(isa.isa()), 2304);
+    let encode = |i: usize| T::encode(((i * 7919) % 1000) as f32 / 1000.0 - 0.5, Quant::IDENTITY);
+    let input: Vec<T> = (0..m * k).map(encode).collect();
+    let panel: Vec<T> = (0..k * NR).map(|i| encode(i * 13)).collect();
+    let (bias, mut out) = (vec![0.1f32; NR], vec![T::default(); m * NR]);
+    let taps = [Tap { a: 0, b: 0, k }];
+    let reps = 2000;
+    let start = Instant::now();
+    for _ in 0..reps {
+        Tile {
+            input: &input,
+            taps: &taps,
+            panel: &panel,
+            bias: &bias,
+            out: &mut out,
+            rows: TileRows {
+                a_base: 0,
+                a_step: k,
+                out_base: 0,
+                out_step: NR,
+                m,
+                n: NR,
+            },
+            accumulate: false,
+            relu: false,
+        }
+        .run(isa);
+        std::hint::black_box(&mut out);
+    }
+    (reps * m * k * NR) as f64 / start.elapsed().as_secs_f64() / 1e9
+}
+
+/// The int8 tile with the panel `misalign` bytes past a 64-byte boundary; best of 15 short runs.
+fn int8_tile_gmacs(isa: IsaToken, k: usize, misalign: usize) -> f64 {
+    let m = q_rows_per_tile(isa.isa());
+    let a_step = k + 64;
+    let bytes = |n: usize, seed: usize| -> Vec<u8> {
+        (0..n).map(|i| ((i * 7919 + seed) % 251) as u8).collect()
+    };
+    let input = bytes(m * a_step, 1);
+    let panel_buf: Vec<i8> = bytes(k * NR + 128, 2)
+        .into_iter()
+        .map(|b| b as i8)
+        .collect();
+    let start = (64 - panel_buf.as_ptr() as usize % 64) % 64 + misalign;
+    let panel = &panel_buf[start..start + k * NR];
+    let (multiplier, shift) = quantize_multiplier(1e-4);
+    let requant = Requant {
+        multiplier: [multiplier; NR],
+        shift: [shift; NR],
+        zero: [100; NR],
+        relu: true,
+    };
+    let taps = [Tap { a: 0, b: 0, k }];
+    let mut out = vec![0u8; m * NR];
+    let reps = (400_000_000 / (m * NR * k)).max(1);
+    let mut tile = QTile {
+        input: &input,
+        taps: &taps,
+        panel,
+        bias: &[0; NR],
+        requant: &requant,
+        out: &mut out,
+        rows: TileRows {
+            a_base: 0,
+            a_step,
+            out_base: 0,
+            out_step: NR,
+            m,
+            n: NR,
+        },
+    };
+    let mut best = f64::INFINITY;
+    for _ in 0..15 {
+        let start = Instant::now();
+        for _ in 0..reps {
+            tile.run(isa);
+            std::hint::black_box(&mut tile.out);
+        }
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    (reps * m * NR * k) as f64 / best / 1e9
 }

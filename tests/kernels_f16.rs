@@ -3,8 +3,8 @@
 //! is driven directly, on random shapes with tails in every dimension.
 
 use csflow::testing::kernels::dot;
-use csflow::testing::kernels::{rows_per_tile, FloatElement, Tap, Tile, TileRows, NR};
-use csflow::testing::kernels::{IsaToken, Quant};
+use csflow::testing::kernels::IsaToken;
+use csflow::testing::kernels::{rows_per_tile, Tap, Tile, TileRows, NR};
 use half::f16;
 
 /// A small deterministic generator (xorshift).
@@ -311,55 +311,6 @@ fn f16_dot_products_match_on_every_isa() {
             );
             assert_eq!(dot(isa, ia, ib) as f64, int_exact, "{isa} n={n}, integers");
         }
-    }
-}
-
-/// Single-thread throughput of one tile shape (m = 8, n = 32, one tap of k = 2304), f32 and f16:
-/// `cargo test --release --test kernels_f16 -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn tile_throughput() {
-    fn measure<T: FloatElement>(isa: IsaToken) -> f64 {
-        let (m, k) = (rows_per_tile(isa.isa()), 2304);
-        let encode =
-            |i: usize| T::encode(((i * 7919) % 1000) as f32 / 1000.0 - 0.5, Quant::IDENTITY);
-        let input: Vec<T> = (0..m * k).map(encode).collect();
-        let panel: Vec<T> = (0..k * NR).map(|i| encode(i * 13)).collect();
-        let (bias, mut out) = (vec![0.1f32; NR], vec![T::default(); m * NR]);
-        let taps = [Tap { a: 0, b: 0, k }];
-        let reps = 2000;
-        let start = std::time::Instant::now();
-        for _ in 0..reps {
-            Tile {
-                input: &input,
-                taps: &taps,
-                panel: &panel,
-                bias: &bias,
-                out: &mut out,
-                rows: TileRows {
-                    a_base: 0,
-                    a_step: k,
-                    out_base: 0,
-                    out_step: NR,
-                    m,
-                    n: NR,
-                },
-                accumulate: false,
-                relu: false,
-            }
-            .run(isa);
-            std::hint::black_box(&mut out);
-        }
-        (reps * m * k * NR) as f64 / start.elapsed().as_secs_f64() / 1e9
-    }
-    // The machine may be shared: alternate the two types and keep each one's best run.
-    for isa in IsaToken::available().filter(|isa| *isa != IsaToken::SCALAR) {
-        let (mut a, mut b) = (0f64, 0f64);
-        for _ in 0..15 {
-            a = a.max(measure::<f32>(isa));
-            b = b.max(measure::<f16>(isa));
-        }
-        println!("{isa}: f32 {a:.1} GMAC/s, f16 {b:.1} GMAC/s");
     }
 }
 
