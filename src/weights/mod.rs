@@ -5,10 +5,10 @@
 pub mod int8;
 
 use crate::error::{format_error, Result};
-use half::slice::HalfFloatSliceExt;
 use int8::Int8Section;
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, HashMap};
+use std::ops::Range;
 
 pub const FORMAT_VERSION: u32 = 1;
 pub const ARCHITECTURE: &str = "csflow";
@@ -136,7 +136,10 @@ pub const TENSOR_COUNT: usize = 203;
 /// The validated contents of a model file, f32 in memory.
 pub struct WeightFile {
     pub metadata: BTreeMap<String, String>,
-    tensors: HashMap<String, Vec<f32>>,
+    /// Every float tensor's values, back to back in one allocation: dropped at once when the model is
+    /// built (many separate buffers would stay in the allocator's heap after loading).
+    values: Vec<f32>,
+    tensors: HashMap<String, Range<usize>>,
     /// The int8 quantization written by `csflow quantize`, when the file has one.
     pub int8: Option<Int8Section>,
 }
@@ -157,6 +160,12 @@ impl WeightFile {
             .map_err(|e| format_error(format!("corrupt safetensors data: {e}")))?;
         let specs = architecture();
         debug_assert_eq!(specs.len(), TENSOR_COUNT);
+        let floats = specs
+            .iter()
+            .filter(|spec| spec.kind == Kind::Float)
+            .map(|spec| spec.shape.iter().product::<usize>())
+            .sum();
+        let mut all = Vec::with_capacity(floats);
         let mut tensors = HashMap::with_capacity(specs.len());
         for spec in &specs {
             let view = file
@@ -173,7 +182,9 @@ impl WeightFile {
             match (spec.kind, view.dtype()) {
                 (Kind::Count, Dtype::I64) => {}
                 (Kind::Float, Dtype::F32 | Dtype::F16) => {
-                    let values = to_f32(view.dtype(), view.data());
+                    let start = all.len();
+                    append_f32(view.dtype(), view.data(), &mut all);
+                    let values = &all[start..];
                     if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
                         return Err(format_error(format!(
                             "tensor `{}` holds a non-finite value at index {bad}",
@@ -189,7 +200,7 @@ impl WeightFile {
                             )));
                         }
                     }
-                    tensors.insert(spec.name.clone(), values);
+                    tensors.insert(spec.name.clone(), start..all.len());
                 }
                 (kind, dtype) => {
                     let want = if kind == Kind::Count {
@@ -217,6 +228,7 @@ impl WeightFile {
         let int8 = Int8Section::parse(&file)?;
         Ok(WeightFile {
             metadata,
+            values: all,
             tensors,
             int8,
         })
@@ -224,9 +236,11 @@ impl WeightFile {
 
     /// The f32 values of a tensor the architecture has; a misspelt name is a bug, not bad input.
     pub fn get(&self, name: &str) -> &[f32] {
-        self.tensors
+        let range = self
+            .tensors
             .get(name)
-            .unwrap_or_else(|| panic!("tensor `{name}` is not part of the architecture"))
+            .unwrap_or_else(|| panic!("tensor `{name}` is not part of the architecture"));
+        &self.values[range.clone()]
     }
 }
 
@@ -248,20 +262,16 @@ fn check_metadata(metadata: &BTreeMap<String, String>) -> Result<()> {
     }
 }
 
-fn to_f32(dtype: Dtype, data: &[u8]) -> Vec<f32> {
+/// Appends the little-endian `F16` or `F32` values of `data` to `out`, as f32.
+fn append_f32(dtype: Dtype, data: &[u8], out: &mut Vec<f32>) {
     match dtype {
-        Dtype::F16 => {
-            let bits: Vec<half::f16> = data
-                .chunks_exact(2)
-                .map(|b| half::f16::from_le_bytes([b[0], b[1]]))
-                .collect();
-            let mut out = vec![0f32; bits.len()];
-            bits.convert_to_f32_slice(&mut out);
-            out
-        }
-        _ => data
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect(),
+        Dtype::F16 => out.extend(
+            data.chunks_exact(2)
+                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()),
+        ),
+        _ => out.extend(
+            data.chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        ),
     }
 }
