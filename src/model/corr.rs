@@ -188,7 +188,9 @@ impl<T: CorrElement> Pyramid<'_, T> {
         T::lookup(self, isa, f1, coords, out);
     }
 
-    /// The lookup with the all-pairs values of pixel `p`'s windows computed by `dots(p)`.
+    /// The lookup with the all-pairs values of pixel `p`'s windows computed by `dots(p)`. Pixels go
+    /// in groups of `GROUP` neighbours whose tables are filled one grid row at a time for all of
+    /// them: neighbours' windows overlap, so a row's feature vectors are read from L1 by the others.
     fn lookup_with<D: Dots>(
         &self,
         isa: IsaToken,
@@ -198,19 +200,38 @@ impl<T: CorrElement> Pyramid<'_, T> {
         dots: impl Fn(usize) -> D + Sync,
     ) {
         out[..self.n * LOOKUP_CHANNELS]
-            .par_chunks_mut(LOOKUP_CHANNELS)
+            .par_chunks_mut(GROUP * LOOKUP_CHANNELS)
             .enumerate()
-            .for_each(|(p, px)| {
-                let d = dots(p);
+            .for_each(|(g, group_out)| {
+                let first = g * GROUP;
+                let count = group_out.len() / LOOKUP_CHANNELS;
+                let d: [D; GROUP] = std::array::from_fn(|i| dots(first + i.min(count - 1)));
                 let mut at = Offsets::default();
                 for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
                     let level_scale = (1u32 << l) as f32;
-                    let (x, y) = (coords[2 * p] / level_scale, coords[2 * p + 1] / level_scale);
-                    let level_out = &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
-                    if !self.level_fast(&d, p, l, x, y, at, level_out) {
-                        // The reference computation, where non-finite coordinates spread the taps
-                        // beyond the table.
-                        self.level_generic(isa, p, query(f1, p), l, x, y, at, level_out);
+                    let position = |i: usize| {
+                        let p = first + i;
+                        (coords[2 * p] / level_scale, coords[2 * p + 1] / level_scale)
+                    };
+                    let windows: [Option<Window>; GROUP] = std::array::from_fn(|i| {
+                        let (x, y) = position(i.min(count - 1));
+                        Window::new(x, y, wl, hl)
+                    });
+                    let mut tables = [Tables::default(); GROUP];
+                    self.fill(&d, first, count, &windows, l, at, &mut tables);
+                    let levels = group_out.chunks_exact_mut(LOOKUP_CHANNELS);
+                    for (i, px) in levels.enumerate() {
+                        let level_out =
+                            &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
+                        match &windows[i] {
+                            Some(window) => self.sample(window, &tables[i], l, level_out),
+                            // The reference computation, where non-finite coordinates spread the
+                            // taps beyond the table.
+                            None => {
+                                let (p, (x, y)) = (first + i, position(i));
+                                self.level_generic(isa, p, query(f1, p), l, x, y, at, level_out)
+                            }
+                        }
                     }
                     at.pixels += hl * wl;
                     at.columns += self.n * wl;
@@ -219,47 +240,60 @@ impl<T: CorrElement> Pyramid<'_, T> {
             });
     }
 
-    /// One level of one pixel through a table of exactly the grid points the window's taps read
-    /// (zeros outside the grid), the all-pairs ones computed a table row at a time. `false` when the
-    /// taps span more than `TABLE` points in either direction.
+    /// The tables of the `count` pixels from `first` with a window on level `l`: exactly the grid
+    /// points their taps read (zeros outside the grid), the all-pairs ones a table row at a time,
+    /// grid row by grid row across the pixels.
     #[allow(clippy::too_many_arguments)]
-    fn level_fast<D: Dots>(
+    fn fill<D: Dots>(
         &self,
-        dots: &D,
-        p: usize,
+        dots: &[D; GROUP],
+        first: usize,
+        count: usize,
+        windows: &[Option<Window>; GROUP],
         l: usize,
-        x: f32,
-        y: f32,
         at: Offsets,
-        out: &mut [T],
-    ) -> bool {
+        tables: &mut [Tables; GROUP],
+    ) {
         let (hl, wl) = self.sizes[l];
-        let (Some(tx), Some(ty)) = (Taps::new(x, wl), Taps::new(y, hl)) else {
-            return false;
-        };
-        // Tables stored column by column (`x·th + y`), so a sample column reads consecutive values.
-        let th = ty.span;
-        let column_strip = &self.columns[at.columns + p * wl..at.columns + (p + 1) * wl];
-        let row_strip = &self.rows[at.rows + p * hl..at.rows + (p + 1) * hl];
-        let mut pairs = [0f32; TABLE * TABLE];
-        let mut strip = [0f32; TABLE * TABLE];
-        let (gx0, gx1) = tx.inside(wl);
-        let (gy0, gy1) = ty.inside(hl);
-        if gx0 < gx1 {
-            let i0 = (gx0 as i64 - tx.lo) as usize;
-            let mut row = [0f32; TABLE];
-            let row = &mut row[..gx1 - gx0];
-            // `gy` is a grid row: it indexes the features and the row strip, and places the table row.
-            #[allow(clippy::needless_range_loop)]
-            for gy in gy0..gy1 {
-                let j = (gy as i64 - ty.lo) as usize;
-                dots.dots(at.pixels + gy * wl + gx0, row);
+        let inside = |w: &Window| (w.x.inside(wl), w.y.inside(hl));
+        let rows = windows[..count]
+            .iter()
+            .flatten()
+            .map(|w| inside(w).1)
+            .fold((usize::MAX, 0), |(lo, hi), (a, b)| (lo.min(a), hi.max(b)));
+        let mut row = [0f32; TABLE];
+        for gy in rows.0..rows.1 {
+            for (i, window) in windows[..count].iter().enumerate() {
+                let Some(w) = window else { continue };
+                let ((gx0, gx1), (gy0, gy1)) = inside(w);
+                if gx0 >= gx1 || !(gy0..gy1).contains(&gy) {
+                    continue;
+                }
+                let p = first + i;
+                let column_strip = &self.columns[at.columns + p * wl..at.columns + (p + 1) * wl];
+                let row_strip = self.rows[at.rows + p * hl + gy];
+                // Tables stored column by column (`x·th + y`), so a sample column reads
+                // consecutive values.
+                let (th, i0, j) = (
+                    w.y.span,
+                    (gx0 as i64 - w.x.lo) as usize,
+                    (gy as i64 - w.y.lo) as usize,
+                );
+                let row = &mut row[..gx1 - gx0];
+                dots[i].dots(at.pixels + gy * wl + gx0, row);
+                let t = &mut tables[i];
                 for (k, (&v, &c)) in row.iter().zip(&column_strip[gx0..gx1]).enumerate() {
-                    pairs[(i0 + k) * th + j] = v;
-                    strip[(i0 + k) * th + j] = c + row_strip[gy];
+                    t.pairs[(i0 + k) * th + j] = v;
+                    t.strip[(i0 + k) * th + j] = c + row_strip;
                 }
             }
         }
+    }
+
+    /// One level of one pixel from its tables: the 9×9 bilinear samples of both volume channels.
+    fn sample(&self, w: &Window, t: &Tables, l: usize, out: &mut [T]) {
+        let (tx, ty) = (&w.x, &w.y);
+        let th = ty.span;
         let [pairs_q, strip_q] = self.q.lookup[l];
         let (pairs_out, strip_out) = out.split_at_mut(WINDOW * WINDOW);
         let j0 = ty.index[0];
@@ -268,13 +302,13 @@ impl<T: CorrElement> Pyramid<'_, T> {
         for a in 0..WINDOW {
             let west = tx.index[a] * th;
             let (ex, wx) = (tx.low[a], tx.high[a]);
-            for (t, v) in [&pairs, &strip].into_iter().zip(&mut values) {
+            for (t, v) in [&t.pairs, &t.strip].into_iter().zip(&mut values) {
                 if consecutive {
                     sample_column(
                         &t[west + j0..west + j0 + SPAN],
                         &t[west + th + j0..west + th + j0 + SPAN],
                         (ex, wx),
-                        &ty,
+                        ty,
                         v,
                     );
                 } else {
@@ -303,7 +337,6 @@ impl<T: CorrElement> Pyramid<'_, T> {
                 *o = T::encode(v, strip_q);
             }
         }
-        true
     }
 
     /// The reference computation of one level of one pixel, a dot product per table entry.
@@ -384,6 +417,40 @@ fn query<E>(f1: &[E], p: usize) -> &[E] {
 /// Most grid points a window's taps span in one direction: 10, and one more on either side where the
 /// coordinate round trip moves a sample point across a grid line.
 const TABLE: usize = WINDOW + 3;
+
+/// Neighbouring pixels whose lookups run together (see `lookup_with`).
+const GROUP: usize = 8;
+
+/// A pixel's window on one level: its taps in x and y, when they fit the table.
+struct Window {
+    x: Taps,
+    y: Taps,
+}
+
+impl Window {
+    fn new(x: f32, y: f32, w: usize, h: usize) -> Option<Window> {
+        Some(Window {
+            x: Taps::new(x, w)?,
+            y: Taps::new(y, h)?,
+        })
+    }
+}
+
+/// A pixel's grid values on one level: all-pairs and strip channel, column by column.
+#[derive(Clone, Copy)]
+struct Tables {
+    pairs: [f32; TABLE * TABLE],
+    strip: [f32; TABLE * TABLE],
+}
+
+impl Default for Tables {
+    fn default() -> Tables {
+        Tables {
+            pairs: [0.0; TABLE * TABLE],
+            strip: [0.0; TABLE * TABLE],
+        }
+    }
+}
 
 /// One direction of a window's bilinear taps: for each of the 9 sample points, its left (upper) tap as
 /// a table index, and the weights of the two taps, exactly as `bilinear` computes them.
@@ -532,5 +599,73 @@ impl DotTable {
         let (i, j) = (gx as i64 - self.x0, gy as i64 - self.y0);
         ((0..SPAN as i64).contains(&i) && (0..SPAN as i64).contains(&j))
             .then(|| self.values[j as usize * SPAN + i as usize])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn noise(seed: u64, len: usize) -> Vec<f32> {
+        let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+        (0..len)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// The grouped lookup against the reference computation of every pixel and level: a grid whose
+    /// pixel count is not a whole number of groups, windows inside, across the border and far
+    /// outside, and non-finite coordinates (which take the reference path inside a group).
+    #[test]
+    fn grouped_lookup_matches_the_reference_per_pixel() {
+        let (h, w) = (11, 13);
+        let n = h * w;
+        let [fl, cl, rl] = pyramid_lens(h, w);
+        let (mut features, mut columns, mut rows) = (noise(1, fl), noise(2, cl), noise(3, rl));
+        let q = PyramidQuant {
+            features: Quant::IDENTITY,
+            lookup: [[Quant::IDENTITY; 2]; LEVELS],
+        };
+        let pyramid = build(h, w, &mut features, &mut columns, &mut rows, &mut [], q);
+        let f1 = noise(4, n * FEATURES);
+        let shift = noise(5, 2 * n);
+        let mut coords: Vec<f32> = (0..2 * n)
+            .map(|k| {
+                let grid = if k % 2 == 0 { (k / 2) % w } else { (k / 2) / w };
+                grid as f32 + 3.0 * shift[k]
+            })
+            .collect();
+        coords[10] = f32::NAN;
+        coords[35] = f32::INFINITY;
+        coords[60] = -40.0;
+        coords[62] = 1e6;
+        for isa in IsaToken::available() {
+            let mut out = vec![0f32; n * LOOKUP_CHANNELS];
+            pyramid.lookup(isa, &f1, &coords, &mut out);
+            let mut reference = [0f32; LOOKUP_CHANNELS];
+            for p in 0..n {
+                let mut at = Offsets::default();
+                for (l, &(hl, wl)) in pyramid.sizes.iter().enumerate() {
+                    let scale = (1u32 << l) as f32;
+                    let (x, y) = (coords[2 * p] / scale, coords[2 * p + 1] / scale);
+                    let level = &mut reference[l * 2 * WINDOW * WINDOW..][..2 * WINDOW * WINDOW];
+                    pyramid.level_generic(isa, p, query(&f1, p), l, x, y, at, level);
+                    at.pixels += hl * wl;
+                    at.columns += n * wl;
+                    at.rows += n * hl;
+                }
+                let got = &out[p * LOOKUP_CHANNELS..][..LOOKUP_CHANNELS];
+                for (k, (&a, &b)) in got.iter().zip(&reference).enumerate() {
+                    let same =
+                        (a.is_nan() && b.is_nan()) || (a - b).abs() <= 1e-5 * (1.0 + b.abs());
+                    assert!(same, "{isa}: pixel {p}, channel {k}: {a} vs {b}");
+                }
+            }
+        }
     }
 }
