@@ -26,3 +26,17 @@ pub use element::{Element, Pod, Quant};
 pub use isa::{Isa, IsaToken};
 pub use layout::Layout;
 pub use shape::ConvShape;
+
+/// A deterministic pseudo-random sequence in [-1, 1) for unit tests (xorshift).
+#[cfg(test)]
+pub(crate) fn noise(seed: u64, len: usize) -> Vec<f32> {
+    let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    (0..len)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+        })
+        .collect()
+}

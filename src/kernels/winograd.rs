@@ -549,19 +549,7 @@ fn output_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize,
 mod tests {
     use super::*;
     use crate::kernels::conv::conv2d;
-
-    /// A deterministic pseudo-random sequence in [-1, 1).
-    fn noise(seed: u64, len: usize) -> Vec<f32> {
-        let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-        (0..len)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
+    use crate::kernels::noise;
 
     /// Against the direct convolution on every ISA this CPU has, for each algorithm: odd and even
     /// sizes (tiles cut by the border), more tile columns than one run holds, channel ranges of wider

@@ -193,20 +193,9 @@ fn copy_rows<T: Copy + Send + Sync>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::noise;
     use crate::kernels::{ConvShape, PackedConv};
     use crate::yuv::YuvEncoding;
-
-    fn noise(seed: u64, len: usize) -> Vec<f32> {
-        let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-        (0..len)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
 
     /// In place, band by band, gives exactly what the convolution into another buffer gives, on
     /// every ISA (Winograd where the ISA runs it): heights that are and are not whole bands, bands
