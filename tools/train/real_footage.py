@@ -110,6 +110,46 @@ def motorcycle():
     return left, right, gt, np.isfinite(disp)
 
 
+def evaluate(flow_fn, pairs, identical, moto, picture_dir=None):
+    """The real-footage metrics of one flow method. flow_fn(img1, img2, iters) -> H x W x 2 (iters None: the
+    model's default); pairs: held-out consecutive video frames; identical: {name: image} given twice; moto:
+    motorcycle()'s (left, right, gt, valid). DIS medium runs on the same pairs. Returns the report dict."""
+    report = {"identical_frames_mean_px": {k: float(magnitude(flow_fn(i, i, None)).mean())
+                                           for k, i in identical.items()}}
+    rows = []
+    for k, (f1, f2) in enumerate(pairs):
+        ours, dis = flow_fn(f1, f2, None), dis_flow(f1, f2)
+        static = magnitude(dis) < 0.5
+        rows.append({"pair": k, "csflow_warp": warping_error(f1, f2, ours), "dis_warp": warping_error(f1, f2, dis),
+                     "zero_warp": warping_error(f1, f2, np.zeros_like(dis)),
+                     "static_share": float(static.mean()),
+                     "moving_on_static": float((magnitude(ours)[static] > 1.0).mean()),
+                     "csflow_mean_px": float(magnitude(ours).mean()), "dis_mean_px": float(magnitude(dis).mean())})
+        if k == 0 and picture_dir:
+            scale = max(1.0, float(np.percentile(magnitude(dis), 99.5)))
+            for name, flow in (("csflow", ours), ("dis", dis)):
+                cv2.imwrite(os.path.join(picture_dir, f"video-pair0-{name}.png"), colour(flow, scale))
+            cv2.imwrite(os.path.join(picture_dir, "video-pair0-frame1.png"), cv2.cvtColor(f1, cv2.COLOR_RGB2BGR))
+    report["video_pairs"] = rows
+    report["video_mean"] = {k: float(np.mean([r[k] for r in rows]))
+                            for k in ("csflow_warp", "dis_warp", "moving_on_static")}
+    left, right, gt, valid = moto
+    report["motorcycle_436x1024"] = {"csflow": flow_metrics(flow_fn(left, right, 24), gt, valid),
+                                     "dis": flow_metrics(dis_flow(left, right), gt, valid)}
+    return report
+
+
+def sample_frame():
+    return cv2.cvtColor(cv2.imread(os.path.join(ROOT, "examples", "frame1.png")), cv2.COLOR_BGR2RGB)
+
+
+def find_video(explicit=None):
+    video = explicit or next((p for pat in VIDEO_SEARCH for p in sorted(glob.glob(pat))), None)
+    if not video:
+        raise SystemExit("no vtest.avi: pass --video, or get opencv-doc (see --help)")
+    return video
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", help="csflow model file (default: the bundled model)")
@@ -120,39 +160,15 @@ def main():
     ap.add_argument("--json")
     a = ap.parse_args()
     exe = os.path.join(ROOT, "target", "release", "csflow")
-    video = a.video or next((p for pat in VIDEO_SEARCH for p in sorted(glob.glob(pat))), None)
-    if not video:
-        raise SystemExit("no vtest.avi: pass --video, or get opencv-doc (see --help)")
+    video = find_video(a.video)
     os.makedirs(a.out, exist_ok=True)
-    report = {"model": a.model or "bundled", "video": os.path.basename(video)}
-
     pairs = video_pairs(video, a.pairs, a.gap)
-    sample = cv2.cvtColor(cv2.imread(os.path.join(ROOT, "examples", "frame1.png")), cv2.COLOR_BGR2RGB)
-    left, right, gt, valid = motorcycle()
-    same = {"sample frame1": sample, "video frame": pairs[0][0], "Motorcycle left": left}
-    report["identical_frames_mean_px"] = {k: float(magnitude(csflow_flow(exe, a.model, i, i)).mean())
-                                         for k, i in same.items()}
-
-    rows = []
-    for k, (f1, f2) in enumerate(pairs):
-        ours, dis = csflow_flow(exe, a.model, f1, f2), dis_flow(f1, f2)
-        static = magnitude(dis) < 0.5
-        rows.append({"pair": k, "csflow_warp": warping_error(f1, f2, ours), "dis_warp": warping_error(f1, f2, dis),
-                     "zero_warp": warping_error(f1, f2, np.zeros_like(dis)),
-                     "static_share": float(static.mean()),
-                     "moving_on_static": float((magnitude(ours)[static] > 1.0).mean()),
-                     "csflow_mean_px": float(magnitude(ours).mean()), "dis_mean_px": float(magnitude(dis).mean())})
-        if k == 0:
-            scale = max(1.0, float(np.percentile(magnitude(dis), 99.5)))
-            for name, flow in (("csflow", ours), ("dis", dis)):
-                cv2.imwrite(os.path.join(a.out, f"video-pair0-{name}.png"), colour(flow, scale))
-            cv2.imwrite(os.path.join(a.out, "video-pair0-frame1.png"), cv2.cvtColor(f1, cv2.COLOR_RGB2BGR))
-    report["video_pairs"] = rows
-
-    ours = csflow_flow(exe, a.model, left, right, iters=24)
-    report["motorcycle_436x1024"] = {"csflow": flow_metrics(ours, gt, valid),
-                                     "dis": flow_metrics(dis_flow(left, right), gt, valid)}
-
+    moto = motorcycle()
+    identical = {"sample frame1": sample_frame(), "video frame": pairs[0][0], "Motorcycle left": moto[0]}
+    report = {"model": a.model or "bundled", "video": os.path.basename(video)}
+    report.update(evaluate(lambda i1, i2, iters: csflow_flow(exe, a.model, i1, i2, iters), pairs, identical, moto,
+                           a.out))
+    rows = report["video_pairs"]
     print(f"model: {report['model']}; video: {report['video']} frames {HELD_OUT_FIRST_FRAME}+ (held out), "
           f"{len(rows)} pairs, gap {a.gap}")
     print("identical frames, csflow mean |flow| (px): " +
@@ -163,8 +179,7 @@ def main():
         print(f"{r['pair']:<6}{r['csflow_warp']:>12.2f}{r['dis_warp']:>10.2f}{r['zero_warp']:>10.2f}"
               f"{100 * r['static_share']:>7.1f}%{100 * r['moving_on_static']:>22.1f}%"
               f"{r['csflow_mean_px']:>12.2f}{r['dis_mean_px']:>10.2f}")
-    mean = lambda key: float(np.mean([r[key] for r in rows]))  # noqa: E731
-    report["video_mean"] = {k: mean(k) for k in ("csflow_warp", "dis_warp", "moving_on_static")}
+    mean = lambda key: report["video_mean"][key]  # noqa: E731
     print(f"{'mean':<6}{mean('csflow_warp'):>12.2f}{mean('dis_warp'):>10.2f}{'':>18}"
           f"{100 * mean('moving_on_static'):>22.1f}%")
     m = report["motorcycle_436x1024"]

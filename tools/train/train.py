@@ -43,13 +43,16 @@ sys.path.insert(0, os.path.join(HERE, "..", "reference"))
 
 from csflow_ref import CSFlow, freeze_batchnorm, load_weights  # noqa: E402
 import scenes  # noqa: E402
-from validate import DEFAULT_WEIGHTS, Validator  # noqa: E402
+import real_footage  # noqa: E402
+import realdata  # noqa: E402
+from validate import DEFAULT_WEIGHTS, Validator, eval_mode, run_model  # noqa: E402
 
 MAX_FLOW = 400.0
 
 # Options that define the optimisation: on --resume the checkpoint's values are used.
 SCHEDULE_KEYS = ["steps", "lr", "wdecay", "batch", "crop", "iters", "gamma", "seed", "max_motion_frac", "init",
-                 "horizontal_prob", "photo_prob", "clip"]
+                 "horizontal_prob", "photo_prob", "clip", "video_prob", "still_prob", "max_motion_px",
+                 "iters_large", "large_pixels", "max_batch_pixels"]
 
 
 def sequence_loss(preds, gt, valid, gamma=0.8, max_flow=MAX_FLOW):
@@ -71,14 +74,22 @@ def sequence_loss(preds, gt, valid, gamma=0.8, max_flow=MAX_FLOW):
 
 
 class Batches:
-    """Generates the batch of step s on a background thread (OpenCV releases the GIL), one step ahead."""
+    """Generates the batches ahead of training on `workers` background threads (OpenCV releases the GIL): worker
+    k makes steps start + k, start + k + workers, ... into its own queue, so the order is fixed."""
 
-    def __init__(self, args, start_step):
+    def __init__(self, args, start_step, workers=1):
         self.args = args
-        self.q = queue.Queue(maxsize=2)
+        self.mix = None
+        if args.video_prob > 0 or args.still_prob > 0:
+            self.mix = realdata.RealMix(realdata.MixConfig(args.video_prob, args.still_prob, args.max_motion_px,
+                                                           args.max_motion_frac), args.video_dir)
+        self.start = start_step
+        self.workers = workers
+        self.queues = [queue.Queue(maxsize=2) for _ in range(workers)]
         self.stop = False
-        self.t = threading.Thread(target=self._run, args=(start_step,), daemon=True)
-        self.t.start()
+        self.threads = [threading.Thread(target=self._run, args=(k,), daemon=True) for k in range(workers)]
+        for t in self.threads:
+            t.start()
 
     def crop_for(self, step):
         crops = self.args.crop
@@ -86,25 +97,47 @@ class Batches:
             return crops[0]
         return crops[int(np.random.default_rng((self.args.seed, step, 2**20)).integers(0, len(crops)))]
 
+    def batch_for(self, step):
+        """Items per step: --batch, fewer for large crops (--max-batch-pixels), at least one."""
+        h, w = self.crop_for(step)
+        if not self.args.max_batch_pixels:
+            return self.args.batch
+        return max(1, min(self.args.batch, self.args.max_batch_pixels // (h * w)))
+
+    def iters_for(self, step):
+        h, w = self.crop_for(step)
+        large = self.args.iters_large and h * w > self.args.large_pixels
+        return self.args.iters_large if large else self.args.iters
+
     def make(self, step):
         h, w = self.crop_for(step)
+        seeds = [(self.args.seed, step, b) for b in range(self.batch_for(step))]
+        if self.mix is not None:
+            return self.mix.batch(seeds, h, w)
         cfg = scenes.SceneConfig(h, w, self.args.max_motion_frac, photo_prob=self.args.photo_prob,
                                  horizontal_prob=self.args.horizontal_prob)
-        return scenes.make_batch([(self.args.seed, step, b) for b in range(self.args.batch)], cfg)
+        return (*scenes.make_batch(seeds, cfg), ["synthetic"] * len(seeds))
 
-    def _run(self, step):
+    def _run(self, k):
+        step = self.start + k
         while not self.stop:
             item = (step, self.make(step))
             while not self.stop:
                 try:
-                    self.q.put(item, timeout=0.5)
+                    self.queues[k].put(item, timeout=0.5)
                     break
                 except queue.Full:
                     pass
-            step += 1
+            step += self.workers
+
+    def close(self):
+        """Stops the workers and waits for them (a thread still inside OpenCV at exit aborts the interpreter)."""
+        self.stop = True
+        for t in self.threads:
+            t.join()
 
     def get(self, step):
-        s, item = self.q.get()
+        s, item = self.queues[(step - self.start) % self.workers].get()
         if s != step:
             raise RuntimeError(f"batch for step {s}, expected {step}")
         return item
@@ -137,9 +170,23 @@ def build_parser():
                     help="largest layer translation as a fraction of the crop width (min(W, 1.6 H))")
     ap.add_argument("--horizontal-prob", type=float, default=0.15, help="share of stereo-like (horizontal) scenes")
     ap.add_argument("--photo-prob", type=float, default=0.6, help="share of photo textures (vs procedural)")
+    ap.add_argument("--video-prob", type=float, default=0.0,
+                    help="share of items from real video (vtest.avi frames 0-599, Megamind.avi) with OpenCV DIS "
+                         "proxy labels where DIS's forward-backward check passes (tools/train/realdata.py)")
+    ap.add_argument("--still-prob", type=float, default=0.0,
+                    help="share of still pairs (one frame twice, independent noise, zero flow)")
+    ap.add_argument("--max-motion-px", type=float, default=128.0,
+                    help="with --video-prob/--still-prob: cap (px) on the procedural scenes' largest translation")
+    ap.add_argument("--video-dir", help="folder with vtest.avi and Megamind.avi (default: opencv-doc's)")
+    ap.add_argument("--iters-large", type=int, default=0,
+                    help="GRU iterations for crops of more than --large-pixels pixels (0: --iters)")
+    ap.add_argument("--large-pixels", type=int, default=200000)
+    ap.add_argument("--max-batch-pixels", type=int, default=0,
+                    help="fewer items per step for large crops: at most this many pixels per batch (0: --batch)")
     ap.add_argument("--seed", type=int, default=1234)
     ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:0, ...")
     ap.add_argument("--threads", type=int, default=1, help="torch / OpenCV CPU threads")
+    ap.add_argument("--workers", type=int, default=1, help="data-generation threads (more when a GPU trains)")
     ap.add_argument("--ckpt-every", type=int, default=50)
     ap.add_argument("--val-every", type=int, default=100, help="synthetic validation every N steps (0: never)")
     ap.add_argument("--moto-every", type=int, default=300, help="Motorcycle validation every N steps (0: never)")
@@ -147,6 +194,13 @@ def build_parser():
     ap.add_argument("--val-size", type=int, nargs=2, default=[256, 320], metavar=("H", "W"))
     ap.add_argument("--val-iters", type=int, default=12, help="iterations for the synthetic validation")
     ap.add_argument("--moto-iters", type=int, default=24, help="iterations for the Motorcycle validation")
+    ap.add_argument("--real-every", type=int, default=0,
+                    help="real-footage validation (tools/train/real_footage.py's metrics, torch model) every N "
+                         "steps (0: never)")
+    ap.add_argument("--real-pairs", type=int, default=3, help="held-out vtest.avi pairs in that validation")
+    ap.add_argument("--stop-after-seconds", type=float, default=0,
+                    help="stop (saving last.pt) once this much wall time has passed in this call; resume later "
+                         "(for accelerator time slices)")
     ap.add_argument("--no-val-at-start", action="store_true", help="skip validating the initial weights")
     ap.add_argument("--best-metric", default="val_moto436x1024_epe",
                     help="validation key (lower is better) that selects best.pt")
@@ -223,7 +277,10 @@ def main(argv=None):
     best = {"metric": args.best_metric, "value": math.inf, "step": None}
     history = []
     if ckpt is not None:
-        optimizer.load_state_dict(ckpt["optimizer"])
+        if "optimizer" in ckpt:
+            optimizer.load_state_dict(ckpt["optimizer"])
+        else:  # a slim checkpoint (accelerator.sh's transfer file): AdamW's moments start afresh
+            print("note: the checkpoint has no optimizer state; AdamW's moments start from zero", flush=True)
         scheduler.load_state_dict(ckpt["scheduler"])
         step = ckpt["step"]
         elapsed = ckpt.get("elapsed", 0.0)
@@ -258,11 +315,37 @@ def main(argv=None):
     validator = Validator(args.val_synthetic, tuple(args.val_size), args.max_motion_frac, args.val_iters,
                           args.moto_iters, device)
 
-    def validate(with_moto):
+    real_data = {}
+
+    def real_validation():
+        if not real_data:
+            pairs = real_footage.video_pairs(real_footage.find_video(), args.real_pairs, 1)
+            moto = real_footage.motorcycle()
+            real_data.update(pairs=pairs, moto=moto, identical={
+                "sample": real_footage.sample_frame(), "video": pairs[0][0], "moto_left": moto[0]})
+
+        def flow_fn(a, b, iters):
+            return run_model(model, a.astype(np.float32), b.astype(np.float32), iters or 12, device)[0]
+
+        t0 = time.time()
+        with eval_mode(model):
+            r = real_footage.evaluate(flow_fn, real_data["pairs"], real_data["identical"], real_data["moto"])
+        out = {f"val_same_{k}_px": round(v, 3) for k, v in r["identical_frames_mean_px"].items()}
+        out.update({"val_vtest_static_gt1px": round(r["video_mean"]["moving_on_static"], 4),
+                    "val_vtest_warp": round(r["video_mean"]["csflow_warp"], 3),
+                    "val_vtest_dis_warp": round(r["video_mean"]["dis_warp"], 3),
+                    "val_real_moto_epe": round(r["motorcycle_436x1024"]["csflow"]["epe"], 3),
+                    "val_real_moto_dis_epe": round(r["motorcycle_436x1024"]["dis"]["epe"], 3),
+                    "val_real_s": round(time.time() - t0, 1)})
+        return out
+
+    def validate(with_moto, with_real=False):
         rec = {"step": step}
         rec.update(validator.synthetic(model))
         if with_moto:
             rec.update(validator.motorcycle(model))
+        if with_real:
+            rec.update(real_validation())
         rec["s"] = round(elapsed, 1)
         assert not any(m.training for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d))
         history.append(rec)
@@ -284,15 +367,19 @@ def main(argv=None):
     signal.signal(signal.SIGINT, on_signal)
 
     if step == 0 and not args.no_val_at_start:
-        validate(args.moto_every > 0)
+        validate(args.moto_every > 0, args.real_every > 0)
+    call_start = time.time()
 
-    batches = Batches(args, step + 1)
+    batches = Batches(args, step + 1, args.workers)
     bad_steps = 0
     print(f"training steps {step + 1}..{args.steps}, crops {args.crop}, batch {args.batch}, iters {args.iters}, "
           f"lr {args.lr}, device {device}, threads {args.threads}", flush=True)
     while step < args.steps and not stop["flag"] and not (args.stop_at and step >= args.stop_at):
+        if args.stop_after_seconds and time.time() - call_start > args.stop_after_seconds:
+            print(f"--stop-after-seconds {args.stop_after_seconds}: stopping at step {step}", flush=True)
+            break
         t0 = time.time()
-        im1, im2, flow, valid = batches.get(step + 1)
+        im1, im2, flow, valid, kinds = batches.get(step + 1)
         t_data = time.time() - t0
         im1 = torch.from_numpy(im1).to(device)
         im2 = torch.from_numpy(im2).to(device)
@@ -300,7 +387,7 @@ def main(argv=None):
         valid = torch.from_numpy(valid).to(device)
 
         optimizer.zero_grad(set_to_none=True)
-        preds = model(im1, im2, iters=args.iters)
+        preds = model(im1, im2, iters=batches.iters_for(step + 1))
         loss, metrics = sequence_loss(preds, flow, valid, args.gamma)
         loss_value = float(loss.detach())
         if not math.isfinite(loss_value):
@@ -334,7 +421,7 @@ def main(argv=None):
         elapsed += dt
         rec = {"step": step, "loss": round(loss_value, 4), "epe": round(metrics["epe"], 3),
                "epe_v0": round(metrics["epe_v0"], 2), "1px": round(metrics["1px"], 3),
-               "gt_mag": round(metrics["gt_mag"], 2), "crop": list(batches.crop_for(step)),
+               "gt_mag": round(metrics["gt_mag"], 2), "crop": list(batches.crop_for(step)), "kinds": kinds,
                "lr": float(f"{scheduler.get_last_lr()[0]:.4g}"), "gnorm": round(gnorm, 2),
                "sec": round(dt, 2), "data_sec": round(t_data, 3), "s": round(elapsed, 1)}
         write_log(rec)
@@ -342,8 +429,9 @@ def main(argv=None):
             print(json.dumps(rec), flush=True)
 
         moto = args.moto_every > 0 and step % args.moto_every == 0
-        if (args.val_every > 0 and step % args.val_every == 0) or moto:
-            rec = validate(moto)
+        real = args.real_every > 0 and step % args.real_every == 0
+        if (args.val_every > 0 and step % args.val_every == 0) or moto or real:
+            rec = validate(moto, real)
             if moto and args.keep_every == 0:
                 save_model(f"step_{step:06d}.pt", rec)
         if args.keep_every > 0 and step % args.keep_every == 0:
@@ -351,9 +439,9 @@ def main(argv=None):
         if step % args.ckpt_every == 0:
             save_last()
 
-    batches.stop = True
+    batches.close()
     if step >= args.steps and (not history or history[-1]["step"] != step):
-        validate(args.moto_every > 0)
+        validate(args.moto_every > 0, args.real_every > 0)
     save_last()
     if step >= args.steps:
         save_model("final.pt", history[-1] if history else {})
