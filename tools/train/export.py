@@ -33,7 +33,20 @@ def describe_data(args: dict) -> str:
     return (f"procedural layered scenes (tools/train/scenes.py: textured background + 2-7 foreground layers with "
             f"random affine motions, occlusions; scikit-image photos and procedural textures), crops {crops}, "
             f"translations up to {args['max_motion_frac']} x min(W, 1.6 H), "
-            f"{int(round(100 * args['horizontal_prob']))} % stereo-like horizontal scenes, seed {args['seed']}")
+            f"{int(round(100 * args['horizontal_prob']))} % stereo-like horizontal scenes, seed {args['seed']}"
+            + real_data_note(args))
+
+
+def real_data_note(args: dict) -> str:
+    video, still = args.get("video_prob", 0.0), args.get("still_prob", 0.0)
+    if not video and not still:
+        return ""
+    return (f"; mixed per item (tools/train/realdata.py): {round(100 * video)} % real video pairs (vtest.avi frames "
+            f"0-599, Megamind.avi; gaps 1-6, scaled/cropped/mirrored, sensor noise and JPEG) labelled by OpenCV DIS "
+            f"medium where its forward-backward check passes, {round(100 * still)} % still pairs (one frame twice, "
+            f"independent noise, zero flow), the rest procedural (translations capped at {args.get('max_motion_px')} "
+            f"px); batch {args['batch']} up to {args.get('max_batch_pixels')} pixels; {args['iters']} iterations, "
+            f"{args.get('iters_large')} above {args.get('large_pixels')} pixels")
 
 
 def export(ckpt_path: str, out_path: str) -> dict:

@@ -72,6 +72,7 @@ class MixConfig:
     max_motion_frac: float = 0.4
     noise_max: float = 3.0       # sensor noise std (grey levels) added to real frames
     jpeg_prob: float = 0.4
+    horizontal_prob: float = 0.15  # share of stereo-like procedural scenes (purely horizontal motions)
 
 
 def dis_with_check(img1: np.ndarray, img2: np.ndarray):
@@ -161,7 +162,7 @@ class RealMix:
     def synthetic(self, seed, h, w):
         c = self.cfg
         frac = min(c.max_motion_frac, c.max_motion_px / min(w, 1.6 * h))
-        return scenes.make_scene(seed, scenes.SceneConfig(h, w, frac))
+        return scenes.make_scene(seed, scenes.SceneConfig(h, w, frac, horizontal_prob=c.horizontal_prob))
 
     def kind_for(self, seed) -> str:
         u = np.random.default_rng((*np.atleast_1d(seed), 2**21)).random()

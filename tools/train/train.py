@@ -82,7 +82,8 @@ class Batches:
         self.mix = None
         if args.video_prob > 0 or args.still_prob > 0:
             self.mix = realdata.RealMix(realdata.MixConfig(args.video_prob, args.still_prob, args.max_motion_px,
-                                                           args.max_motion_frac), args.video_dir)
+                                                           args.max_motion_frac,
+                                                           horizontal_prob=args.horizontal_prob), args.video_dir)
         self.start = start_step
         self.workers = workers
         self.queues = [queue.Queue(maxsize=2) for _ in range(workers)]
