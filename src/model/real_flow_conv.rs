@@ -10,8 +10,9 @@ use super::build::{Builder, ConvSpec};
 use crate::kernels::{ConvShape, Element, IsaToken, Layout, Quant};
 use rayon::prelude::*;
 
-/// Outputs per pixel the layer may have (a stack buffer: running a frame allocates nothing).
-const MAX_OUTPUTS: usize = 128;
+/// Outputs per pixel a real-flow convolution may have (a stack buffer: running a frame allocates
+/// nothing): the GRU's z and r gates together.
+const MAX_OUTPUTS: usize = 256;
 
 pub struct RealFlowConv {
     shape: ConvShape,
@@ -57,28 +58,20 @@ impl RealFlowConv {
         out: &mut [T],
         ol: Layout,
     ) {
-        let s = self.shape;
-        let (cin, cout) = (s.cin, s.cout);
-        out[..ol.span()]
-            .par_chunks_mut(w * ol.stride)
-            .enumerate()
-            .for_each(|(y, row)| {
-                isa.vectorised(
-                    #[inline(always)]
-                    || {
-                        let mut full = [0f32; MAX_OUTPUTS];
-                        let acc = &mut full[..cout];
-                        for x in 0..w {
-                            acc.copy_from_slice(&self.bias);
-                            accumulate(&s, cin, &self.weights, flow, (h, w), (y, x), acc);
-                            let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                            for (d, a) in dst.iter_mut().zip(acc.iter()) {
-                                *d = T::encode(a.max(0.0), self.out_q);
-                            }
-                        }
-                    },
-                )
-            });
+        let q = self.out_q;
+        let grid = (h, w);
+        let store = |d: &mut T, a: f32| *d = T::encode(a.max(0.0), q);
+        by_rows(
+            isa,
+            &self.shape,
+            &self.weights,
+            Some(&self.bias),
+            flow,
+            grid,
+            out,
+            ol,
+            store,
+        );
     }
 }
 
@@ -104,7 +97,11 @@ impl FlowTerm {
                 }
             }
         }
-        FlowTerm { shape, weights }
+        // The term is a convolution of the two flow channels alone.
+        FlowTerm {
+            shape: ConvShape { cin: 2, ..shape },
+            weights,
+        }
     }
 
     /// Stacks terms of convolutions with the same geometry whose outputs are concatenated.
@@ -132,44 +129,77 @@ impl FlowTerm {
         out: &mut [T],
         ol: Layout,
     ) {
-        let s = self.shape;
-        let cout = s.cout;
-        out[..ol.span()]
-            .par_chunks_mut(w * ol.stride)
-            .enumerate()
-            .for_each(|(y, row)| {
-                isa.vectorised(
-                    #[inline(always)]
-                    || {
-                        let mut full = [0f32; 2 * MAX_OUTPUTS];
-                        let acc = &mut full[..cout];
-                        for x in 0..w {
-                            acc.fill(0.0);
-                            accumulate(&s, 2, &self.weights, flow, (h, w), (y, x), acc);
-                            let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                            for (d, a) in dst.iter_mut().zip(acc.iter()) {
-                                *d = T::encode(d.decode(ol.q) + a, ol.q);
-                            }
-                        }
-                    },
-                )
-            });
+        let add = |d: &mut T, a: f32| *d = T::encode(d.decode(ol.q) + a, ol.q);
+        by_rows(
+            isa,
+            &self.shape,
+            &self.weights,
+            None,
+            flow,
+            (h, w),
+            out,
+            ol,
+            add,
+        );
     }
 }
 
+/// A real-flow convolution row by row in parallel, compiled for the ISA: each pixel's sums start from
+/// `start` (zero when `None`) and go to `store` with the output element they belong to.
+#[allow(clippy::too_many_arguments)]
+fn by_rows<T: Element + Send>(
+    isa: IsaToken,
+    s: &ConvShape,
+    weights: &[f32],
+    start: Option<&[f32]>,
+    flow: &[f32],
+    (h, w): (usize, usize),
+    out: &mut [T],
+    ol: Layout,
+    store: impl Fn(&mut T, f32) + Sync,
+) {
+    let cout = s.cout;
+    assert!(
+        cout <= MAX_OUTPUTS,
+        "{cout} outputs of a real-flow convolution"
+    );
+    out[..ol.span()]
+        .par_chunks_mut(w * ol.stride)
+        .enumerate()
+        .for_each(|(y, row)| {
+            isa.vectorised(
+                #[inline(always)]
+                || {
+                    let mut full = [0f32; MAX_OUTPUTS];
+                    let acc = &mut full[..cout];
+                    for x in 0..w {
+                        match start {
+                            Some(start) => acc.copy_from_slice(start),
+                            None => acc.fill(0.0),
+                        }
+                        accumulate(s, weights, flow, (h, w), (y, x), acc);
+                        let dst = &mut row[x * ol.stride + ol.offset..][..cout];
+                        for (d, &a) in dst.iter_mut().zip(acc.iter()) {
+                            store(d, a);
+                        }
+                    }
+                },
+            )
+        });
+}
+
 /// `acc += Σ_taps weights[tap] · flow[pixel + tap]` at output pixel `(y, x)` of an `h × w` flow with
-/// `cin` channels, `weights` laid out `[kh][kw][cin][s.cout]` (taps outside the flow read zero).
+/// `s.cin` channels, `weights` laid out `[kh][kw][cin][s.cout]` (taps outside the flow read zero).
 #[inline(always)]
 fn accumulate(
     s: &ConvShape,
-    cin: usize,
     weights: &[f32],
     flow: &[f32],
     (h, w): (usize, usize),
     (y, x): (usize, usize),
     acc: &mut [f32],
 ) {
-    let cout = s.cout;
+    let (cin, cout) = (s.cin, s.cout);
     for ky in 0..s.kh {
         let sy = y as isize + ky as isize - s.pad_h as isize;
         if sy < 0 || sy >= h as isize {
