@@ -2,33 +2,19 @@
 //! section (`int8.float.LAYER`) and the metadata, deterministically; the runtime honours it (the flow
 //! changes, and stays bit-identical across ISA paths); a damaged entry is rejected by name.
 
-use csflow::{quantize, FlowOutput, Image, Isa, Model, PixelFormat, Precision, QuantizeOptions};
+use csflow::{quantize, FlowOutput, Isa, Model, Precision, QuantizeOptions};
 use csflow::{Session, SessionOptions};
 use safetensors::SafeTensors;
 
+mod common;
+
+use common::{pair, rgb as image};
+
 const CONVF1: &str = "update_block.encoder.convf1";
-
-fn repo(path: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
-}
-
-fn frames() -> (image::RgbImage, image::RgbImage) {
-    let load = |k: u32| {
-        image::open(repo(&format!("tests/fixtures/pairs/small_{k}.png")))
-            .unwrap()
-            .to_rgb8()
-    };
-    (load(1), load(2))
-}
-
-fn image(i: &image::RgbImage) -> Image<'_> {
-    let (w, h) = (i.width() as usize, i.height() as usize);
-    Image::packed(i.as_raw(), w, h, PixelFormat::Rgb8).unwrap()
-}
 
 /// The bundled model calibrated on the small pair, with the search aiming at `target`.
 fn calibrated(target: (f64, f64)) -> Vec<u8> {
-    let f = frames();
+    let f = pair("small");
     let options = QuantizeOptions {
         iters: 2,
         pad_mode: Default::default(),
@@ -47,7 +33,7 @@ fn calibrated(target: (f64, f64)) -> Vec<u8> {
 }
 
 fn int8_flow(bytes: &[u8], max_isa: Option<Isa>) -> Vec<f32> {
-    let f = frames();
+    let f = pair("small");
     let (w, h) = (f.0.width() as usize, f.0.height() as usize);
     let model = Model::from_bytes_for(bytes, &[Precision::Int8]).unwrap();
     let options = SessionOptions {

@@ -4,11 +4,8 @@
 
 mod common;
 
-use common::repo;
-use csflow::{
-    quantize, FlowOutput, Image, Model, PixelFormat, Precision, QuantizeOptions, Session,
-    SessionOptions,
-};
+use common::{pair, rgb as image};
+use csflow::{quantize, FlowOutput, Model, Precision, QuantizeOptions, Session, SessionOptions};
 use safetensors::tensor::TensorView;
 use safetensors::SafeTensors;
 use std::collections::HashMap;
@@ -17,25 +14,6 @@ use std::collections::HashMap;
 /// mean and 99th percentile.
 const INT8_MEAN_EPE: f64 = 0.2;
 const INT8_P99_EPE: f64 = 0.8;
-
-fn pair(name: &str) -> (image::RgbImage, image::RgbImage) {
-    let load = |k: u32| {
-        image::open(repo(&format!("tests/fixtures/pairs/{name}_{k}.png")))
-            .unwrap()
-            .to_rgb8()
-    };
-    (load(1), load(2))
-}
-
-fn image(i: &image::RgbImage) -> Image<'_> {
-    Image::packed(
-        i.as_raw(),
-        i.width() as usize,
-        i.height() as usize,
-        PixelFormat::Rgb8,
-    )
-    .unwrap()
-}
 
 fn flow(
     model: &Model,

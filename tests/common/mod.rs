@@ -10,6 +10,27 @@ pub fn repo(path: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(path)
 }
 
+/// The committed procedural pair `tests/fixtures/pairs/{name}_{1,2}.png`.
+pub fn pair(name: &str) -> (image::RgbImage, image::RgbImage) {
+    let load = |k: u32| {
+        image::open(repo(&format!("tests/fixtures/pairs/{name}_{k}.png")))
+            .unwrap()
+            .to_rgb8()
+    };
+    (load(1), load(2))
+}
+
+/// A packed RGB view of `i`.
+pub fn rgb(i: &image::RgbImage) -> Image<'_> {
+    Image::packed(
+        i.as_raw(),
+        i.width() as usize,
+        i.height() as usize,
+        PixelFormat::Rgb8,
+    )
+    .unwrap()
+}
+
 pub struct Fixture {
     pub name: String,
     pub meta: HashMap<String, String>,
