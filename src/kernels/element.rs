@@ -135,13 +135,59 @@ impl Element for u8 {
     fn decode(self, q: Quant) -> f32 {
         (self as i32 - q.zero) as f32 * q.scale
     }
-    /// Round half to even, saturate to 0..=255 (NaN encodes as the zero point). Rounding by adding and
-    /// subtracting 1.5·2^23 (exact for the clamped range) keeps this a few vector instructions; `round`
-    /// is a library call on baseline x86-64.
+    /// Round half to even, saturate to 0..=255 (NaN encodes as the zero point). Adding 1.5·2^23 rounds
+    /// the clamped value to an integer held in the low mantissa bits, read back as an integer
+    /// difference: `round` is a library call on baseline x86-64, and the saturating `f32 as i32`
+    /// compiles to a scalar NaN check per lane even inside vector loops.
     #[inline(always)]
     fn encode(v: f32, q: Quant) -> u8 {
         const MAGIC: f32 = 12_582_912.0;
-        let x = (v / q.scale).clamp(-256.0, 256.0);
-        (((x + MAGIC) - MAGIC) as i32 + q.zero).clamp(0, 255) as u8
+        let x = v / q.scale;
+        let x = if x.is_nan() {
+            0.0
+        } else {
+            x.clamp(-256.0, 256.0)
+        };
+        let rounded = (x + MAGIC).to_bits() as i32 - MAGIC.to_bits() as i32;
+        (rounded + q.zero).clamp(0, 255) as u8
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The u8 encoding against its definition: ties to even, saturation, NaN to the zero point.
+    #[test]
+    fn u8_encoding_rounds_half_to_even_and_saturates() {
+        let definition = |v: f32, q: Quant| {
+            let x = v / q.scale;
+            let code = if x.is_nan() {
+                0
+            } else {
+                x.round_ties_even().clamp(-256.0, 256.0) as i32
+            };
+            (code + q.zero).clamp(0, 255) as u8
+        };
+        let special = [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+            0.0,
+            -0.0,
+        ];
+        for q in [
+            Quant::covering(-1.0, 1.0),
+            Quant::covering(0.0, 1.0),
+            Quant::covering(-3.7, 0.2),
+        ] {
+            let steps = (-1200..=1200).map(|k| k as f32 * 0.25 * q.scale);
+            let offsets = (-400..=400).map(|k| k as f32 * 0.37);
+            for v in steps.chain(offsets).chain(special) {
+                assert_eq!(u8::encode(v, q), definition(v, q), "{v} with {q:?}");
+            }
+        }
     }
 }

@@ -215,13 +215,23 @@ fn channel_sums<T: Element>(
     let n = q.len();
     let (mut sum, mut sq) = ([0f64; 16], [0f64; 16]);
     if T::CODES.is_some() {
-        // Exact integer moments of the codes, then shifted and scaled: (c − z)·s.
+        // Exact integer moments of the codes, then shifted and scaled: (c − z)·s. The inner sums run
+        // in u32, which `BLOCK` pixels of squares (at most 255² each) cannot overflow, and are carried
+        // into u64 once per block: u32 lanes are what the loop vectorises.
+        const BLOCK: usize = 1 << 16;
         let (mut s1, mut s2) = ([0u64; 16], [0u64; 16]);
-        for px in data.chunks_exact(l.c) {
+        for block in data.chunks(BLOCK * l.c) {
+            let (mut b1, mut b2) = ([0u32; 16], [0u32; 16]);
+            for px in block.chunks_exact(l.c) {
+                for ((c, a1), a2) in px[c0..c0 + n].iter().zip(&mut b1).zip(&mut b2) {
+                    let c = c.code() as u32;
+                    *a1 += c;
+                    *a2 += c * c;
+                }
+            }
             for j in 0..n {
-                let c = px[c0 + j].code() as u64;
-                s1[j] += c;
-                s2[j] += c * c;
+                s1[j] += b1[j] as u64;
+                s2[j] += b2[j] as u64;
             }
         }
         let count = l.pixels() as f64;
