@@ -9,7 +9,7 @@
 mod conv_problem;
 
 use conv_problem::Problem;
-use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, PackedConv};
+use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, Layout, PackedConv};
 use csflow::testing::kernels::{
     q_rows_per_tile, quantize_multiplier, rows_per_tile, FloatElement, QTile, Quant, Requant, Tap,
     Tile, TileRows, NR,
@@ -94,7 +94,9 @@ fn conv_throughput() {
         let (il, ol) = p.layouts();
         let macs = (ol.pixels() * shape.cout * shape.cin * shape.taps()) as f64;
         let (mut out32, mut out16) = (vec![0f32; ol.span()], vec![f16::ZERO; ol.span()]);
-        let (mut t32, mut t16) = (f64::MAX, f64::MAX);
+        let (c8, input8, il8) = int8_problem(&p);
+        let mut out8 = vec![0u8; ol.span()];
+        let (mut t32, mut t16, mut t8) = (f64::MAX, f64::MAX, f64::MAX);
         let reps = 80;
         pool.install(|| {
             for _ in 0..reps {
@@ -104,13 +106,16 @@ fn conv_throughput() {
                 let start = std::time::Instant::now();
                 conv2d(isa, c16.weights(), &input16, il, &mut out16, ol, true);
                 t16 = t16.min(start.elapsed().as_secs_f64());
+                let start = std::time::Instant::now();
+                conv2d(isa, c8.weights(), &input8, il8, &mut out8, ol, true);
+                t8 = t8.min(start.elapsed().as_secs_f64());
             }
         });
-        let (g32, g16) = (macs / t32 / 1e9, macs / t16 / 1e9);
+        let (g32, g16, g8) = (macs / t32 / 1e9, macs / t16 / 1e9, macs / t8 / 1e9);
         sum32 += t32;
         sum16 += t16;
         println!(
-            "{name:28} f32 {g32:6.1} GMAC/s  f16 {g16:6.1} GMAC/s  f16/f32 {:.2}",
+            "{name:28} f32 {g32:6.1} GMAC/s  f16 {g16:6.1} GMAC/s  f16/f32 {:.2}  int8 {g8:6.1} GMAC/s",
             g16 / g32
         );
     }
@@ -120,6 +125,35 @@ fn conv_throughput() {
         sum16 * 1e3,
         sum32 / sum16
     );
+}
+
+/// The problem's convolution in int8 (channels padded to fours, as the network stores them), with
+/// its input codes and layout: codes and scales are arbitrary, only the throughput is measured.
+fn int8_problem(p: &Problem) -> (PackedConv<u8>, Vec<u8>, Layout) {
+    let cin = p.shape.cin.next_multiple_of(4);
+    let shape = ConvShape { cin, ..p.shape };
+    let codes: Vec<i8> = (0..shape.cout * cin * shape.taps())
+        .map(|i| ((i * 7919) % 255) as i8)
+        .collect();
+    let out_q = vec![
+        Quant {
+            scale: 0.05,
+            zero: 128
+        };
+        shape.cout
+    ];
+    let conv = PackedConv::pack_quantized(
+        shape,
+        &codes,
+        &vec![1e-3; shape.cout],
+        &vec![0; shape.cout],
+        &vec![128; cin],
+        &out_q,
+    )
+    .expect("representable multipliers");
+    let il = Layout::dense(p.h, p.w, cin);
+    let input = (0..il.span()).map(|i| ((i * 31) % 256) as u8).collect();
+    (conv, input, il)
 }
 
 /// Single-thread throughput of one register tile (m = the ISA's rows per tile, n = 32, one tap of
