@@ -500,9 +500,82 @@ pub fn conv2d_rows<T: ConvElement>(
     );
     out[..band]
         .par_chunks_mut(row_len)
-        .zip(rows)
+        .zip(rows.clone())
         .for_each(|(row, oy)| {
             conv_row(isa, conv, input, il, row, ol, oy, relu);
+        });
+    edge_columns(isa, conv, input, il, &mut out[..band], ol, rows, relu);
+}
+
+/// The kernel rows of output row `oy` that land inside an input of height `in_h`.
+fn valid_kernel_rows(s: &ConvShape, in_h: usize, oy: usize) -> Range<usize> {
+    let top = (oy * s.stride) as isize - s.pad_h as isize;
+    let start = (-top).max(0) as usize;
+    let end = ((in_h as isize - top).max(0) as usize).min(s.kh);
+    start..end.max(start)
+}
+
+/// The columns outside `interior_columns` of output rows `rows` (`band` holds them, the first row
+/// first). Their taps differ from column to column, so they are tiled down a column instead: output
+/// rows with the same valid kernel rows read the same taps one input row further each, and make one
+/// tile of up to the ISA's rows, where a tile per pixel would use one of its rows.
+#[allow(clippy::too_many_arguments)]
+fn edge_columns<T: ConvElement>(
+    isa: IsaToken,
+    conv: ConvWeights<T>,
+    input: &[T],
+    il: Layout,
+    band: &mut [T],
+    ol: Layout,
+    rows: Range<usize>,
+    relu: bool,
+) {
+    let s = &conv.shape;
+    let (lo, hi) = interior_columns(s, il.w, ol.w);
+    if lo == 0 && hi == ol.w {
+        return;
+    }
+    let mr = T::rows_per_tile(isa.isa());
+    let row_len = ol.w * ol.stride;
+    let a_step = s.stride * il.w * il.stride;
+    band.par_chunks_mut(mr * row_len)
+        .enumerate()
+        .for_each(|(c, chunk)| {
+            let first = rows.start + c * mr;
+            let last = (first + mr).min(rows.end);
+            let mut oy = first;
+            while oy < last {
+                let valid = valid_kernel_rows(s, il.h, oy);
+                let run = (oy..last)
+                    .take_while(|&y| valid_kernel_rows(s, il.h, y) == valid)
+                    .count();
+                for ox in (0..lo).chain(hi..ol.w) {
+                    let taps = taps_for(s, il, oy, ox);
+                    for p in 0..s.cout.div_ceil(NR) {
+                        let prep = T::prepare(&conv, p, &taps, relu);
+                        let span = TileSpan {
+                            input,
+                            taps: &taps,
+                            out: &mut *chunk,
+                            rows: TileRows {
+                                a_base: (ox * s.stride * il.stride) as isize,
+                                a_step,
+                                out_base: (oy - first) * row_len
+                                    + ox * ol.stride
+                                    + ol.offset
+                                    + p * NR,
+                                out_step: row_len,
+                                m: run,
+                                n: (s.cout - p * NR).min(NR),
+                            },
+                            accumulate: false,
+                            relu,
+                        };
+                        T::tile(isa, &conv, p, &prep, span);
+                    }
+                }
+                oy += run;
+            }
         });
 }
 
@@ -582,6 +655,8 @@ fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 6
     (pieces, ends)
 }
 
+/// The interior columns of output row `oy` (`conv2d_rows` tiles the edge columns down the columns;
+/// the Winograd products, 1×1, have no edge columns).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn conv_row<T: ConvElement>(
     isa: IsaToken,
@@ -636,11 +711,6 @@ pub(super) fn conv_row<T: ConvElement>(
                 ox += m;
             }
             start = end;
-        }
-        for ox in (0..lo).chain(hi..ol.w) {
-            let taps = taps_for(s, il, oy, ox);
-            let prep = T::prepare(&conv, p, &taps, relu);
-            tile(ox, 1, &taps, &prep, false, relu);
         }
     }
 }
