@@ -28,31 +28,38 @@ pub fn dot_u8(isa: IsaToken, a: &[u8], za: i32, b: &[u8], zb: i32) -> i32 {
         .wrapping_add(n.wrapping_mul(za).wrapping_mul(zb))
 }
 
-/// `out[r] = Σ a[i]·rows[r·n + i]` (`n = a.len()`, u8 × u8, no zero points) in wrapping i32 for the
-/// `out.len()` rows stored one after the other: one query against consecutive feature vectors. Exact,
-/// so every ISA gives the same values; the caller applies the zero points with per-vector sums.
-pub fn dot_rows_u8(isa: IsaToken, a: &[u8], rows: &[u8], out: &mut [i32]) {
+/// `out[r] = Σ rows[r·n + i]·q[i]` (`n = q.len()`, u8 × i8, no zero points) in wrapping i32 for the
+/// `out.len()` rows stored one after the other: one query against consecutive feature vectors. The
+/// caller shifts u8 query codes by −128 once (and corrects with the rows' sums), so that each row takes
+/// one `vpdpbusd` per 64 bytes, its unsigned operand. Exact, so every ISA gives the same values.
+pub fn dot_rows_u8_i8(isa: IsaToken, q: &[i8], rows: &[u8], out: &mut [i32]) {
     assert_eq!(
         rows.len(),
-        a.len() * out.len(),
+        q.len() * out.len(),
         "rows do not match the query"
     );
     match isa.isa() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `IsaToken` is only made for a family the CPU has; lengths checked.
-        Isa::Avx2 => unsafe { x86::dot_rows_avx2(a, rows, out) },
+        Isa::Avx2 => unsafe { x86::dot_rows_avx2(q, rows, out) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Isa::Avx512 => unsafe { x86::dot_rows_avx512(a, rows, out) },
+        Isa::Avx512 => unsafe { x86::dot_rows_avx512(q, rows, out) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Isa::Vnni => unsafe { x86::dot_rows_vnni(a, rows, out) },
+        Isa::Vnni => unsafe { x86::dot_rows_vnni(q, rows, out) },
         _ => {
-            for (o, row) in out.iter_mut().zip(rows.chunks_exact(a.len().max(1))) {
-                *o = raw_sums_scalar(a, row).ab;
+            for (o, row) in out.iter_mut().zip(rows.chunks_exact(q.len().max(1))) {
+                *o = dot_u8_i8_scalar(row, q);
             }
         }
     }
+}
+
+fn dot_u8_i8_scalar(row: &[u8], q: &[i8]) -> i32 {
+    row.iter()
+        .zip(q)
+        .fold(0i32, |s, (&b, &a)| s.wrapping_add(b as i32 * a as i32))
 }
 
 /// `Σ a·b`, `Σ a`, `Σ b` in wrapping i32.
@@ -74,87 +81,75 @@ fn raw_sums_scalar(a: &[u8], b: &[u8]) -> RawSums {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{raw_sums_scalar, RawSums};
+    use super::{dot_u8_i8_scalar, raw_sums_scalar, RawSums};
     use std::arch::x86_64::*;
 
-    // ---- dot_rows_u8 ----
+    // ---- dot_rows_u8_i8 ----
 
     #[target_feature(enable = "avx512f,avx512bw")]
-    pub unsafe fn dot_rows_avx512(a: &[u8], rows: &[u8], out: &mut [i32]) {
+    pub unsafe fn dot_rows_avx512(q: &[i8], rows: &[u8], out: &mut [i32]) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-        unsafe { dot_rows_512::<false>(a, rows, out) }
+        unsafe { dot_rows_512::<false>(q, rows, out) }
     }
 
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    pub unsafe fn dot_rows_vnni(a: &[u8], rows: &[u8], out: &mut [i32]) {
+    pub unsafe fn dot_rows_vnni(q: &[i8], rows: &[u8], out: &mut [i32]) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-        unsafe { dot_rows_512::<true>(a, rows, out) }
+        unsafe { dot_rows_512::<true>(q, rows, out) }
     }
 
     /// Rows in groups of up to four sharing the query's loads. Inlined into the two entry points so
     /// the non-VNNI one is compiled without VNNI.
     #[inline(always)]
-    unsafe fn dot_rows_512<const VNNI: bool>(a: &[u8], rows: &[u8], out: &mut [i32]) {
+    unsafe fn dot_rows_512<const VNNI: bool>(q: &[i8], rows: &[u8], out: &mut [i32]) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let n = a.len();
-            // `vpdpbusd` multiplies u8 by s8: Σ a·b = Σ a·(b − 128) + 128·Σ a.
-            let correction = if VNNI {
-                128i32.wrapping_mul(sum_u8(a))
-            } else {
-                0
-            };
+            let n = q.len();
             let mut r = 0;
             while r + 4 <= out.len() {
-                rows_avx512::<4, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 4]);
+                rows_avx512::<4, VNNI>(q, rows.as_ptr().add(r * n), &mut out[r..r + 4]);
                 r += 4;
             }
             while r + 2 <= out.len() {
-                rows_avx512::<2, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 2]);
+                rows_avx512::<2, VNNI>(q, rows.as_ptr().add(r * n), &mut out[r..r + 2]);
                 r += 2;
             }
             if r < out.len() {
-                rows_avx512::<1, VNNI>(a, rows.as_ptr().add(r * n), &mut out[r..r + 1]);
-            }
-            for o in out.iter_mut() {
-                *o = o.wrapping_add(correction);
+                rows_avx512::<1, VNNI>(q, rows.as_ptr().add(r * n), &mut out[r..r + 1]);
             }
         }
     }
 
-    fn sum_u8(a: &[u8]) -> i32 {
-        a.iter().fold(0i32, |s, &x| s.wrapping_add(x as i32))
-    }
-
-    /// SAFETY (caller): `rows` points to `R` rows of `a.len()` bytes; VNNI only where detected.
+    /// SAFETY (caller): `rows` points to `R` rows of `q.len()` bytes; VNNI only where detected.
     #[inline(always)]
     unsafe fn rows_avx512<const R: usize, const VNNI: bool>(
-        a: &[u8],
+        q: &[i8],
         rows: *const u8,
         out: &mut [i32],
     ) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let n = a.len();
+            let n = q.len();
             let low_bytes = _mm512_set1_epi16(0x00ff);
-            let flip = _mm512_set1_epi8(-128);
             let mut acc = [_mm512_setzero_si512(); R];
             for i in (0..n).step_by(64) {
                 let mask = chunk_mask(n, i);
-                let va = _mm512_maskz_loadu_epi8(mask, a.as_ptr().add(i).cast());
-                let (a_even, a_odd) = (_mm512_and_si512(va, low_bytes), _mm512_srli_epi16(va, 8));
+                let vq = _mm512_maskz_loadu_epi8(mask, q.as_ptr().add(i).cast());
+                // The query's bytes sign-extended to 16 bits, even and odd ones.
+                let q_even = _mm512_srai_epi16(_mm512_slli_epi16(vq, 8), 8);
+                let q_odd = _mm512_srai_epi16(vq, 8);
                 for (r, acc_r) in acc.iter_mut().enumerate() {
+                    // Masked tail bytes are zero rows: they add nothing.
                     let vb = _mm512_maskz_loadu_epi8(mask, rows.add(r * n + i).cast());
                     if VNNI {
-                        // Masked tail bytes are a = 0: their (b − 128) adds nothing.
-                        *acc_r = _mm512_dpbusd_epi32(*acc_r, va, _mm512_xor_si512(vb, flip));
+                        *acc_r = _mm512_dpbusd_epi32(*acc_r, vb, vq);
                     } else {
-                        let even = _mm512_madd_epi16(a_even, _mm512_and_si512(vb, low_bytes));
-                        let odd = _mm512_madd_epi16(a_odd, _mm512_srli_epi16(vb, 8));
+                        let even = _mm512_madd_epi16(_mm512_and_si512(vb, low_bytes), q_even);
+                        let odd = _mm512_madd_epi16(_mm512_srli_epi16(vb, 8), q_odd);
                         *acc_r = _mm512_add_epi32(*acc_r, _mm512_add_epi32(even, odd));
                     }
                 }
@@ -167,50 +162,51 @@ mod x86 {
 
     /// The AVX2 rows, 32 bytes at a time, groups of up to four; the tail in scalar.
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn dot_rows_avx2(a: &[u8], rows: &[u8], out: &mut [i32]) {
+    pub unsafe fn dot_rows_avx2(q: &[i8], rows: &[u8], out: &mut [i32]) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let n = a.len();
+            let n = q.len();
             let mut r = 0;
             while r + 4 <= out.len() {
-                rows_avx2::<4>(a, &rows[r * n..(r + 4) * n], &mut out[r..r + 4]);
+                rows_avx2::<4>(q, &rows[r * n..(r + 4) * n], &mut out[r..r + 4]);
                 r += 4;
             }
             while r + 2 <= out.len() {
-                rows_avx2::<2>(a, &rows[r * n..(r + 2) * n], &mut out[r..r + 2]);
+                rows_avx2::<2>(q, &rows[r * n..(r + 2) * n], &mut out[r..r + 2]);
                 r += 2;
             }
             if r < out.len() {
-                rows_avx2::<1>(a, &rows[r * n..(r + 1) * n], &mut out[r..r + 1]);
+                rows_avx2::<1>(q, &rows[r * n..(r + 1) * n], &mut out[r..r + 1]);
             }
         }
     }
 
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn rows_avx2<const R: usize>(a: &[u8], rows: &[u8], out: &mut [i32]) {
+    unsafe fn rows_avx2<const R: usize>(q: &[i8], rows: &[u8], out: &mut [i32]) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            let n = a.len();
+            let n = q.len();
             let full = n / 32 * 32;
             let low_bytes = _mm256_set1_epi16(0x00ff);
             let mut acc = [_mm256_setzero_si256(); R];
             for i in (0..full).step_by(32) {
-                let va = _mm256_loadu_si256(a.as_ptr().add(i).cast());
-                let (a_even, a_odd) = (_mm256_and_si256(va, low_bytes), _mm256_srli_epi16(va, 8));
+                let vq = _mm256_loadu_si256(q.as_ptr().add(i).cast());
+                let q_even = _mm256_srai_epi16(_mm256_slli_epi16(vq, 8), 8);
+                let q_odd = _mm256_srai_epi16(vq, 8);
                 for (r, acc_r) in acc.iter_mut().enumerate() {
                     let vb = _mm256_loadu_si256(rows.as_ptr().add(r * n + i).cast());
-                    let even = _mm256_madd_epi16(a_even, _mm256_and_si256(vb, low_bytes));
-                    let odd = _mm256_madd_epi16(a_odd, _mm256_srli_epi16(vb, 8));
+                    let even = _mm256_madd_epi16(_mm256_and_si256(vb, low_bytes), q_even);
+                    let odd = _mm256_madd_epi16(_mm256_srli_epi16(vb, 8), q_odd);
                     *acc_r = _mm256_add_epi32(*acc_r, _mm256_add_epi32(even, odd));
                 }
             }
             for (r, (o, acc_r)) in out.iter_mut().zip(acc).enumerate() {
                 let mut lanes = [0i32; 8];
                 _mm256_storeu_si256(lanes.as_mut_ptr().cast(), acc_r);
-                let tail = raw_sums_scalar(&a[full..], &rows[r * n + full..(r + 1) * n]).ab;
+                let tail = dot_u8_i8_scalar(&rows[r * n + full..(r + 1) * n], &q[full..]);
                 *o = lanes.iter().fold(tail, |s, &x| s.wrapping_add(x));
             }
         }
@@ -315,6 +311,38 @@ mod x86 {
                 ab: _mm512_reduce_add_epi32(ab).wrapping_add(sa.wrapping_mul(128)),
                 a: sa,
                 b: _mm512_reduce_add_epi64(sb) as i32,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every ISA's row dots against the scalar loop: lengths with tails, extreme codes, row counts
+    /// covering the groups of four, two and one.
+    #[test]
+    fn row_dots_match_the_scalar_loop_on_every_isa() {
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        let mut byte = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 56) as u8
+        };
+        for (n, count) in [(256, 11), (100, 7), (33, 3), (5, 1)] {
+            let mut q: Vec<i8> = (0..n).map(|_| byte() as i8).collect();
+            let mut rows: Vec<u8> = (0..n * count).map(|_| byte()).collect();
+            (q[0], rows[0], rows[n - 1]) = (-128, 255, 255);
+            let expected: Vec<i32> = rows
+                .chunks_exact(n)
+                .map(|r| dot_u8_i8_scalar(r, &q))
+                .collect();
+            for isa in IsaToken::available() {
+                let mut out = vec![0i32; count];
+                dot_rows_u8_i8(isa, &q, &rows, &mut out);
+                assert_eq!(out, expected, "{isa}, n = {n}");
             }
         }
     }

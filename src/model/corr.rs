@@ -10,7 +10,7 @@ use super::ctx::FEATURES;
 use crate::kernels::dot::dot_rows;
 use crate::kernels::dotconv::DotElement;
 use crate::kernels::ops::{avg_pool2, pool_pairs};
-use crate::kernels::qdot::dot_rows_u8;
+use crate::kernels::qdot::dot_rows_u8_i8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
 use crate::kernels::simd::FloatElement;
 use crate::kernels::{IsaToken, Layout, Quant};
@@ -517,13 +517,15 @@ impl<E: FloatElement> Dots for FloatDots<'_, E> {
 }
 
 /// u8 codes: `Σ(a − z)(b − z) = Σab − z·Σa − z·Σb + n·z²`, exact in wrapping i32 as in `dot_u8`, with
-/// `Σa` once per query and `Σb` from the pyramid's sums.
+/// `Σa` once per query and `Σb` from the pyramid's sums. The row dots take the query shifted to
+/// `a − 128` (`dot_rows_u8_i8`), so `Σab = Σb·(a − 128) + 128·Σb`.
 struct QuantDots<'a> {
     isa: IsaToken,
-    query: &'a [u8],
+    shifted: [i8; FEATURES],
     features: &'a [u8],
     sums: &'a [i32],
-    zero: i32,
+    /// `128 − z`: the weight of `Σb` once the shift is undone and the zero point applied.
+    sum_weight: i32,
     /// `n·z² − z·Σa`.
     base: i32,
     scale: f32,
@@ -535,10 +537,10 @@ impl<'a> QuantDots<'a> {
         let sa = query.iter().fold(0i32, |s, &v| s.wrapping_add(v as i32));
         QuantDots {
             isa,
-            query,
+            shifted: std::array::from_fn(|i| (query[i] ^ 0x80) as i8),
             features,
             sums,
-            zero: z,
+            sum_weight: 128 - z,
             base: (FEATURES as i32)
                 .wrapping_mul(z)
                 .wrapping_mul(z)
@@ -553,11 +555,11 @@ impl Dots for QuantDots<'_> {
         let mut raw = [0i32; TABLE];
         let raw = &mut raw[..out.len()];
         let rows = &self.features[first * FEATURES..(first + out.len()) * FEATURES];
-        dot_rows_u8(self.isa, self.query, rows, raw);
-        for ((o, &ab), &sb) in out.iter_mut().zip(&*raw).zip(&self.sums[first..]) {
-            let d = ab
+        dot_rows_u8_i8(self.isa, &self.shifted, rows, raw);
+        for ((o, &shifted_ab), &sb) in out.iter_mut().zip(&*raw).zip(&self.sums[first..]) {
+            let d = shifted_ab
                 .wrapping_add(self.base)
-                .wrapping_sub(self.zero.wrapping_mul(sb));
+                .wrapping_add(self.sum_weight.wrapping_mul(sb));
             *o = d as f32 * self.scale * ALL_PAIRS_SCALE;
         }
     }
