@@ -4,7 +4,7 @@
     pip install -r tools/requirements-peers.txt      # once (PyTorch is ~3 GB)
     cargo build --release
     python tools/bench_peers.py [--sizes 436x1024x12:sintel 375x1242x24:kitti] [--threads 2] [--runs 3]
-                                [--model models/csflow-default.safetensors] [--json peers.json]
+                                [--rounds 1] [--model models/csflow-default.safetensors] [--json peers.json]
 
 Each runtime runs in its own process, one after another (never two at once, so that they do not share the cores):
 csflow f32, f16 and int8 (`csflow bench`), PyTorch eager, ONNX Runtime, OpenVINO f32 and OpenVINO int8 (NNCF
@@ -284,6 +284,29 @@ def prepared_frames(a, size):
     return paths
 
 
+def combine(rounds):
+    """One row per runtime from several rounds: the median of the rounds' medians, each round's median
+    (`round_medians`, in round order) and the largest peak RSS; the other fields from the first round."""
+    out = {}
+    for name in rounds[0]:
+        done = [r[name] for r in rounds if r.get(name, {}).get("median_s") is not None]
+        if not done:
+            out[name] = rounds[0][name]
+            continue
+        row = dict(done[0])
+        row["round_medians"] = [r["median_s"] for r in done]
+        row["median_s"] = statistics.median(row["round_medians"])
+        row["peak_rss_bytes"] = max(r["peak_rss_bytes"] for r in done)
+        out[name] = row
+    return out
+
+
+def round_ratios(peer, row):
+    """The peer's time over csflow's, round by round (only where both ran in every round)."""
+    a, b = (peer or {}).get("round_medians", []), row.get("round_medians", [])
+    return [x / y for x, y in zip(a, b)] if len(a) == len(b) > 1 else []
+
+
 def print_table(size, rows):
     ov32 = rows.get("openvino-f32", {}).get("median_s")
     ov8 = rows.get("openvino-int8", {}).get("median_s")
@@ -299,7 +322,10 @@ def print_table(size, rows):
         peer = ov8 if name.endswith("int8") else ov32
         notes = []
         if peer and name.startswith("csflow"):
-            notes.append(f"x{peer / r['median_s']:.2f} vs OpenVINO {'int8' if name.endswith('int8') else 'f32'}")
+            peer_row = rows["openvino-int8" if name.endswith("int8") else "openvino-f32"]
+            per_round = "".join(f" {x:.2f}" for x in round_ratios(peer_row, r))
+            notes.append(f"x{peer / r['median_s']:.2f} vs OpenVINO {'int8' if name.endswith('int8') else 'f32'}"
+                         + (f" (rounds:{per_round})" if per_round else ""))
         if "vs_pytorch" in r:
             notes.append(f"{r['vs_pytorch']['epe_mean']:.1e} px mean from PyTorch")
         if name == "csflow-f16" and f32:
@@ -320,6 +346,9 @@ def main():
     ap.add_argument("--sizes", nargs="+", default=["436x1024x12:sintel", "375x1242x24:kitti"])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="measure every runtime this many times, alternating which goes first; report the median "
+                         "of the rounds and each round's ratio (a shared machine has slow spells of minutes)")
     ap.add_argument("--peers", nargs="*", default=PEERS, choices=PEERS)
     ap.add_argument("--work", default=os.path.join(ROOT, "target", "bench-peers"))
     ap.add_argument("--json", default=None, help="write the results here")
@@ -335,13 +364,20 @@ def main():
     os.makedirs(a.work, exist_ok=True)
     if a.worker:
         return worker(a)
-    results = {"threads": a.threads, "runs": a.runs, "model": os.path.relpath(a.model, ROOT), "sizes": []}
+    results = {"threads": a.threads, "runs": a.runs, "rounds": a.rounds, "model": os.path.relpath(a.model, ROOT),
+               "sizes": []}
     for text in a.sizes:
         size = parse_size(text)
-        print(f"=== {size_name(size)}", flush=True)
         frames = prepared_frames(a, size)
-        rows = measure_csflow(a, size, frames)
-        rows.update(measure_peers(a, size, frames))
+        rounds = []
+        for k in range(a.rounds):
+            print(f"=== {size_name(size)}, round {k + 1} of {a.rounds}", flush=True)
+            steps = [lambda: measure_csflow(a, size, frames), lambda: measure_peers(a, size, frames)]
+            rows = {}
+            for step in (steps if k % 2 == 0 else steps[::-1]):
+                rows.update(step())
+            rounds.append({name: rows[name] for name in sorted(rows, key=lambda n: not n.startswith("csflow"))})
+        rows = combine(rounds)
         print_table(size, rows)
         results["sizes"].append({**size, "results": rows})
     if a.json:
