@@ -10,10 +10,6 @@ use super::build::{Builder, ConvSpec};
 use crate::kernels::{ConvShape, Element, IsaToken, Layout, Quant};
 use rayon::prelude::*;
 
-/// Outputs per pixel a real-flow convolution may have (a stack buffer: running a frame allocates
-/// nothing): the GRU's z and r gates together.
-const MAX_OUTPUTS: usize = 256;
-
 pub struct RealFlowConv {
     shape: ConvShape,
     /// `[kh][kw][cin][cout]`: each tap's outputs contiguous, so the inner loop runs over outputs.
@@ -27,8 +23,8 @@ impl RealFlowConv {
         let (weight, bias) = b.folded(spec);
         let s = spec.shape;
         assert!(
-            s.cout <= MAX_OUTPUTS,
-            "`{}` has too many outputs",
+            s.cout.is_multiple_of(BLOCK),
+            "`{}` needs a multiple of {BLOCK} outputs",
             spec.name
         );
         let taps = s.taps();
@@ -89,6 +85,10 @@ impl FlowTerm {
     /// The flow channels `first..first + 2` of `weight` (`shape`, PyTorch order, BatchNorm folded).
     pub fn new(shape: ConvShape, weight: &[f32], first: usize) -> FlowTerm {
         let (cin, cout, taps) = (shape.cin, shape.cout, shape.taps());
+        assert!(
+            cout.is_multiple_of(BLOCK),
+            "a flow term needs a multiple of {BLOCK} outputs"
+        );
         let mut weights = vec![0f32; taps * 2 * cout];
         for o in 0..cout {
             for i in 0..2 {
@@ -159,10 +159,6 @@ fn by_rows<T: Element + Send>(
     store: impl Fn(&mut T, f32) + Sync,
 ) {
     let cout = s.cout;
-    assert!(
-        cout <= MAX_OUTPUTS,
-        "{cout} outputs of a real-flow convolution"
-    );
     out[..ol.span()]
         .par_chunks_mut(w * ol.stride)
         .enumerate()
@@ -170,17 +166,17 @@ fn by_rows<T: Element + Send>(
             isa.vectorised(
                 #[inline(always)]
                 || {
-                    let mut full = [0f32; MAX_OUTPUTS];
-                    let acc = &mut full[..cout];
                     for x in 0..w {
-                        match start {
-                            Some(start) => acc.copy_from_slice(start),
-                            None => acc.fill(0.0),
-                        }
-                        accumulate(s, weights, flow, (h, w), (y, x), acc);
                         let dst = &mut row[x * ol.stride + ol.offset..][..cout];
-                        for (d, &a) in dst.iter_mut().zip(acc.iter()) {
-                            store(d, a);
+                        for (b, dst) in dst.chunks_exact_mut(BLOCK).enumerate() {
+                            let mut acc = [0f32; BLOCK];
+                            if let Some(start) = start {
+                                acc.copy_from_slice(&start[b * BLOCK..][..BLOCK]);
+                            }
+                            accumulate(s, weights, flow, (h, w), (y, x), b * BLOCK, &mut acc);
+                            for (d, &a) in dst.iter_mut().zip(acc.iter()) {
+                                store(d, a);
+                            }
                         }
                     }
                 },
@@ -188,8 +184,13 @@ fn by_rows<T: Element + Send>(
         });
 }
 
-/// `acc += Σ_taps weights[tap] · flow[pixel + tap]` at output pixel `(y, x)` of an `h × w` flow with
-/// `s.cin` channels, `weights` laid out `[kh][kw][cin][s.cout]` (taps outside the flow read zero).
+/// Outputs summed together: a fixed number, so that their sums stay in vector registers through all
+/// the taps (the layers' output counts are multiples of it).
+const BLOCK: usize = 64;
+
+/// `acc[o] += Σ_taps weights[tap][first + o] · flow[pixel + tap]` at output pixel `(y, x)` of an
+/// `h × w` flow with `s.cin` channels, `weights` laid out `[kh][kw][cin][s.cout]` (taps outside the
+/// flow read zero).
 #[inline(always)]
 fn accumulate(
     s: &ConvShape,
@@ -197,7 +198,8 @@ fn accumulate(
     flow: &[f32],
     (h, w): (usize, usize),
     (y, x): (usize, usize),
-    acc: &mut [f32],
+    first: usize,
+    acc: &mut [f32; BLOCK],
 ) {
     let (cin, cout) = (s.cin, s.cout);
     for ky in 0..s.kh {
@@ -213,6 +215,7 @@ fn accumulate(
             let px = &flow[(sy as usize * w + sx as usize) * cin..][..cin];
             let tap = &weights[(ky * s.kw + kx) * cin * cout..][..cin * cout];
             for (v, wc) in px.iter().zip(tap.chunks_exact(cout)) {
+                let wc = &wc[first..first + BLOCK];
                 for (a, wo) in acc.iter_mut().zip(wc) {
                     *a += v * wo;
                 }
