@@ -599,12 +599,9 @@ fn taps_for(s: &ConvShape, il: Layout, oy: usize, ox: usize) -> ArrayVec<[Tap; 4
     let kx0 = (-x_origin).max(0) as usize;
     let kx1 = ((il.w as isize - x_origin).max(0) as usize).min(s.kw);
     let merge = il.stride == il.c;
-    for ky in 0..s.kh {
-        let iy = (oy * s.stride + ky) as isize - s.pad_h as isize;
-        if iy < 0 || iy >= il.h as isize {
-            continue;
-        }
-        let row = (iy as usize * il.w * il.stride + il.offset) as isize;
+    for ky in valid_kernel_rows(s, il.h, oy) {
+        let iy = oy * s.stride + ky - s.pad_h;
+        let row = (iy * il.w * il.stride + il.offset) as isize;
         let mut push = |kx: usize, count: usize| {
             taps.push(Tap {
                 a: row + (kx as isize - s.pad_w as isize) * il.stride as isize,
