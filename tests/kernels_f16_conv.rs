@@ -112,3 +112,39 @@ fn tall_f16_tiles_match_the_scalar_tile() {
         }
     }
 }
+
+/// A convolution run a band of rows at a time (`conv2d_rows`, as the encoders run theirs) writes the
+/// same bytes as the whole convolution, border columns included, for bands that start past row 0.
+#[test]
+fn row_bands_match_the_whole_convolution() {
+    use csflow::testing::kernels::conv2d_rows;
+    for (c, &(shape, h, w)) in [
+        (ConvShape::new(64, 3, 7, 7, 2, 3, 3), 19, 30),
+        (ConvShape::new(48, 96, 1, 5, 1, 0, 2), 11, 21),
+        (ConvShape::new(40, 64, 5, 1, 1, 2, 0), 13, 9),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let p = Problem::new(shape, h, w, 31 + c as u64);
+        let c16 = PackedConv::<f16>::pack(shape, &p.weight, Some(&p.bias));
+        let input: Vec<f16> = p.input.iter().map(|&v| f16::from_f32(v)).collect();
+        let (il, ol) = p.layouts();
+        let row_len = ol.w * ol.stride;
+        for isa in IsaToken::available() {
+            let whole = p.run_f16(isa, &c16, &input, true);
+            for band in [1, 3, 4] {
+                let mut banded = vec![f16::NAN; ol.span()];
+                for (b, out) in banded.chunks_mut(band * row_len).enumerate() {
+                    let rows = b * band..((b + 1) * band).min(ol.h);
+                    conv2d_rows(isa, c16.weights(), &input, il, out, ol, rows, true);
+                }
+                let differ = whole
+                    .iter()
+                    .zip(&banded)
+                    .position(|(a, b)| a.to_bits() != b.to_bits());
+                assert_eq!(differ, None, "{isa} {shape:?} in bands of {band} rows");
+            }
+        }
+    }
+}

@@ -535,7 +535,8 @@ fn edge_columns<T: ConvElement>(
     if lo == 0 && hi == ol.w {
         return;
     }
-    let mr = T::rows_per_tile(isa.isa());
+    // Wide tiles take any number of rows (`usize::MAX`, which would overflow `first + mr`).
+    let mr = T::rows_per_tile(isa.isa()).min(rows.len()).max(1);
     let row_len = ol.w * ol.stride;
     let a_step = s.stride * il.w * il.stride;
     band.par_chunks_mut(mr * row_len)
