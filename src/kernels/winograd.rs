@@ -1,7 +1,7 @@
 //! Winograd minimal filtering (Lavin & Gray, 2016) for the float stride-1 convolutions the network
 //! spends most of its work in: F(2×2, 3×3) for the 3×3 convolutions (16 multiplications per 2×2
-//! outputs and channel pair instead of 36) and F(2, 5) for the GRU's 1×5 and 5×1 ones (6 instead of
-//! 10). Per tile of outputs `d` is its input patch: `V = Bᵀ d B` (in 1-D `Bᵀ d`), then for each
+//! outputs and channel pair instead of 36) and F(4, 5) for the GRU's 1×5 and 5×1 ones (8 instead of
+//! 20). Per tile of outputs `d` is its input patch: `V = Bᵀ d B` (in 1-D `Bᵀ d`), then for each
 //! position ξ of the patch a matrix product `M_ξ = V_ξ · U_ξ` over the channels (run by the direct
 //! convolution's own tiles as a 1×1 convolution), then `Y = Aᵀ M A` (`Aᵀ M`), the bias and the ReLU.
 //! `U = G g Gᵀ` (`G g`) is computed once, in f64, when the weights are packed. The direct convolution
@@ -31,10 +31,10 @@ pub const SCRATCH: usize = TASKS * SLOT;
 enum Algorithm {
     /// F(2×2, 3×3): 3×3 kernel, padding 1.
     F2x2K3x3,
-    /// F(2, 5) along rows: 1×5 kernel, padding (0, 2).
-    F2K1x5,
-    /// F(2, 5) along columns: 5×1 kernel, padding (2, 0).
-    F2K5x1,
+    /// F(4, 5) along rows: 1×5 kernel, padding (0, 2).
+    F4K1x5,
+    /// F(4, 5) along columns: 5×1 kernel, padding (2, 0).
+    F4K5x1,
 }
 
 /// One algorithm's tile geometry and transforms; `P` positions per input patch, `O` outputs per tile.
@@ -121,20 +121,33 @@ fn transform_3x3(g: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-/// F(2, 5) on the interpolation points 0, ±1, ±2, ∞, with the rows of `Bᵀ` scaled to small integers
-/// (their fractions moved into `G`, which is applied once, in f64).
-const F2K5_G: [[f64; 5]; 6] = [
-    [0.25, 0.0, 0.0, 0.0, 0.0],
-    [1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0],
-    [1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0],
-    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0, 1.0 / 3.0, 2.0 / 3.0],
-    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0, -1.0 / 3.0, 2.0 / 3.0],
-    [0.0, 0.0, 0.0, 0.0, 1.0],
-];
+/// F(4, 5) on the interpolation points 0, ±1, ±2, ±½, ∞, with the rows of `Bᵀ` and the columns of
+/// `Aᵀ` scaled to small integers (their fractions moved into `G`, which is applied once, in f64).
+const F4K5_G: [[f64; 5]; 8] = {
+    const fn row(p: f64, scale: f64) -> [f64; 5] {
+        [
+            scale,
+            scale * p,
+            scale * p * p,
+            scale * p * p * p,
+            scale * p * p * p * p,
+        ]
+    }
+    [
+        row(0.0, 0.25),
+        row(1.0, 1.0 / 18.0),
+        row(-1.0, 1.0 / 18.0),
+        row(2.0, 1.0 / 360.0),
+        row(-2.0, 1.0 / 360.0),
+        row(0.5, 2.0 / 45.0),
+        row(-0.5, 2.0 / 45.0),
+        [0.0, 0.0, 0.0, 0.0, 0.25],
+    ]
+};
 
 /// `G g` of one 5-tap kernel.
 fn transform_5(g: &[f32]) -> Vec<f32> {
-    F2K5_G
+    F4K5_G
         .iter()
         .map(|row| {
             row.iter()
@@ -145,37 +158,44 @@ fn transform_5(g: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-/// F(2, 5) along rows (1×5 kernel, padding (0, 2)) or, `ALONG_COLUMNS`, along columns (5×1, (2, 0)):
-/// the same 1-D transforms over the six patch positions in order.
-struct F2K5<const ALONG_COLUMNS: bool>;
+/// F(4, 5) along rows (1×5 kernel, padding (0, 2)) or, `ALONG_COLUMNS`, along columns (5×1, (2, 0)):
+/// the same 1-D transforms over the eight patch positions in order.
+struct F4K5<const ALONG_COLUMNS: bool>;
 
-impl<const ALONG_COLUMNS: bool> Scheme<6, 2> for F2K5<ALONG_COLUMNS> {
-    const TILE: (usize, usize) = if ALONG_COLUMNS { (2, 1) } else { (1, 2) };
-    const PATCH: (usize, usize) = if ALONG_COLUMNS { (6, 1) } else { (1, 6) };
+impl<const ALONG_COLUMNS: bool> Scheme<8, 4> for F4K5<ALONG_COLUMNS> {
+    const TILE: (usize, usize) = if ALONG_COLUMNS { (4, 1) } else { (1, 4) };
+    const PATCH: (usize, usize) = if ALONG_COLUMNS { (8, 1) } else { (1, 8) };
     const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
 
     #[inline(always)]
-    fn input<const N: usize>(d: &[[f32; N]; 6]) -> [[f32; N]; 6] {
-        let mut v = [[0f32; N]; 6];
+    fn input<const N: usize>(d: &[[f32; N]; 8]) -> [[f32; N]; 8] {
+        let mut v = [[0f32; N]; 8];
         for l in 0..N {
-            let (d0, d1, d2, d3, d4, d5) = (d[0][l], d[1][l], d[2][l], d[3][l], d[4][l], d[5][l]);
-            v[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
-            v[1][l] = 4.0 * (d1 + d2) - (d3 + d4);
-            v[2][l] = 4.0 * (d2 - d1) + (d3 - d4);
-            v[3][l] = 2.0 * (d3 - d1) + (d4 - d2);
-            v[4][l] = 2.0 * (d1 - d3) + (d4 - d2);
-            v[5][l] = 4.0 * d1 - 5.0 * d3 + d5;
+            let [d0, d1, d2, d3, d4, d5, d6, d7] = std::array::from_fn(|k| d[k][l]);
+            v[0][l] = 4.0 * (d0 - d6) + 21.0 * (d4 - d2);
+            v[1][l] = 17.0 * (d3 + d4) - 4.0 * ((d1 + d2) + (d5 + d6));
+            v[2][l] = 4.0 * ((d1 - d2) + (d5 - d6)) - 17.0 * (d3 - d4);
+            v[3][l] = (2.0 * d1 + d2) - (10.0 * d3 + 5.0 * d4) + (8.0 * d5 + 4.0 * d6);
+            v[4][l] = (d2 - 2.0 * d1) + (10.0 * d3 - 5.0 * d4) + (4.0 * d6 - 8.0 * d5);
+            v[5][l] = (4.0 * d1 + 8.0 * d2) - (5.0 * d3 + 10.0 * d4) + (d5 + 2.0 * d6);
+            v[6][l] = (8.0 * d2 - 4.0 * d1) + (5.0 * d3 - 10.0 * d4) + (2.0 * d6 - d5);
+            v[7][l] = 4.0 * (d7 - d1) + 21.0 * (d3 - d5);
         }
         v
     }
 
     #[inline(always)]
-    fn output<const N: usize>(m: &[[f32; N]; 6]) -> [[f32; N]; 2] {
-        let mut y = [[0f32; N]; 2];
+    fn output<const N: usize>(m: &[[f32; N]; 8]) -> [[f32; N]; 4] {
+        let mut y = [[0f32; N]; 4];
         for l in 0..N {
-            let (m0, m1, m2, m3, m4, m5) = (m[0][l], m[1][l], m[2][l], m[3][l], m[4][l], m[5][l]);
-            y[0][l] = m0 + (m1 + m2) + (m3 + m4);
-            y[1][l] = (m1 - m2) + 2.0 * (m3 - m4) + m5;
+            let [m0, m1, m2, m3, m4, m5, m6, m7] = std::array::from_fn(|k| m[k][l]);
+            let (even1, odd1) = (m1 + m2, m1 - m2);
+            let (even2, odd2) = (m3 + m4, m3 - m4);
+            let (even3, odd3) = (m5 + m6, m5 - m6);
+            y[0][l] = m0 + even1 + even2 + 8.0 * even3;
+            y[1][l] = odd1 + 2.0 * odd2 + 4.0 * odd3;
+            y[2][l] = even1 + 4.0 * even2 + 2.0 * even3;
+            y[3][l] = odd1 + 8.0 * odd2 + odd3 + m7;
         }
         y
     }
@@ -208,8 +228,8 @@ impl Winograd {
         let (algorithm, positions, transform): (_, usize, KernelTransform) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
                 (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, transform_3x3),
-                (1, 5, 0, 2) => (Algorithm::F2K1x5, 6, transform_5),
-                (5, 1, 2, 0) => (Algorithm::F2K5x1, 6, transform_5),
+                (1, 5, 0, 2) => (Algorithm::F4K1x5, 8, transform_5),
+                (5, 1, 2, 0) => (Algorithm::F4K5x1, 8, transform_5),
                 _ => return None,
             };
         let worth_it = s.cout >= 16 && positions * (s.cin + s.cout) <= SLOT;
@@ -299,8 +319,8 @@ pub fn winograd_conv2d<T: ConvElement>(
     let first = rows.start;
     match w.algorithm {
         Algorithm::F2x2K3x3 => run::<T, F2x2K3x3, 16, 4>(&job, first, out, scratch),
-        Algorithm::F2K1x5 => run::<T, F2K5<false>, 6, 2>(&job, first, out, scratch),
-        Algorithm::F2K5x1 => run::<T, F2K5<true>, 6, 2>(&job, first, out, scratch),
+        Algorithm::F4K1x5 => run::<T, F4K5<false>, 8, 4>(&job, first, out, scratch),
+        Algorithm::F4K5x1 => run::<T, F4K5<true>, 8, 4>(&job, first, out, scratch),
     }
 }
 
@@ -641,7 +661,7 @@ mod tests {
                 let in_view = (i % ol.stride).wrapping_sub(ol.offset) < ol.c;
                 let expected = if in_view { *b } else { -3.0 };
                 assert!(
-                    (a - expected).abs() <= 4e-6 * scale,
+                    (a - expected).abs() <= 1e-5 * scale,
                     "{isa:?} {s:?} {}x{}: element {i}: {a} against {expected}",
                     il.h,
                     il.w
