@@ -1,6 +1,6 @@
 //! Winograd minimal filtering (Lavin & Gray, 2016) for the float stride-1 convolutions the network
-//! spends most of its work in: F(2×2, 3×3) for the 3×3 convolutions (16 multiplications per 2×2
-//! outputs and channel pair instead of 36) and F(4, 5) for the GRU's 1×5 and 5×1 ones (8 instead of
+//! spends most of its work in: F(4×4, 3×3) or F(2×2, 3×3) for the 3×3 convolutions (36
+//! multiplications per 4×4 outputs and channel pair instead of 144, or 16 per 2×2 instead of 36) and F(4, 5) for the GRU's 1×5 and 5×1 ones (8 instead of
 //! 20). Per tile of outputs `d` is its input patch: `V = Bᵀ d B` (in 1-D `Bᵀ d`), then for each
 //! position ξ of the patch a matrix product `M_ξ = V_ξ · U_ξ` over the channels (run by the direct
 //! convolution's own tiles as a 1×1 convolution), then `Y = Aᵀ M A` (`Aᵀ M`), the bias and the ReLU.
@@ -26,11 +26,24 @@ const TASKS: usize = 4;
 /// Elements of scratch `winograd_conv2d` needs (for any transformed convolution).
 pub const SCRATCH: usize = TASKS * SLOT;
 
+/// A multiple of every algorithm's tile height: a band of output rows that starts on a multiple of
+/// it starts on a tile row.
+pub const BAND_ALIGNMENT: usize = 4;
+
+/// Fewest F(4×4, 3×3) tiles a slot must hold for a 3×3 convolution to use it rather than F(2×2, 3×3).
+/// Its 36 positions leave room for few tiles per run when the channels are many, and each product
+/// then streams its weights for few rows: with the update block's 256-channel inputs (19 tiles) it
+/// was no faster than F(2×2, 3×3), and its weights take 2.25 times the memory; the encoders' (28 tiles
+/// and more) ran 15–20% faster.
+const LARGE_TILES_PER_RUN: usize = 24;
+
 /// The fast algorithms, by the convolution shapes they apply to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Algorithm {
     /// F(2×2, 3×3): 3×3 kernel, padding 1.
     F2x2K3x3,
+    /// F(4×4, 3×3): 3×3 kernel, padding 1.
+    F4x4K3x3,
     /// F(4, 5) along rows: 1×5 kernel, padding (0, 2).
     F4K1x5,
     /// F(4, 5) along columns: 5×1 kernel, padding (2, 0).
@@ -110,13 +123,112 @@ impl Scheme<16, 4> for F2x2K3x3 {
     }
 }
 
-/// `G g Gᵀ` of one 3×3 kernel (row-major 4×4), with `G` = [1 0 0; ½ ½ ½; ½ −½ ½; 0 0 1].
-fn transform_3x3(g: &[f32]) -> Vec<f32> {
+/// `G g Gᵀ` of one 3×3 kernel for F(2×2, 3×3) (row-major 4×4), with `G` = [1 0 0; ½ ½ ½; ½ −½ ½; 0 0 1].
+fn transform_3x3_f2(g: &[f32]) -> Vec<f32> {
     let column = |a: f64, b: f64, c: f64| [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
     let g: Vec<f64> = g.iter().map(|&v| f64::from(v)).collect();
     let gg: Vec<[f64; 4]> = (0..3).map(|k| column(g[k], g[3 + k], g[6 + k])).collect();
     (0..4)
         .flat_map(|i| column(gg[0][i], gg[1][i], gg[2][i]))
+        .map(|v| v as f32)
+        .collect()
+}
+
+struct F4x4K3x3;
+
+/// `Bᵀ x` of F(4, 3) on the points 0, ±1, ±2, ∞, its rows scaled to small integers (by 4, 6, 6, 24,
+/// 24, 1; `F4K3_G` holds the inverse factors).
+#[inline(always)]
+fn bt6([x0, x1, x2, x3, x4, x5]: [f32; 6]) -> [f32; 6] {
+    [
+        4.0 * x0 - 5.0 * x2 + x4,
+        4.0 * (x1 + x2) - (x3 + x4),
+        4.0 * (x2 - x1) + (x3 - x4),
+        2.0 * (x3 - x1) + (x4 - x2),
+        2.0 * (x1 - x3) + (x4 - x2),
+        4.0 * x1 - 5.0 * x3 + x5,
+    ]
+}
+
+/// `Aᵀ m` of F(4, 3).
+#[inline(always)]
+fn at6([m0, m1, m2, m3, m4, m5]: [f32; 6]) -> [f32; 4] {
+    let (even1, odd1) = (m1 + m2, m1 - m2);
+    let (even2, odd2) = (m3 + m4, m3 - m4);
+    [
+        m0 + even1 + even2,
+        odd1 + 2.0 * odd2,
+        even1 + 4.0 * even2,
+        odd1 + 8.0 * odd2 + m5,
+    ]
+}
+
+impl Scheme<36, 16> for F4x4K3x3 {
+    const TILE: (usize, usize) = (4, 4);
+    const PATCH: (usize, usize) = (6, 6);
+    const PAD: (usize, usize) = (1, 1);
+
+    #[inline(always)]
+    fn input<const N: usize>(d: &[[f32; N]; 36]) -> [[f32; N]; 36] {
+        let mut v = [[0f32; N]; 36];
+        for l in 0..N {
+            // Columns: t = Bᵀ d; then rows: V = t B, row i of which is Bᵀ of row i of t.
+            let mut t = [[0f32; 6]; 6];
+            for j in 0..6 {
+                let column = bt6(std::array::from_fn(|i| d[6 * i + j][l]));
+                for i in 0..6 {
+                    t[i][j] = column[i];
+                }
+            }
+            for (i, row) in t.iter().enumerate() {
+                for (j, x) in bt6(*row).into_iter().enumerate() {
+                    v[6 * i + j][l] = x;
+                }
+            }
+        }
+        v
+    }
+
+    #[inline(always)]
+    fn output<const N: usize>(m: &[[f32; N]; 36]) -> [[f32; N]; 16] {
+        let mut y = [[0f32; N]; 16];
+        for l in 0..N {
+            // Columns: s = Aᵀ M; then rows: Y = s A.
+            let mut s = [[0f32; 6]; 4];
+            for j in 0..6 {
+                let column = at6(std::array::from_fn(|i| m[6 * i + j][l]));
+                for i in 0..4 {
+                    s[i][j] = column[i];
+                }
+            }
+            for (i, row) in s.iter().enumerate() {
+                for (j, x) in at6(*row).into_iter().enumerate() {
+                    y[4 * i + j][l] = x;
+                }
+            }
+        }
+        y
+    }
+}
+
+/// `G` of F(4, 3), scaled by the inverse of `bt6`'s row factors.
+const F4K3_G: [[f64; 3]; 6] = [
+    [0.25, 0.0, 0.0],
+    [1.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0],
+    [1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
+
+/// `G g Gᵀ` of one 3×3 kernel for F(4×4, 3×3) (row-major 6×6).
+fn transform_3x3_f4(g: &[f32]) -> Vec<f32> {
+    let g: Vec<f64> = g.iter().map(|&v| f64::from(v)).collect();
+    let apply = |x: [f64; 3]| F4K3_G.map(|row| row[0] * x[0] + row[1] * x[1] + row[2] * x[2]);
+    // Columns first (6×3), then each row of that.
+    let columns: Vec<[f64; 6]> = (0..3).map(|k| apply([g[k], g[3 + k], g[6 + k]])).collect();
+    (0..6)
+        .flat_map(|i| apply([columns[0][i], columns[1][i], columns[2][i]]))
         .map(|v| v as f32)
         .collect()
 }
@@ -227,7 +339,10 @@ impl Winograd {
         let s = shape;
         let (algorithm, positions, transform): (_, usize, KernelTransform) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
-                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, transform_3x3),
+                (3, 3, 1, 1) if SLOT / (36 * (s.cin + s.cout)) >= LARGE_TILES_PER_RUN => {
+                    (Algorithm::F4x4K3x3, 36, transform_3x3_f4)
+                }
+                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, transform_3x3_f2),
                 (1, 5, 0, 2) => (Algorithm::F4K1x5, 8, transform_5),
                 (5, 1, 2, 0) => (Algorithm::F4K5x1, 8, transform_5),
                 _ => return None,
@@ -318,6 +433,7 @@ pub fn winograd_conv2d<T: ConvElement>(
     };
     let first = rows.start;
     match w.algorithm {
+        Algorithm::F4x4K3x3 => run::<T, F4x4K3x3, 36, 16>(&job, first, out, scratch),
         Algorithm::F2x2K3x3 => run::<T, F2x2K3x3, 16, 4>(&job, first, out, scratch),
         Algorithm::F4K1x5 => run::<T, F4K5<false>, 8, 4>(&job, first, out, scratch),
         Algorithm::F4K5x1 => run::<T, F4K5<true>, 8, 4>(&job, first, out, scratch),

@@ -113,9 +113,10 @@ impl Ctx<'_> {
             "one dense buffer"
         );
         let row_len = ol.w * ol.stride;
-        // Even, so that every band starts on a Winograd tile row; at least the kernel's reach.
-        let band_rows = (bands.len() / (2 * row_len.max(1))) & !1;
-        assert!(band_rows >= s.pad_h.max(2), "band buffers too small");
+        // Every band starts on a Winograd tile row, and spans at least the kernel's reach.
+        let align = winograd::BAND_ALIGNMENT;
+        let band_rows = bands.len() / (2 * row_len.max(1)) / align * align;
+        assert!(band_rows >= s.pad_h.max(align), "band buffers too small");
         let (first, second) = bands.split_at_mut(band_rows * row_len);
         let slots = [first, second];
         let mut pending: Option<Range<usize>> = None;
@@ -199,7 +200,7 @@ mod tests {
 
     /// In place, band by band, gives exactly what the convolution into another buffer gives, on
     /// every ISA (Winograd where the ISA runs it): heights that are and are not whole bands, bands
-    /// of the minimum two rows, ReLU on and off.
+    /// of the minimum four rows, ReLU on and off.
     #[test]
     fn in_place_convolution_matches_the_plain_one_exactly() {
         let mut words = vec![0f32; winograd::SCRATCH];
@@ -207,8 +208,9 @@ mod tests {
         let cases = [
             (37, 23, 64, 16, true),
             (16, 9, 32, 4, false),
-            (5, 40, 16, 2, true),
-            (1, 3, 8, 2, false),
+            (5, 40, 16, 4, true),
+            (1, 3, 8, 4, false),
+            (23, 6, 8, 8, false),
         ];
         for (seed, &(h, w, c, band_rows, relu)) in cases.iter().enumerate() {
             let seed = seed as u64;
