@@ -32,9 +32,9 @@ pub const BAND_ALIGNMENT: usize = 4;
 
 /// Fewest F(4×4, 3×3) tiles a slot must hold for a 3×3 convolution to use it rather than F(2×2, 3×3).
 /// Its 36 positions leave room for few tiles per run when the channels are many, and each product
-/// then streams its weights for few rows: with the update block's 256-channel inputs (19 tiles) it
-/// was no faster than F(2×2, 3×3), and its weights take 2.25 times the memory; the encoders' (28 tiles
-/// and more) ran 15–20% faster.
+/// then streams its weights for few rows: with the update block's 128- and 256-channel inputs (16–19
+/// tiles) it was no faster than F(2×2, 3×3), and its weights take 2.25 times the memory; the
+/// encoders' (28 tiles and more) ran 15–20% faster.
 const LARGE_TILES_PER_RUN: usize = 24;
 
 /// The fast algorithms, by the convolution shapes they apply to.
