@@ -31,11 +31,12 @@ pub const SCRATCH: usize = TASKS * SLOT;
 pub const BAND_ALIGNMENT: usize = 4;
 
 /// Fewest F(4×4, 3×3) tiles a slot must hold for a 3×3 convolution to use it rather than F(2×2, 3×3).
-/// Its 36 positions leave room for few tiles per run when the channels are many, and each product
-/// then streams its weights for few rows: with the update block's 128- and 256-channel inputs (16–19
-/// tiles) it was no faster than F(2×2, 3×3), and its weights take 2.25 times the memory; the
-/// encoders' (28 tiles and more) ran 15–20% faster.
-const LARGE_TILES_PER_RUN: usize = 24;
+/// Its 36 positions leave room for few tiles per run when the channels are many, each product then
+/// streams its weights for few rows, and its weights take 2.25 times the memory. Measured on the
+/// network (f32, 436×1024, 2 threads): the encoders' 64- and 96-channel layers (56 and 37 tiles) saved
+/// about 115 ms per frame for 8 MB; their 128-channel layer (28 tiles) 20 ms more for another 8 MB;
+/// the update block's 3×3 convolutions (16–19 tiles) were no faster.
+const LARGE_TILES_PER_RUN: usize = 32;
 
 /// The fast algorithms, by the convolution shapes they apply to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
