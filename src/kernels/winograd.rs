@@ -64,7 +64,45 @@ trait Scheme<const P: usize, const O: usize> {
     fn output<const N: usize>(m: &[[f32; N]; P]) -> [[f32; N]; O];
 }
 
+/// A 1-D transform `f` applied to the columns of an `I×I` patch (row-major, `N` channels at once) and
+/// then to the rows of the result: the `O×O` patch `Fᵀ x F` (`P = I·I`, `Q = O·O`).
+#[inline(always)]
+fn separable<const N: usize, const I: usize, const O: usize, const P: usize, const Q: usize>(
+    x: &[[f32; N]; P],
+    f: impl Fn([f32; I]) -> [f32; O],
+) -> [[f32; N]; Q] {
+    const { assert!(P == I * I && Q == O * O) };
+    let mut y = [[0f32; N]; Q];
+    for l in 0..N {
+        let mut t = [[0f32; I]; O];
+        for j in 0..I {
+            let column = f(std::array::from_fn(|i| x[I * i + j][l]));
+            for i in 0..O {
+                t[i][j] = column[i];
+            }
+        }
+        for (i, row) in t.iter().enumerate() {
+            for (j, v) in f(*row).into_iter().enumerate() {
+                y[O * i + j][l] = v;
+            }
+        }
+    }
+    y
+}
+
 struct F2x2K3x3;
+
+/// `Bᵀ x` of F(2, 3) on the points 0, ±1, ∞.
+#[inline(always)]
+fn bt4([a, b, c, d]: [f32; 4]) -> [f32; 4] {
+    [a - c, b + c, c - b, b - d]
+}
+
+/// `Aᵀ m` of F(2, 3).
+#[inline(always)]
+fn at4([a, b, c, d]: [f32; 4]) -> [f32; 2] {
+    [a + b + c, b - c - d]
+}
 
 impl Scheme<16, 4> for F2x2K3x3 {
     const TILE: (usize, usize) = (2, 2);
@@ -73,54 +111,12 @@ impl Scheme<16, 4> for F2x2K3x3 {
 
     #[inline(always)]
     fn input<const N: usize>(d: &[[f32; N]; 16]) -> [[f32; N]; 16] {
-        let mut t = [[0f32; N]; 16];
-        let mut v = [[0f32; N]; 16];
-        for l in 0..N {
-            // Columns: t = Bᵀ d, with Bᵀ (a, b, c, d) = (a − c, b + c, c − b, b − d).
-            for j in 0..4 {
-                let (a, b, c, e) = (d[j][l], d[4 + j][l], d[8 + j][l], d[12 + j][l]);
-                (t[j][l], t[4 + j][l], t[8 + j][l], t[12 + j][l]) = (a - c, b + c, c - b, b - e);
-            }
-            // Rows: V = t B, row i of which is Bᵀ of row i of t.
-            for i in 0..4 {
-                let (a, b, c, e) = (
-                    t[4 * i][l],
-                    t[4 * i + 1][l],
-                    t[4 * i + 2][l],
-                    t[4 * i + 3][l],
-                );
-                (
-                    v[4 * i][l],
-                    v[4 * i + 1][l],
-                    v[4 * i + 2][l],
-                    v[4 * i + 3][l],
-                ) = (a - c, b + c, c - b, b - e);
-            }
-        }
-        v
+        separable(d, bt4)
     }
 
     #[inline(always)]
     fn output<const N: usize>(m: &[[f32; N]; 16]) -> [[f32; N]; 4] {
-        let mut s = [[0f32; N]; 8];
-        let mut y = [[0f32; N]; 4];
-        for l in 0..N {
-            // Columns: s = Aᵀ M, with Aᵀ (a, b, c, d) = (a + b + c, b − c − d); then rows: Y = s A.
-            for j in 0..4 {
-                let (a, b, c, e) = (m[j][l], m[4 + j][l], m[8 + j][l], m[12 + j][l]);
-                (s[j][l], s[4 + j][l]) = (a + b + c, b - c - e);
-            }
-            for i in 0..2 {
-                let (a, b, c, e) = (
-                    s[4 * i][l],
-                    s[4 * i + 1][l],
-                    s[4 * i + 2][l],
-                    s[4 * i + 3][l],
-                );
-                (y[2 * i][l], y[2 * i + 1][l]) = (a + b + c, b - c - e);
-            }
-        }
-        y
+        separable(m, at4)
     }
 }
 
@@ -171,44 +167,12 @@ impl Scheme<36, 16> for F4x4K3x3 {
 
     #[inline(always)]
     fn input<const N: usize>(d: &[[f32; N]; 36]) -> [[f32; N]; 36] {
-        let mut v = [[0f32; N]; 36];
-        for l in 0..N {
-            // Columns: t = Bᵀ d; then rows: V = t B, row i of which is Bᵀ of row i of t.
-            let mut t = [[0f32; 6]; 6];
-            for j in 0..6 {
-                let column = bt6(std::array::from_fn(|i| d[6 * i + j][l]));
-                for i in 0..6 {
-                    t[i][j] = column[i];
-                }
-            }
-            for (i, row) in t.iter().enumerate() {
-                for (j, x) in bt6(*row).into_iter().enumerate() {
-                    v[6 * i + j][l] = x;
-                }
-            }
-        }
-        v
+        separable(d, bt6)
     }
 
     #[inline(always)]
     fn output<const N: usize>(m: &[[f32; N]; 36]) -> [[f32; N]; 16] {
-        let mut y = [[0f32; N]; 16];
-        for l in 0..N {
-            // Columns: s = Aᵀ M; then rows: Y = s A.
-            let mut s = [[0f32; 6]; 4];
-            for j in 0..6 {
-                let column = at6(std::array::from_fn(|i| m[6 * i + j][l]));
-                for i in 0..4 {
-                    s[i][j] = column[i];
-                }
-            }
-            for (i, row) in s.iter().enumerate() {
-                for (j, x) in at6(*row).into_iter().enumerate() {
-                    y[4 * i + j][l] = x;
-                }
-            }
-        }
-        y
+        separable(m, at6)
     }
 }
 
