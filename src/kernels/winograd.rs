@@ -120,16 +120,13 @@ impl Scheme<16, 4> for F2x2K3x3 {
     }
 }
 
-/// `G g Gᵀ` of one 3×3 kernel for F(2×2, 3×3) (row-major 4×4), with `G` = [1 0 0; ½ ½ ½; ½ −½ ½; 0 0 1].
-fn transform_3x3_f2(g: &[f32]) -> Vec<f32> {
-    let column = |a: f64, b: f64, c: f64| [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
-    let g: Vec<f64> = g.iter().map(|&v| f64::from(v)).collect();
-    let gg: Vec<[f64; 4]> = (0..3).map(|k| column(g[k], g[3 + k], g[6 + k])).collect();
-    (0..4)
-        .flat_map(|i| column(gg[0][i], gg[1][i], gg[2][i]))
-        .map(|v| v as f32)
-        .collect()
-}
+/// `G` of F(2, 3) on the points 0, ±1, ∞.
+const F2K3_G: [[f64; 3]; 4] = [
+    [1.0, 0.0, 0.0],
+    [0.5, 0.5, 0.5],
+    [0.5, -0.5, 0.5],
+    [0.0, 0.0, 1.0],
+];
 
 struct F4x4K3x3;
 
@@ -186,14 +183,18 @@ const F4K3_G: [[f64; 3]; 6] = [
     [0.0, 0.0, 1.0],
 ];
 
-/// `G g Gᵀ` of one 3×3 kernel for F(4×4, 3×3) (row-major 6×6).
-fn transform_3x3_f4(g: &[f32]) -> Vec<f32> {
-    let g: Vec<f64> = g.iter().map(|&v| f64::from(v)).collect();
-    let apply = |x: [f64; 3]| F4K3_G.map(|row| row[0] * x[0] + row[1] * x[1] + row[2] * x[2]);
-    // Columns first (6×3), then each row of that.
-    let columns: Vec<[f64; 6]> = (0..3).map(|k| apply([g[k], g[3 + k], g[6 + k]])).collect();
-    (0..6)
-        .flat_map(|i| apply([columns[0][i], columns[1][i], columns[2][i]]))
+/// `G x`, in f64, each sum in tap order.
+fn times<const R: usize, const K: usize>(g: &[[f64; K]; R], x: [f64; K]) -> [f64; R] {
+    g.map(|row| row.iter().zip(x).fold(0.0, |sum, (a, b)| sum + a * b))
+}
+
+/// `G g Gᵀ` of one 3×3 kernel (row-major `R×R`).
+fn transform_3x3<const R: usize>(g: &[f32], gm: &[[f64; 3]; R]) -> Vec<f32> {
+    let g: [f64; 9] = std::array::from_fn(|i| f64::from(g[i]));
+    // Columns first (R×3), then each row of that.
+    let columns: [[f64; R]; 3] = std::array::from_fn(|k| times(gm, [g[k], g[3 + k], g[6 + k]]));
+    (0..R)
+        .flat_map(|i| times(gm, [columns[0][i], columns[1][i], columns[2][i]]))
         .map(|v| v as f32)
         .collect()
 }
@@ -224,15 +225,9 @@ const F4K5_G: [[f64; 5]; 8] = {
 
 /// `G g` of one 5-tap kernel.
 fn transform_5(g: &[f32]) -> Vec<f32> {
-    F4K5_G
-        .iter()
-        .map(|row| {
-            row.iter()
-                .zip(g)
-                .map(|(a, &b)| a * f64::from(b))
-                .sum::<f64>() as f32
-        })
-        .collect()
+    times(&F4K5_G, std::array::from_fn(|k| f64::from(g[k])))
+        .map(|v| v as f32)
+        .to_vec()
 }
 
 /// F(4, 5) along rows (1×5 kernel, padding (0, 2)) or, `ALONG_COLUMNS`, along columns (5×1, (2, 0)):
@@ -305,9 +300,9 @@ impl Winograd {
         let (algorithm, positions, transform): (_, usize, KernelTransform) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
                 (3, 3, 1, 1) if SLOT / (36 * (s.cin + s.cout)) >= LARGE_TILES_PER_RUN => {
-                    (Algorithm::F4x4K3x3, 36, transform_3x3_f4)
+                    (Algorithm::F4x4K3x3, 36, |g| transform_3x3(g, &F4K3_G))
                 }
-                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, transform_3x3_f2),
+                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, |g| transform_3x3(g, &F2K3_G)),
                 (1, 5, 0, 2) => (Algorithm::F4K1x5, 8, transform_5),
                 (5, 1, 2, 0) => (Algorithm::F4K5x1, 8, transform_5),
                 _ => return None,
