@@ -245,6 +245,17 @@ pub(crate) enum NetRef<'a> {
     Int8(&'a Net<u8>),
 }
 
+impl NetRef<'_> {
+    /// Whether the network runs its feature encoder in f32 inside another precision.
+    pub(crate) fn float_features(&self) -> bool {
+        match self {
+            NetRef::F32(net) => net.float_features(),
+            NetRef::F16(net) => net.float_features(),
+            NetRef::Int8(net) => net.float_features(),
+        }
+    }
+}
+
 /// Loaded, immutable weights. Cloning is cheap; one model serves any number of sessions and threads.
 #[derive(Clone)]
 pub struct Model {

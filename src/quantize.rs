@@ -28,9 +28,15 @@ pub struct QuantizeOptions {
     /// The flow error against f32 on the calibration pairs (mean over pairs of the mean EPE, and the
     /// largest 99th percentile, px) the sensitivity search keeps layers out of int8 to meet.
     pub target: (f64, f64),
+    /// Whether the search may also keep the feature encoder in f32 (`FLOAT_FEATURES`). It lowers the
+    /// int8 error most on real frames, but costs about a quarter more time and nearly triples the
+    /// arena, and the int8 flow is then no longer bit-identical across ISA paths (the f32 encoder's
+    /// rounding differs between them, and can move a feature to a neighbouring code).
+    pub float_features: bool,
 }
 
-/// Layers the int8 runtime can compute in float, which the search may keep out of int8.
+/// Layers the int8 runtime can compute in float with the same result on every ISA path (plain f32
+/// loops), which the search may keep out of int8.
 const FLOAT_CANDIDATES: [&str; 2] = [crate::model::update::CONVF1, crate::model::update::GRU_FLOW];
 
 /// Calibrates `model_bytes` (a csflow model file) on `pairs` and returns the quantized model file.
@@ -115,7 +121,11 @@ pub fn quantize_with_log(
         Ok((total, seconds))
     };
     let mut metadata = weights.metadata.clone();
-    let (float, search, timed) = search_float_layers(evaluate, options.target)?;
+    let mut candidates = FLOAT_CANDIDATES.to_vec();
+    if options.float_features {
+        candidates.insert(0, crate::model::csflow::FLOAT_FEATURES);
+    }
+    let (float, search, timed) = search_float_layers(evaluate, &candidates, options.target)?;
     metadata.insert("int8_calibration".into(), options.description.clone());
     metadata.insert("int8_float_layers".into(), search);
     metadata.insert(
@@ -137,6 +147,7 @@ pub fn quantize_with_log(
 /// a description of each step (for the file's metadata), and the steps with their int8 time.
 fn search_float_layers(
     evaluate: impl Fn(&BTreeSet<String>) -> Result<(FlowError, f64)>,
+    candidates: &[&str],
     target: (f64, f64),
 ) -> Result<(BTreeSet<String>, String, Vec<String>)> {
     let describe = |e: FlowError| format!("mean {:.4} px, p99 {:.4} px", e.mean, e.p99);
@@ -144,7 +155,7 @@ fn search_float_layers(
     let (mut error, seconds) = evaluate(&float)?;
     let mut log = vec![format!("all int8: {}", describe(error))];
     let mut timed = vec![format!("{}; int8 {seconds:.3} s", log[0])];
-    let mut remaining: Vec<&str> = FLOAT_CANDIDATES.to_vec();
+    let mut remaining: Vec<&str> = candidates.to_vec();
     while (error.mean > target.0 || error.p99 > target.1) && !remaining.is_empty() {
         let mut best: Option<(usize, FlowError, f64)> = None;
         for (i, layer) in remaining.iter().enumerate() {

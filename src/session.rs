@@ -95,22 +95,34 @@ impl SessionOptions {
         })
     }
 
-    /// Bytes of arena a session with these options needs.
+    /// Bytes of arena a session with these options needs with any model: an int8 model whose
+    /// calibration keeps the feature encoder in float needs more than one that does not
+    /// (`arena_bytes_for` gives a model's own figure).
     pub fn arena_bytes(&self) -> Result<usize> {
-        self.arena_words()?
-            .checked_mul(std::mem::size_of::<f32>())
-            .filter(|&b| b <= isize::MAX as usize)
-            .ok_or_else(|| Error::OutOfMemory("the arena would exceed the address space".into()))
+        bytes(self.arena_words(self.precision == Precision::Int8)?)
     }
 
-    fn arena_words(&self) -> Result<usize> {
+    /// Bytes of arena a session with these options needs with `model`.
+    pub fn arena_bytes_for(&self, model: &Model) -> Result<usize> {
+        bytes(self.arena_words(model.net(self.precision)?.float_features())?)
+    }
+
+    /// Words of the arena, with or without room for an f32 feature encoder (see `Plan::arena_words`).
+    pub(crate) fn arena_words(&self, float_features: bool) -> Result<usize> {
         let plan = self.plan()?;
         Ok(match self.precision {
-            Precision::F32 => plan.arena_words::<f32>(),
-            Precision::F16 => plan.arena_words::<half::f16>(),
-            Precision::Int8 => plan.arena_words::<u8>(),
+            Precision::F32 => plan.arena_words::<f32>(float_features),
+            Precision::F16 => plan.arena_words::<half::f16>(float_features),
+            Precision::Int8 => plan.arena_words::<u8>(float_features),
         })
     }
+}
+
+fn bytes(words: usize) -> Result<usize> {
+    words
+        .checked_mul(std::mem::size_of::<f32>())
+        .filter(|&b| b <= isize::MAX as usize)
+        .ok_or_else(|| Error::OutOfMemory("the arena would exceed the address space".into()))
 }
 
 enum Memory<'a> {
@@ -301,9 +313,9 @@ impl Session<'static> {
         options: SessionOptions,
         extra: usize,
     ) -> Result<Session<'static>> {
-        model.net(options.precision)?;
+        let float_features = model.net(options.precision)?.float_features();
         let bytes = options
-            .arena_words()?
+            .arena_words(float_features)?
             .checked_add(extra)
             .and_then(|w| w.checked_mul(4))
             .filter(|&b| b <= isize::MAX as usize)
@@ -347,7 +359,8 @@ impl<'a> Session<'a> {
         arena: &'a mut [f32],
         extra: usize,
     ) -> Result<Session<'a>> {
-        let needed = options.arena_words()? + extra;
+        let float_features = model.net(options.precision)?.float_features();
+        let needed = options.arena_words(float_features)? + extra;
         if arena.len() < needed {
             return Err(invalid(format!(
                 "arena holds {} bytes, the session needs {}",
@@ -360,7 +373,7 @@ impl<'a> Session<'a> {
 
     fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
         options.validate()?;
-        model.net(options.precision)?;
+        let float_features = model.net(options.precision)?.float_features();
         let isa = IsaToken::resolve(options.max_isa).map_err(invalid)?;
         let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
@@ -387,11 +400,11 @@ impl<'a> Session<'a> {
             plan: options.plan()?,
             driver,
             memory,
-            net_words: options.arena_words()?,
+            net_words: options.arena_words(float_features)?,
             kernel_words: match options.precision {
-                Precision::F32 => Plan::kernel_scratch_words::<f32>(),
-                Precision::F16 => Plan::kernel_scratch_words::<half::f16>(),
-                Precision::Int8 => Plan::kernel_scratch_words::<u8>(),
+                Precision::F32 => Plan::kernel_scratch_words::<f32>(float_features),
+                Precision::F16 => Plan::kernel_scratch_words::<half::f16>(float_features),
+                Precision::Int8 => Plan::kernel_scratch_words::<u8>(float_features),
             },
             budget: Budget::default(),
             control: Arc::new(RunControl(AtomicU8::new(IDLE))),
@@ -420,10 +433,9 @@ impl<'a> Session<'a> {
         self.iters
     }
 
+    /// Bytes of the network's arena (`SessionOptions::arena_bytes_for` its model).
     pub fn arena_bytes(&self) -> usize {
-        self.options
-            .arena_bytes()
-            .expect("options were validated at creation")
+        self.net_words * std::mem::size_of::<f32>()
     }
 
     /// Computes the flow from `frame1` to `frame2` (same size, at most the planned size), within the

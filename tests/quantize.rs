@@ -98,6 +98,7 @@ fn quantize_is_deterministic_and_its_output_runs_int8() {
         clip: 1e-4,
         description: "small".into(),
         target: (0.3, 3.0),
+        float_features: false,
     };
     let model_bytes = csflow::bundled_model_bytes().unwrap();
     let pairs = [(image(&frames.0), image(&frames.1))];

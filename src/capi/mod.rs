@@ -948,14 +948,14 @@ pub unsafe extern "C" fn csflow_session_arena_size(
 ) -> CsflowStatus {
     entry("csflow_session_arena_size", || {
         // SAFETY: a live model or NULL (caller contract); NULL is reported.
-        unsafe { util::as_ref(model, "model") }?;
+        let model = unsafe { util::as_ref(model, "model") }?;
         let out = OutPtr::new(arena_size, "arena_size")?;
         // SAFETY: NULL or a versioned struct of at least its `struct_size` (caller contract).
         let mut o = unsafe { read_options(options) }?;
         o.arena = std::ptr::null_mut();
         o.arena_size = 0;
         // SAFETY: the options' `cpu_cores` are the caller's to keep readable for the call.
-        out.write(unsafe { o.to_rust() }?.arena_bytes()?);
+        out.write(unsafe { o.to_rust() }?.arena_bytes_for(&model.model)?);
         Ok(())
     })
 }

@@ -470,7 +470,7 @@ pub unsafe extern "C" fn csflow_stream_arena_size(
 ) -> CsflowStatus {
     entry("csflow_stream_arena_size", || {
         // SAFETY: the struct pointer is NULL or a versioned struct of at least its `struct_size` (caller contract); the reader checks it before reading further.
-        unsafe { util::as_ref(model, "model") }?;
+        let model = unsafe { util::as_ref(model, "model") }?;
         let out = OutPtr::new(arena_size, "arena_size")?;
         // SAFETY: the struct pointer is NULL or a versioned struct of at least its `struct_size` (caller contract); the reader checks it before reading further.
         let mut o = unsafe { read_options(session_options) }?;
@@ -479,7 +479,7 @@ pub unsafe extern "C" fn csflow_stream_arena_size(
         // SAFETY: the struct pointer is NULL or a versioned struct of at least its `struct_size` (caller contract); the reader checks it before reading further.
         let stream = unsafe { read_stream_options(stream_options) }?;
         // SAFETY: the options' `cpu_cores` are the caller's to keep readable for the call.
-        out.write(stream.arena_bytes(&unsafe { o.to_rust() }?)?);
+        out.write(stream.arena_bytes_for(&unsafe { o.to_rust() }?, &model.model)?);
         Ok(())
     })
 }

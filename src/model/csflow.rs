@@ -1,7 +1,7 @@
 //! The whole network (the reference's `CSFlow.forward` in test mode), run on one planned arena, for any
 //! precision: `Net<f32>` is the reference, `Net<f16>` stores half floats, `Net<u8>` is the int8 profile.
 
-use super::build::{Builder, NetElement};
+use super::build::{Builder, NetElement, QuantSource};
 use super::corr::{self, PyramidQuant, LOOKUP_CHANNELS, LOOKUP_POINTS};
 use super::cri::initial_flow;
 use super::ctx::{Ctx, FEATURES};
@@ -25,10 +25,20 @@ use rayon::prelude::*;
 
 const FEATURES_POINT: &str = "fnet.conv2";
 const CONTEXT_POINT: &str = "cnet.conv2";
+/// The name under which the int8 section keeps the whole feature encoder in float.
+pub const FLOAT_FEATURES: &str = "fnet";
+
+/// The feature encoder in the network's own precision or, where the int8 sensitivity search keeps it
+/// out of int8 (`FLOAT_FEATURES`), in f32 with only its output quantized: the flow is more sensitive to
+/// its rounding than to any other layer's.
+enum FeatureEncoder<T: NetElement> {
+    Native(Encoder<T>),
+    Float(Encoder<f32>),
+}
 
 pub struct Net<T: NetElement> {
     image_q: Quant,
-    fnet: Encoder<T>,
+    fnet: FeatureEncoder<T>,
     cnet: Encoder<T>,
     context_q: Quant,
     strip: StripCorrelation<T>,
@@ -95,26 +105,38 @@ impl Plan {
             + footprint::<Quant>(&[pooled_q])
     }
 
-    /// Words of the fast convolutions' scratch, at the end of the arena (see `Ctx::conv2d`).
-    pub fn kernel_scratch_words<T: NetElement>() -> usize {
-        if T::WINOGRAD {
+    /// The f32 feature encoder's output, then its scratch (see `FeatureEncoder::Float`).
+    fn float_features_words(&self) -> usize {
+        let (h, w) = self.grid();
+        footprint::<f32>(&[h * w * FEATURES]) + footprint::<f32>(&self.encoder_scratch::<f32>())
+    }
+
+    /// Words of the fast convolutions' scratch, at the end of the arena (see `Ctx::conv2d`), for
+    /// precision `T` with or without a float feature encoder.
+    pub fn kernel_scratch_words<T: NetElement>(float_features: bool) -> usize {
+        if T::WINOGRAD || float_features {
             footprint::<f32>(&[winograd::SCRATCH])
         } else {
             0
         }
     }
 
-    /// Words (4 bytes) of the arena for precision `T`. The encoders run before the reals exist, so
-    /// their scratch overlaps the reals and the refinement's scratch.
-    pub fn arena_words<T: NetElement>(&self) -> usize {
+    /// Words (4 bytes) of the arena for precision `T`, with or without a float feature encoder. The
+    /// encoders run before the reals exist, so their scratch overlaps the reals and the refinement's
+    /// scratch.
+    pub fn arena_words<T: NetElement>(&self, float_features: bool) -> usize {
         let refinement = footprint::<f32>(&self.reals())
             + footprint::<i32>(&[self.feature_sums::<T>()])
             + self
                 .strip_words::<T>()
                 .max(footprint::<T>(&self.update_scratch::<T>()));
+        let mut encoders = footprint::<T>(&self.encoder_scratch::<T>());
+        if float_features {
+            encoders = encoders.max(self.float_features_words());
+        }
         footprint::<T>(&self.persistent())
-            + refinement.max(footprint::<T>(&self.encoder_scratch::<T>()))
-            + Self::kernel_scratch_words::<T>()
+            + refinement.max(encoders)
+            + Self::kernel_scratch_words::<T>(float_features)
     }
 
     /// The tensors that live for the whole frame, and the rest of the arena: the encoders' scratch,
@@ -209,7 +231,25 @@ impl<T: NetElement> Net<T> {
         let image_q = b.fixed(-1.0, 1.0);
         let features_q = b.point(FEATURES_POINT);
         let context_q = b.point(CONTEXT_POINT);
-        let fnet = Encoder::load(b, "fnet", Norm::Instance, image_q, features_q);
+        let fnet = if b.keeps_float(FLOAT_FEATURES) {
+            let float = Builder::new(b.weights, QuantSource::Float);
+            let identity = Quant::IDENTITY;
+            FeatureEncoder::Float(Encoder::load(
+                &float,
+                "fnet",
+                Norm::Instance,
+                identity,
+                identity,
+            ))
+        } else {
+            FeatureEncoder::Native(Encoder::load(
+                b,
+                "fnet",
+                Norm::Instance,
+                image_q,
+                features_q,
+            ))
+        };
         let cnet = Encoder::load(b, "cnet", Norm::Batch, image_q, context_q);
         let strip = StripCorrelation::load(b, features_q);
         let pyramid_q = PyramidQuant {
@@ -226,6 +266,11 @@ impl<T: NetElement> Net<T> {
             pyramid_q,
             update,
         }
+    }
+
+    /// Whether the feature encoder runs in f32 (the arena must have room for it: `Plan::arena_words`).
+    pub fn float_features(&self) -> bool {
+        matches!(self.fnet, FeatureEncoder::Float(_))
     }
 
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
@@ -285,18 +330,54 @@ impl<T: NetElement> Net<T> {
         features: Option<&mut [T]>,
         context: Option<(&mut [T], Layout)>,
     ) {
-        let [image, a, b, c] = Carver::new(scratch).take_array::<T, 4>(plan.encoder_scratch::<T>());
-        let il =
-            Layout::dense(pad.height, pad.width, Encoder::<T>::IMAGE_CHANNELS).with_q(self.image_q);
-        normalise_padded(frame, &ctx.yuv, pad, image, il);
         if let Some(features) = features {
             let grid = Layout::dense(pad.height / 8, pad.width / 8, FEATURES)
                 .with_q(self.pyramid_q.features);
-            self.fnet
-                .run(ctx, image, il, [&mut *a, &mut *b, &mut *c], features, grid);
+            match &self.fnet {
+                FeatureEncoder::Native(fnet) => {
+                    let image_q = self.image_q;
+                    run_encoder(
+                        fnet, ctx, plan, frame, pad, image_q, scratch, features, grid,
+                    );
+                }
+                FeatureEncoder::Float(fnet) => {
+                    let mut carver = Carver::new(&mut *scratch);
+                    let real = carver.take::<f32>(grid.span());
+                    // Its layers are not quantization points: an int8 report shows only its output.
+                    let quiet = Ctx {
+                        observer: None,
+                        ..*ctx
+                    };
+                    let rl = grid.with_q(Quant::IDENTITY);
+                    let identity = Quant::IDENTITY;
+                    run_encoder(
+                        fnet,
+                        &quiet,
+                        plan,
+                        frame,
+                        pad,
+                        identity,
+                        carver.rest(),
+                        real,
+                        rl,
+                    );
+                    quantize_features(real, features, grid);
+                    ctx.observe(FEATURES_POINT, features, grid);
+                }
+            }
         }
         if let Some((out, l)) = context {
-            self.cnet.run(ctx, image, il, [a, b, c], out, l);
+            run_encoder(
+                &self.cnet,
+                ctx,
+                plan,
+                frame,
+                pad,
+                self.image_q,
+                scratch,
+                out,
+                l,
+            );
         }
     }
 
@@ -435,6 +516,34 @@ impl<T: NetElement> Net<T> {
         }
         governor.report(stop)
     }
+}
+
+/// Normalises and pads `frame` into the start of `scratch` (quantized as `image_q`) and runs `encoder`
+/// on it, with the rest of `scratch` as its working buffers, into `out` (`ol`).
+#[allow(clippy::too_many_arguments)]
+fn run_encoder<U: NetElement>(
+    encoder: &Encoder<U>,
+    ctx: &Ctx,
+    plan: &Plan,
+    frame: &Image,
+    pad: Padding,
+    image_q: Quant,
+    scratch: &mut [f32],
+    out: &mut [U],
+    ol: Layout,
+) {
+    let [image, a, b, c] = Carver::new(scratch).take_array::<U, 4>(plan.encoder_scratch::<U>());
+    let il = Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(image_q);
+    normalise_padded(frame, &ctx.yuv, pad, image, il);
+    encoder.run(ctx, image, il, [a, b, c], out, ol);
+}
+
+/// The float feature encoder's dense output in the network's stored features (`l`).
+fn quantize_features<T: Element>(real: &[f32], features: &mut [T], l: Layout) {
+    features[..l.span()]
+        .par_iter_mut()
+        .zip(&real[..l.span()])
+        .for_each(|(v, &r)| *v = T::encode(r, l.q));
 }
 
 /// `coords[p] = grid(p) + offset[p]`: the coordinate grid (x = column, y = row) plus a flow.

@@ -26,6 +26,11 @@ pub struct Args {
     /// Likewise, the largest 99th-percentile EPE (px).
     #[arg(long, default_value_t = 3.0)]
     target_p99: f64,
+    /// Let the search also keep the feature encoder in f32: the largest cut in int8's error on real
+    /// frames, for about a quarter more time and nearly three times the arena; the int8 flow is then
+    /// no longer bit-identical across instruction sets.
+    #[arg(long)]
+    float_features: bool,
     #[command(flatten)]
     common: Common,
 }
@@ -95,6 +100,7 @@ pub fn run(args: &Args) -> CliResult<()> {
         clip: args.clip,
         description,
         target: (args.target_mean, args.target_p99),
+        float_features: args.float_features,
     };
     let start = Instant::now();
     let (bytes, search) =
