@@ -307,7 +307,9 @@ pub struct QuantReport {
     pub flow: FlowError,
 }
 
-/// Runs `precision` and f32 on one pair with the same options and compares every quantization point.
+/// Runs `precision` and f32 on one pair with the same options and compares every quantization point,
+/// each occurrence with the same occurrence in the other run. Points of layers the profile computes in
+/// float (an int8 feature encoder kept in f32 shows only its output) are not listed.
 pub fn quantization_report(
     model: &Model,
     frame1: &Image,
@@ -335,8 +337,18 @@ pub fn quantization_report(
     };
     let reference = record(crate::Precision::F32)?;
     let quantized = record(options.precision)?;
+    let mut occurrences: BTreeMap<&str, std::collections::VecDeque<&[f32]>> = BTreeMap::new();
+    for (name, q) in &quantized {
+        occurrences.entry(name).or_default().push_back(q);
+    }
     let mut report: Vec<PointError> = Vec::new();
-    for ((name, f), (_, q)) in reference.iter().zip(&quantized) {
+    for (name, f) in &reference {
+        let Some(q) = occurrences
+            .get_mut(name.as_str())
+            .and_then(|o| o.pop_front())
+        else {
+            continue;
+        };
         let err = relative_rms(f, q);
         match report.iter_mut().find(|p| &p.name == name) {
             Some(p) => {

@@ -121,6 +121,18 @@ fn a_float_feature_encoder_is_kept_only_when_asked_and_brings_int8_closer_to_f32
     );
     assert!(small < large && large <= int8.arena_bytes().unwrap());
     assert_eq!(Session::new(&model, int8).unwrap().arena_bytes(), large);
+    // The report lists of the encoder only its quantized output, whose error is the codes' rounding.
+    let f = pair("small");
+    let report = csflow::quantization_report(&model, &image(&f.0), &image(&f.1), int8).unwrap();
+    let features: Vec<_> = report
+        .points
+        .iter()
+        .filter(|p| p.name.starts_with("fnet."))
+        .collect();
+    assert!(
+        features.len() == 1 && features[0].name == "fnet.conv2" && features[0].first < 0.02,
+        "{features:?}"
+    );
     // Each ISA path's own f32 rounding reaches the features' codes: close, not bit-identical.
     for isa in [Isa::Scalar, Isa::Avx2] {
         let other = int8_flow(&kept, Some(isa));
