@@ -30,6 +30,7 @@ pub mod metrics;
 mod model;
 mod profile;
 mod quantize;
+mod release;
 mod session;
 pub mod threads;
 pub mod visualize;
@@ -279,7 +280,7 @@ pub fn bundled_model_bytes() -> Option<&'static [u8]> {
 impl Model {
     /// Parses and validates a model file held in memory (the bytes are not kept).
     pub fn from_bytes(bytes: &[u8]) -> Result<Model> {
-        Model::from_weights(weights::WeightFile::parse(bytes)?)
+        Model::from_bytes_for(bytes, &[Precision::F32, Precision::F16, Precision::Int8])
     }
 
     /// `from_bytes`, building only the networks of `precisions` (each costs memory: about 21 MB for
@@ -287,7 +288,9 @@ impl Model {
     /// file is still validated; an int8 section is checked against the network only when `Int8` is
     /// asked for.
     pub fn from_bytes_for(bytes: &[u8], precisions: &[Precision]) -> Result<Model> {
-        Model::from_weights_for(weights::WeightFile::parse(bytes)?, precisions)
+        let model = Model::from_weights_for(weights::WeightFile::parse(bytes)?, precisions);
+        release::trim_heap();
+        model
     }
 
     pub(crate) fn from_weights(file: weights::WeightFile) -> Result<Model> {
@@ -378,13 +381,15 @@ impl Model {
     /// The weights compiled into the library (feature `bundled-model`): see the README for what they are.
     #[cfg(feature = "bundled-model")]
     pub fn bundled() -> Result<Model> {
-        Model::from_bytes(BUNDLED)
+        Model::bundled_for(&[Precision::F32, Precision::F16, Precision::Int8])
     }
 
     /// `bundled`, building only the networks of `precisions` (see `from_bytes_for`).
     #[cfg(feature = "bundled-model")]
     pub fn bundled_for(precisions: &[Precision]) -> Result<Model> {
-        Model::from_bytes_for(BUNDLED, precisions)
+        let model = Model::from_bytes_for(BUNDLED, precisions);
+        release::release_static(BUNDLED);
+        model
     }
 
     #[cfg(not(feature = "bundled-model"))]

@@ -81,15 +81,11 @@ impl Plan {
         corr::sums_len::<T>(h, w)
     }
 
-    /// Image, then the encoders' two working buffers and their band buffers.
-    fn encoder_scratch<T: NetElement>(&self) -> [usize; 4] {
+    /// The encoders' two working buffers (the image they read at the start of the second) and their
+    /// band buffers.
+    fn encoder_scratch<T: NetElement>(&self) -> [usize; 3] {
         let [buffer, bands] = Encoder::<T>::scratch_len(self.height, self.width);
-        [
-            self.height * self.width * Encoder::<T>::IMAGE_CHANNELS,
-            buffer,
-            buffer,
-            bands,
-        ]
+        [buffer, buffer, bands]
     }
 
     fn update_scratch<T: NetElement>(&self) -> [usize; 6] {
@@ -518,8 +514,8 @@ impl<T: NetElement> Net<T> {
     }
 }
 
-/// Normalises and pads `frame` into the start of `scratch` (quantized as `image_q`) and runs `encoder`
-/// on it, with the rest of `scratch` as its working buffers, into `out` (`ol`).
+/// Normalises and pads `frame` (quantized as `image_q`) into the encoder's second working buffer in
+/// `scratch` and runs `encoder` on it into `out` (`ol`).
 #[allow(clippy::too_many_arguments)]
 fn run_encoder<U: NetElement>(
     encoder: &Encoder<U>,
@@ -532,10 +528,10 @@ fn run_encoder<U: NetElement>(
     out: &mut [U],
     ol: Layout,
 ) {
-    let [image, a, b, c] = Carver::new(scratch).take_array::<U, 4>(plan.encoder_scratch::<U>());
+    let [a, b, c] = Carver::new(scratch).take_array::<U, 3>(plan.encoder_scratch::<U>());
     let il = Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(image_q);
-    normalise_padded(frame, &ctx.yuv, pad, image, il);
-    encoder.run(ctx, image, il, [a, b, c], out, ol);
+    normalise_padded(frame, &ctx.yuv, pad, b, il);
+    encoder.run(ctx, il, [a, b, c], out, ol);
 }
 
 /// The float feature encoder's dense output in the network's stored features (`l`).

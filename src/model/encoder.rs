@@ -143,9 +143,10 @@ impl<T: NetElement> Encoder<T> {
     }
 
     /// Elements of the two working buffers and of the band buffers `run` needs for a padded `h × w`
-    /// image.
+    /// image (a working buffer also holds the image: 64 channels at half size are 16 per pixel).
     pub fn scratch_len(h: usize, w: usize) -> [usize; 2] {
         let widest_row = (w / 2) * 64;
+        const { assert!(Self::IMAGE_CHANNELS <= 16) };
         [(h / 2) * widest_row, 2 * BAND_ROWS * widest_row]
     }
 
@@ -204,20 +205,13 @@ impl<T: NetElement> Encoder<T> {
         }
     }
 
-    /// Encodes a normalised, padded image (`il`) into `out` (`ol`: 256 channels at 1/8 size), with
-    /// two working buffers: a block's second convolution runs in place, and a downsampling block's
-    /// two branches share the second buffer (each at most 3/8 of it).
-    pub fn run(
-        &self,
-        ctx: &Ctx,
-        image: &[T],
-        il: Layout,
-        scratch: [&mut [T]; 3],
-        out: &mut [T],
-        ol: Layout,
-    ) {
+    /// Encodes a normalised, padded image (`il`, at the start of the second working buffer) into
+    /// `out` (`ol`: 256 channels at 1/8 size), with two working buffers: the stem reads the image
+    /// from the second and writes the first, a block's second convolution runs in place, and a
+    /// downsampling block's two branches share the second buffer (each at most 3/8 of it).
+    pub fn run(&self, ctx: &Ctx, il: Layout, scratch: [&mut [T]; 3], out: &mut [T], ol: Layout) {
         let [mut x, mut t, bands] = scratch;
-        let mut xl = self.stage(ctx, &self.stem, image, il, x, true);
+        let mut xl = self.stage(ctx, &self.stem, t, il, x, true);
         for block in &self.blocks {
             let yl = self.stage(ctx, &block.conv1, x, xl, t, true);
             let (y, rest) = t.split_at_mut(yl.span());
