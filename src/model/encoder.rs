@@ -12,7 +12,7 @@ use crate::weights::ENCODER_BLOCKS;
 const EPS: f32 = 1e-5;
 
 /// Output rows per band of an in-place convolution (`Ctx::conv2d_in_place`).
-const BAND_ROWS: usize = 16;
+const BAND_ROWS: usize = 8;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Norm {

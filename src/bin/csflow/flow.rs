@@ -52,6 +52,9 @@ pub fn run(args: &Args) -> CliResult<()> {
         .run(&f1, &f2, &mut FlowOutput::dense(&mut flow, w))
         .map_err(|e| e.to_string())?;
     let seconds = start.elapsed().as_secs_f64();
+    let (iters, isa) = (session.iters(), session.isa());
+    // The arena and the weights are done with: the outputs are encoded without them in memory.
+    drop((session, model));
     if let Some(output) = &args.output {
         csflow::flo::write(output, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
     }
@@ -64,11 +67,6 @@ pub fn run(args: &Args) -> CliResult<()> {
         csflow::formats::kitti::write(path, &FlowMap::dense(w, h, flow))
             .map_err(|e| e.to_string())?;
     }
-    eprintln!(
-        "{w}x{h}, {} iterations, {threads} threads, {}: {:.3} s",
-        session.iters(),
-        session.isa(),
-        seconds
-    );
+    eprintln!("{w}x{h}, {iters} iterations, {threads} threads, {isa}: {seconds:.3} s");
     Ok(())
 }
