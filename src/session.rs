@@ -99,16 +99,21 @@ impl SessionOptions {
     /// calibration keeps the feature encoder in float needs more than one that does not
     /// (`arena_bytes_for` gives a model's own figure).
     pub fn arena_bytes(&self) -> Result<usize> {
-        bytes(self.arena_words(self.precision == Precision::Int8)?)
+        bytes(self.arena_words(None)?)
     }
 
     /// Bytes of arena a session with these options needs with `model`.
     pub fn arena_bytes_for(&self, model: &Model) -> Result<usize> {
-        bytes(self.arena_words(model.net(self.precision)?.float_features())?)
+        bytes(self.arena_words(Some(model))?)
     }
 
-    /// Words of the arena, with or without room for an f32 feature encoder (see `Plan::arena_words`).
-    pub(crate) fn arena_words(&self, float_features: bool) -> Result<usize> {
+    /// Words of the arena with `model`, or (`None`) with any model: then with room for an f32 feature
+    /// encoder in int8 (see `Plan::arena_words`).
+    pub(crate) fn arena_words(&self, model: Option<&Model>) -> Result<usize> {
+        let float_features = match model {
+            Some(model) => model.net(self.precision)?.float_features(),
+            None => self.precision == Precision::Int8,
+        };
         let plan = self.plan()?;
         Ok(match self.precision {
             Precision::F32 => plan.arena_words::<f32>(float_features),
@@ -313,9 +318,8 @@ impl Session<'static> {
         options: SessionOptions,
         extra: usize,
     ) -> Result<Session<'static>> {
-        let float_features = model.net(options.precision)?.float_features();
         let bytes = options
-            .arena_words(float_features)?
+            .arena_words(Some(model))?
             .checked_add(extra)
             .and_then(|w| w.checked_mul(4))
             .filter(|&b| b <= isize::MAX as usize)
@@ -359,8 +363,7 @@ impl<'a> Session<'a> {
         arena: &'a mut [f32],
         extra: usize,
     ) -> Result<Session<'a>> {
-        let float_features = model.net(options.precision)?.float_features();
-        let needed = options.arena_words(float_features)? + extra;
+        let needed = options.arena_words(Some(model))? + extra;
         if arena.len() < needed {
             return Err(invalid(format!(
                 "arena holds {} bytes, the session needs {}",
@@ -400,7 +403,7 @@ impl<'a> Session<'a> {
             plan: options.plan()?,
             driver,
             memory,
-            net_words: options.arena_words(float_features)?,
+            net_words: options.arena_words(Some(model))?,
             kernel_words: match options.precision {
                 Precision::F32 => Plan::kernel_scratch_words::<f32>(float_features),
                 Precision::F16 => Plan::kernel_scratch_words::<half::f16>(float_features),

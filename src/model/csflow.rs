@@ -37,7 +37,6 @@ enum FeatureEncoder<T: NetElement> {
 }
 
 pub struct Net<T: NetElement> {
-    image_q: Quant,
     fnet: FeatureEncoder<T>,
     cnet: Encoder<T>,
     context_q: Quant,
@@ -254,7 +253,6 @@ impl<T: NetElement> Net<T> {
         };
         let update = UpdateBlock::load(b, &pyramid_q, hidden_q(b), b.point(INP));
         Net {
-            image_q,
             fnet,
             cnet,
             context_q,
@@ -331,10 +329,7 @@ impl<T: NetElement> Net<T> {
                 .with_q(self.pyramid_q.features);
             match &self.fnet {
                 FeatureEncoder::Native(fnet) => {
-                    let image_q = self.image_q;
-                    run_encoder(
-                        fnet, ctx, plan, frame, pad, image_q, scratch, features, grid,
-                    );
+                    run_encoder(fnet, ctx, plan, frame, pad, scratch, features, grid);
                 }
                 FeatureEncoder::Float(fnet) => {
                     let mut carver = Carver::new(&mut *scratch);
@@ -345,35 +340,14 @@ impl<T: NetElement> Net<T> {
                         ..*ctx
                     };
                     let rl = grid.with_q(Quant::IDENTITY);
-                    let identity = Quant::IDENTITY;
-                    run_encoder(
-                        fnet,
-                        &quiet,
-                        plan,
-                        frame,
-                        pad,
-                        identity,
-                        carver.rest(),
-                        real,
-                        rl,
-                    );
+                    run_encoder(fnet, &quiet, plan, frame, pad, carver.rest(), real, rl);
                     quantize_features(real, features, grid);
                     ctx.observe(FEATURES_POINT, features, grid);
                 }
             }
         }
         if let Some((out, l)) = context {
-            run_encoder(
-                &self.cnet,
-                ctx,
-                plan,
-                frame,
-                pad,
-                self.image_q,
-                scratch,
-                out,
-                l,
-            );
+            run_encoder(&self.cnet, ctx, plan, frame, pad, scratch, out, l);
         }
     }
 
@@ -514,8 +488,8 @@ impl<T: NetElement> Net<T> {
     }
 }
 
-/// Normalises and pads `frame` (quantized as `image_q`) into the encoder's second working buffer in
-/// `scratch` and runs `encoder` on it into `out` (`ol`).
+/// Normalises and pads `frame` (quantized as `encoder` reads it) into the encoder's second working
+/// buffer in `scratch` and runs `encoder` on it into `out` (`ol`).
 #[allow(clippy::too_many_arguments)]
 fn run_encoder<U: NetElement>(
     encoder: &Encoder<U>,
@@ -523,13 +497,13 @@ fn run_encoder<U: NetElement>(
     plan: &Plan,
     frame: &Image,
     pad: Padding,
-    image_q: Quant,
     scratch: &mut [f32],
     out: &mut [U],
     ol: Layout,
 ) {
     let [a, b, c] = Carver::new(scratch).take_array::<U, 3>(plan.encoder_scratch::<U>());
-    let il = Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(image_q);
+    let il =
+        Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(encoder.input_q);
     normalise_padded(frame, &ctx.yuv, pad, b, il);
     encoder.run(ctx, il, [a, b, c], out, ol);
 }

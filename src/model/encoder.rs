@@ -44,6 +44,8 @@ struct ResidualBlock<T: NetElement> {
 }
 
 pub struct Encoder<T: NetElement> {
+    /// The quantization of the normalised image it reads.
+    pub input_q: Quant,
     norm: Norm,
     stem: Stage<T>,
     blocks: Vec<ResidualBlock<T>>,
@@ -134,6 +136,7 @@ impl<T: NetElement> Encoder<T> {
             &[head_q],
         );
         Encoder {
+            input_q: input,
             norm,
             stem,
             blocks,

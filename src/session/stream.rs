@@ -40,20 +40,16 @@ impl StreamOptions {
     /// Bytes of arena a stream with these options needs (its session's and the kept frame's) with
     /// any model (see `SessionOptions::arena_bytes`).
     pub fn arena_bytes(&self, session: &SessionOptions) -> Result<usize> {
-        let float_features = session.precision == Precision::Int8;
-        Ok(
-            (session.arena_words(float_features)? + self.words(session)?)
-                * std::mem::size_of::<f32>(),
-        )
+        self.bytes(session, None)
     }
 
     /// `arena_bytes` with `model`.
     pub fn arena_bytes_for(&self, session: &SessionOptions, model: &Model) -> Result<usize> {
-        let float_features = model.net(session.precision)?.float_features();
-        Ok(
-            (session.arena_words(float_features)? + self.words(session)?)
-                * std::mem::size_of::<f32>(),
-        )
+        self.bytes(session, Some(model))
+    }
+
+    fn bytes(&self, session: &SessionOptions, model: Option<&Model>) -> Result<usize> {
+        Ok((session.arena_words(model)? + self.words(session)?) * std::mem::size_of::<f32>())
     }
 
     fn check(&self) -> Result<()> {
