@@ -5,6 +5,7 @@
 
 use super::element::{Element, Quant};
 use super::fastmath;
+use super::isa::IsaToken;
 use super::layout::Layout;
 use rayon::prelude::*;
 
@@ -146,10 +147,11 @@ pub fn add_relu<T: Element>(acc: &mut [T], al: Layout, add: &[T], bl: Layout, to
 
 /// Instance normalisation (per channel over all pixels, biased variance, no affine), optionally followed
 /// by ReLU, in place on a dense view whose channel `c` is stored with quantization `from[c]`, encoded
-/// with `to`. Statistics are accumulated in pixel order per
-/// group of channels — in f64, or exactly as integers for int8 codes — so the result does not depend on
-/// the thread count; for int8 each channel's mapping of its 256 codes is tabulated.
+/// with `to`. Statistics are accumulated in f64 over a fixed split of the pixels, or exactly as
+/// integers for int8 codes, so the result does not depend on the thread count; for int8 each
+/// channel's mapping of its 256 codes is tabulated.
 pub fn instance_norm<T: Element>(
+    isa: IsaToken,
     data: &mut [T],
     l: Layout,
     from: &[Quant],
@@ -158,29 +160,20 @@ pub fn instance_norm<T: Element>(
     to: Quant,
 ) {
     assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS && from.len() == l.c);
-    const GROUP: usize = 16;
-    let mut stats = [0f32; 2 * MAX_NORM_CHANNELS];
-    {
-        let view: &[T] = data;
-        stats[..2 * l.c]
-            .par_chunks_mut(2 * GROUP)
-            .enumerate()
-            .for_each(|(g, out)| {
-                let c0 = g * GROUP;
-                let n = out.len() / 2;
-                let (sum, sq) = channel_sums(&view[..l.span()], l, &from[c0..c0 + n], c0);
-                let count = l.pixels() as f64;
-                for j in 0..n {
-                    let mean = sum[j] / count;
-                    let var = (sq[j] / count - mean * mean).max(0.0);
-                    out[2 * j] = mean as f32;
-                    out[2 * j + 1] = (1.0 / (var + eps as f64).sqrt()) as f32;
-                }
-            });
+    let mut means = [0f32; MAX_NORM_CHANNELS];
+    let mut inv_stds = [0f32; MAX_NORM_CHANNELS];
+    let (means, inv_stds) = (&mut means[..l.c], &mut inv_stds[..l.c]);
+    let (sum, sq) = channel_sums(isa, &data[..l.span()], l, from);
+    let count = l.pixels() as f64;
+    for c in 0..l.c {
+        let m = sum[c] / count;
+        let var = (sq[c] / count - m * m).max(0.0);
+        means[c] = m as f32;
+        inv_stds[c] = (1.0 / (var + eps as f64).sqrt()) as f32;
     }
-    let stats = &stats[..2 * l.c];
-    let normalise = |v: T, q: Quant, s: &[f32]| {
-        let n = (v.decode(q) - s[0]) * s[1];
+    let (means, inv_stds) = (&*means, &*inv_stds);
+    let normalise = |v: T, q: Quant, mean: f32, inv_std: f32| {
+        let n = (v.decode(q) - mean) * inv_std;
         T::encode(if relu { n.max(0.0) } else { n }, to)
     };
     match T::CODES {
@@ -188,7 +181,7 @@ pub fn instance_norm<T: Element>(
             let mut table = [0u8; MAX_NORM_CHANNELS * 256];
             for (i, t) in table[..l.c * 256].iter_mut().enumerate() {
                 let c = i / 256;
-                *t = normalise(codes[i % 256], from[c], &stats[2 * c..2 * c + 2]).code() as u8;
+                *t = normalise(codes[i % 256], from[c], means[c], inv_stds[c]).code() as u8;
             }
             for_each_pixel(data, l, |_, px| {
                 for (c, v) in px.iter_mut().enumerate() {
@@ -196,61 +189,106 @@ pub fn instance_norm<T: Element>(
                 }
             });
         }
-        None => for_each_pixel(data, l, |_, px| {
-            for ((v, s), q) in px.iter_mut().zip(stats.chunks_exact(2)).zip(from) {
-                *v = normalise(*v, *q, s);
-            }
-        }),
+        None => {
+            let row = l.w * l.c;
+            data[..l.span()].par_chunks_mut(row).for_each(|r| {
+                isa.vectorised(
+                    #[inline(always)]
+                    || {
+                        for px in r.chunks_exact_mut(l.c) {
+                            let channels = px.iter_mut().zip(from).zip(means.iter().zip(inv_stds));
+                            for ((v, &q), (&mean, &inv_std)) in channels {
+                                *v = normalise(*v, q, mean, inv_std);
+                            }
+                        }
+                    },
+                )
+            })
+        }
     }
 }
 
-/// Per-channel sums and sums of squares of the real values of channels `c0 .. c0 + q.len()` (stored
-/// with quantizations `q`).
+/// Pixel bands of the statistics: a fixed number, so that the f64 partial sums, and with them the
+/// result, do not depend on the thread count.
+const MOMENT_BANDS: usize = 16;
+
+/// Per-channel sums and sums of squares of the real values of a dense view whose channel `c` is stored
+/// with quantization `q[c]`: per band of pixels in parallel, reading each pixel's channels together,
+/// then the bands' sums in band order; int8 codes' exact integer moments are shifted and scaled to
+/// (code − z)·s once, at the end.
 fn channel_sums<T: Element>(
+    isa: IsaToken,
     data: &[T],
     l: Layout,
     q: &[Quant],
-    c0: usize,
-) -> ([f64; 16], [f64; 16]) {
-    let n = q.len();
-    let (mut sum, mut sq) = ([0f64; 16], [0f64; 16]);
+) -> ([f64; MAX_NORM_CHANNELS], [f64; MAX_NORM_CHANNELS]) {
+    let band_pixels = l.pixels().div_ceil(MOMENT_BANDS).max(1);
+    let mut partial = [[[0f64; MAX_NORM_CHANNELS]; 2]; MOMENT_BANDS];
+    partial
+        .par_iter_mut()
+        .zip(data.par_chunks(band_pixels * l.c))
+        .for_each(|(sums, band)| {
+            isa.vectorised(
+                #[inline(always)]
+                || band_sums(band, l.c, q, sums),
+            )
+        });
+    let (mut sum, mut sq) = ([0f64; MAX_NORM_CHANNELS], [0f64; MAX_NORM_CHANNELS]);
+    for [s1, s2] in &partial {
+        for c in 0..l.c {
+            sum[c] += s1[c];
+            sq[c] += s2[c];
+        }
+    }
     if T::CODES.is_some() {
-        // Exact integer moments of the codes, then shifted and scaled: (c − z)·s. The inner sums run
-        // in u32, which `BLOCK` pixels of squares (at most 255² each) cannot overflow, and are carried
-        // into u64 once per block: u32 lanes are what the loop vectorises.
-        const BLOCK: usize = 1 << 16;
-        let (mut s1, mut s2) = ([0u64; 16], [0u64; 16]);
-        for block in data.chunks(BLOCK * l.c) {
-            let (mut b1, mut b2) = ([0u32; 16], [0u32; 16]);
-            for px in block.chunks_exact(l.c) {
-                for ((c, a1), a2) in px[c0..c0 + n].iter().zip(&mut b1).zip(&mut b2) {
-                    let c = c.code() as u32;
-                    *a1 += c;
-                    *a2 += c * c;
-                }
-            }
-            for j in 0..n {
-                s1[j] += b1[j] as u64;
-                s2[j] += b2[j] as u64;
-            }
-        }
         let count = l.pixels() as f64;
-        for j in 0..n {
-            let (z, s) = (q[j].zero as f64, q[j].scale as f64);
-            let (a, b) = (s1[j] as f64, s2[j] as f64);
-            sum[j] = (a - z * count) * s;
-            sq[j] = (b - 2.0 * z * a + z * z * count) * s * s;
-        }
-    } else {
-        for px in data.chunks_exact(l.c) {
-            for j in 0..n {
-                let v = px[c0 + j].decode(q[j]) as f64;
-                sum[j] += v;
-                sq[j] += v * v;
-            }
+        for c in 0..l.c {
+            let (z, s) = (q[c].zero as f64, q[c].scale as f64);
+            let (a, b) = (sum[c], sq[c]);
+            sum[c] = (a - z * count) * s;
+            sq[c] = (b - 2.0 * z * a + z * z * count) * s * s;
         }
     }
     (sum, sq)
+}
+
+/// One band's sums: of int8 codes as exact integers (held in f64, exact below 2^53), of other types
+/// of the decoded values in f64, in pixel order.
+#[inline(always)]
+fn band_sums<T: Element>(
+    band: &[T],
+    c: usize,
+    q: &[Quant],
+    [sum, sq]: &mut [[f64; MAX_NORM_CHANNELS]; 2],
+) {
+    let (sum, sq) = (&mut sum[..c], &mut sq[..c]);
+    if T::CODES.is_some() {
+        // The inner sums run in u32, which `BLOCK` pixels of squares (at most 255² each) cannot
+        // overflow: u32 lanes are what the loop vectorises.
+        const BLOCK: usize = 1 << 16;
+        for block in band.chunks(BLOCK * c) {
+            let (mut b1, mut b2) = ([0u32; MAX_NORM_CHANNELS], [0u32; MAX_NORM_CHANNELS]);
+            for px in block.chunks_exact(c) {
+                for ((v, a1), a2) in px.iter().zip(&mut b1[..c]).zip(&mut b2[..c]) {
+                    let v = v.code() as u32;
+                    *a1 += v;
+                    *a2 += v * v;
+                }
+            }
+            for j in 0..c {
+                sum[j] += b1[j] as f64;
+                sq[j] += b2[j] as f64;
+            }
+        }
+    } else {
+        for px in band.chunks_exact(c) {
+            for (((v, &q), s1), s2) in px.iter().zip(q).zip(&mut *sum).zip(&mut *sq) {
+                let v = v.decode(q) as f64;
+                *s1 += v;
+                *s2 += v * v;
+            }
+        }
+    }
 }
 
 pub const MAX_NORM_CHANNELS: usize = 256;
@@ -322,4 +360,121 @@ pub fn pool_pairs<T: Element>(src: &[T], rows: usize, len: usize, dst: &mut [T],
                 *o = T::encode((s[2 * i].decode(q) + s[2 * i + 1].decode(q)) * 0.5, q);
             }
         });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::noise;
+
+    /// The statistics over one sequential pass of every pixel, in f64 for floats and in u64 for codes.
+    fn plain_moments<T: Element>(data: &[T], l: Layout, q: &[Quant], eps: f32) -> Vec<(f32, f32)> {
+        let n = l.pixels() as f64;
+        (0..l.c)
+            .map(|c| {
+                let values = data[..l.span()].iter().skip(c).step_by(l.c);
+                let (sum, sq) = if T::CODES.is_some() {
+                    let (a, b) = values.fold((0u64, 0u64), |(a, b), v| {
+                        let v = v.code() as u64;
+                        (a + v, b + v * v)
+                    });
+                    let (a, b, z, s) = (a as f64, b as f64, q[c].zero as f64, q[c].scale as f64);
+                    ((a - z * n) * s, (b - 2.0 * z * a + z * z * n) * s * s)
+                } else {
+                    values.fold((0f64, 0f64), |(a, b), v| {
+                        let v = v.decode(q[c]) as f64;
+                        (a + v, b + v * v)
+                    })
+                };
+                let mean = sum / n;
+                let var = (sq / n - mean * mean).max(0.0);
+                (mean as f32, (1.0 / (var + eps as f64).sqrt()) as f32)
+            })
+            .collect()
+    }
+
+    /// Pixel counts that are not a whole number of bands, vector-wide and odd channel counts, on every
+    /// ISA's copy: floats within rounding of the plain pass's statistics, codes exactly as the plain
+    /// pass maps them, and the same bits on one thread as on several.
+    #[test]
+    fn instance_norm_matches_one_plain_pass_on_every_isa_and_thread_count() {
+        let one_thread = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        for (seed, (h, w, c)) in [(37, 23, 32), (5, 3, 5), (1, 1, 16), (130, 129, 16)]
+            .into_iter()
+            .enumerate()
+        {
+            let l = Layout::dense(h, w, c);
+            let values: Vec<f32> = noise(seed as u64, l.span())
+                .iter()
+                .map(|v| 3.0 * v + 0.5)
+                .collect();
+            let from: Vec<Quant> = (0..c)
+                .map(|k| Quant {
+                    scale: 0.02 + 0.001 * k as f32,
+                    zero: 40 + k as i32,
+                })
+                .collect();
+            let codes: Vec<u8> = values
+                .iter()
+                .zip(from.iter().cycle())
+                .map(|(&v, &q)| u8::encode(v, q))
+                .collect();
+            let to = Quant {
+                scale: 0.03,
+                zero: 70,
+            };
+            for isa in IsaToken::available() {
+                for relu in [false, true] {
+                    let mut floats = values.clone();
+                    instance_norm(
+                        isa,
+                        &mut floats,
+                        l,
+                        &vec![Quant::IDENTITY; c],
+                        1e-5,
+                        relu,
+                        Quant::IDENTITY,
+                    );
+                    let stats = plain_moments(&values, l, &vec![Quant::IDENTITY; c], 1e-5);
+                    for (i, (&got, &v)) in floats.iter().zip(&values).enumerate() {
+                        let (mean, inv_std) = stats[i % c];
+                        let want = (v - mean) * inv_std;
+                        let want = if relu { want.max(0.0) } else { want };
+                        assert!(
+                            (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                            "{got} vs {want}"
+                        );
+                    }
+                    let mut alone = values.clone();
+                    one_thread.install(|| {
+                        instance_norm(
+                            isa,
+                            &mut alone,
+                            l,
+                            &vec![Quant::IDENTITY; c],
+                            1e-5,
+                            relu,
+                            Quant::IDENTITY,
+                        )
+                    });
+                    assert!(alone
+                        .iter()
+                        .zip(&floats)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()));
+
+                    let mut quantized = codes.clone();
+                    instance_norm(isa, &mut quantized, l, &from, 1e-5, relu, to);
+                    let stats = plain_moments(&codes, l, &from, 1e-5);
+                    for (i, (&got, &code)) in quantized.iter().zip(&codes).enumerate() {
+                        let (mean, inv_std) = stats[i % c];
+                        let n = (code.decode(from[i % c]) - mean) * inv_std;
+                        assert_eq!(got, u8::encode(if relu { n.max(0.0) } else { n }, to));
+                    }
+                }
+            }
+        }
+    }
 }

@@ -200,7 +200,15 @@ impl<T: NetElement> Encoder<T> {
             }
             Norm::Instance => {
                 ctx.observe_channels(&s.name, out, ol, &s.conv_q);
-                instance_norm(&mut out[..ol.span()], ol, &s.conv_q, EPS, relu, s.norm_q);
+                instance_norm(
+                    ctx.isa,
+                    &mut out[..ol.span()],
+                    ol,
+                    &s.conv_q,
+                    EPS,
+                    relu,
+                    s.norm_q,
+                );
                 let nl = ol.with_q(s.norm_q);
                 ctx.observe(&s.norm, out, nl);
                 nl
