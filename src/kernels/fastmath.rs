@@ -16,7 +16,11 @@ const LN2_LO: f32 = 1.428_606_8e-6;
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2_E + ROUNDER) - ROUNDER;
+    let shifted = x * LOG2_E + ROUNDER;
+    let n = shifted - ROUNDER;
+    // n as an integer, read from the mantissa (exact, as above): a saturating `n as i32` would
+    // compile to a scalar conversion per lane and keep the loops calling this from vectorising.
+    let k = shifted.to_bits() as i32 - ROUNDER.to_bits() as i32;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     // Taylor series of e^r to degree 7 on |r| <= ln2/2: truncation below 3e-9 relative.
     let p = 1.0 / 5040.0;
@@ -27,7 +31,7 @@ pub fn exp(x: f32) -> f32 {
     let p = p * r + 0.5;
     let p = p * r + 1.0;
     let p = p * r + 1.0;
-    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    p * f32::from_bits(((k + 127) as u32) << 23)
 }
 
 #[inline(always)]

@@ -15,61 +15,85 @@ pub enum Activation {
     Sigmoid,
 }
 
-/// Applies `f(pixel index, channels)` to the channel range of every pixel, rows in parallel.
-pub fn for_each_pixel<T: Element>(data: &mut [T], l: Layout, f: impl Fn(usize, &mut [T]) + Sync) {
+/// `isa.vectorised(work)` for float elements (pass an `#[inline(always)]` closure). Int8 loops read
+/// code tables, which the vector copies turn into gathers, slower than the scalar loads: they run
+/// as compiled.
+#[inline(always)]
+pub fn vectorised<T: Element, R>(isa: IsaToken, work: impl FnOnce() -> R) -> R {
+    if T::CODES.is_some() {
+        work()
+    } else {
+        isa.vectorised(work)
+    }
+}
+
+/// Applies `f(pixel index, channels)` to the channel range of every pixel, rows in parallel, each
+/// row in the ISA's vector copy for float elements (see `vectorised`; pass an `#[inline(always)]`
+/// closure).
+pub fn for_each_pixel<T: Element>(
+    isa: IsaToken,
+    data: &mut [T],
+    l: Layout,
+    f: impl Fn(usize, &mut [T]) + Sync,
+) {
     let row = l.w * l.stride;
     data[..l.span()]
         .par_chunks_mut(row)
         .enumerate()
         .for_each(|(y, r)| {
-            for (x, px) in r.chunks_exact_mut(l.stride).enumerate() {
-                f(y * l.w + x, &mut px[l.offset..l.offset + l.c]);
-            }
+            vectorised::<T, _>(
+                isa,
+                #[inline(always)]
+                || {
+                    for (x, px) in r.chunks_exact_mut(l.stride).enumerate() {
+                        f(y * l.w + x, &mut px[l.offset..l.offset + l.c]);
+                    }
+                },
+            )
         });
 }
 
 /// A unary function of stored values, from view quantization `from` to `to`. For int8 it is a
 /// 256-entry table built once per call (exact: the table holds what the direct computation gives).
-/// Generic over the function so that the float loops inline and vectorise it.
-pub enum Unary<T, F> {
-    Direct(Quant, Quant, F),
-    Table([T; 256]),
+/// Generic over the function so that the float loops inline and vectorise it; which of the two
+/// `apply` uses is a constant of the element type, so no branch is left in those loops.
+pub struct Unary<T, F> {
+    from: Quant,
+    to: Quant,
+    f: F,
+    table: [T; 256],
 }
 
 impl<T: Element, F: Fn(f32) -> f32> Unary<T, F> {
     pub fn new(from: Quant, to: Quant, f: F) -> Unary<T, F> {
-        match T::CODES {
-            Some(codes) => {
-                let mut table = [T::default(); 256];
-                for (slot, code) in table.iter_mut().zip(codes) {
-                    *slot = T::encode(f(code.decode(from)), to);
-                }
-                Unary::Table(table)
-            }
-            None => Unary::Direct(from, to, f),
-        }
+        let table = T::CODES.map_or([T::default(); 256], |codes| {
+            codes.map(|code| T::encode(f(code.decode(from)), to))
+        });
+        Unary { from, to, f, table }
     }
 
     #[inline(always)]
     pub fn apply(&self, v: T) -> T {
-        match self {
-            Unary::Direct(from, to, f) => T::encode(f(v.decode(*from)), *to),
-            Unary::Table(table) => table[v.code()],
+        if T::CODES.is_some() {
+            self.table[v.code()]
+        } else {
+            T::encode((self.f)(v.decode(self.from)), self.to)
         }
     }
 }
 
-/// `f(real value)` of stored values with quantization `from`, as a real; tabulated for int8 codes.
+/// `f(real value)` of stored values with quantization `from`, as a real; tabulated for int8 codes
+/// (chosen by the element type, as in `Unary`).
 pub struct RealMap<T, F> {
     from: Quant,
     f: F,
-    table: Option<[f32; 256]>,
+    table: [f32; 256],
     _element: std::marker::PhantomData<T>,
 }
 
 impl<T: Element, F: Fn(f32) -> f32> RealMap<T, F> {
     pub fn new(from: Quant, f: F) -> RealMap<T, F> {
-        let table = T::CODES.map(|codes| codes.map(|c| f(c.decode(from))));
+        let table = T::CODES.map_or([0.0; 256], |codes| codes.map(|c| f(c.decode(from))));
         RealMap {
             from,
             f,
@@ -80,27 +104,38 @@ impl<T: Element, F: Fn(f32) -> f32> RealMap<T, F> {
 
     #[inline(always)]
     pub fn apply(&self, v: T) -> f32 {
-        match &self.table {
-            Some(table) => table[v.code()],
-            None => (self.f)(v.decode(self.from)),
+        if T::CODES.is_some() {
+            self.table[v.code()]
+        } else {
+            (self.f)(v.decode(self.from))
         }
     }
 }
 
 /// `data ← act(data)` on the channel range `l`, re-encoded with `to` (the activation's output range).
-pub fn activate<T: Element>(data: &mut [T], l: Layout, act: Activation, to: Quant) {
+pub fn activate<T: Element>(isa: IsaToken, data: &mut [T], l: Layout, act: Activation, to: Quant) {
     match act {
-        Activation::Relu => map_in_place(data, l, to, |v: f32| v.max(0.0)),
-        Activation::Sigmoid => map_in_place(data, l, to, fastmath::sigmoid),
+        Activation::Relu => map_in_place(isa, data, l, to, |v: f32| v.max(0.0)),
+        Activation::Sigmoid => map_in_place(isa, data, l, to, fastmath::sigmoid),
     }
 }
 
 /// `data ← f(data)` on the channel range `l`; generic over `f` so that float loops inline it.
-fn map_in_place<T: Element>(data: &mut [T], l: Layout, to: Quant, f: impl Fn(f32) -> f32 + Sync) {
+fn map_in_place<T: Element>(
+    isa: IsaToken,
+    data: &mut [T],
+    l: Layout,
+    to: Quant,
+    f: impl Fn(f32) -> f32 + Sync,
+) {
     let unary = Unary::new(l.q, to, f);
-    for_each_pixel(data, l, |_, px| {
-        px.iter_mut().for_each(|v| *v = unary.apply(*v))
-    });
+    for_each_pixel(
+        isa,
+        data,
+        l,
+        #[inline(always)]
+        |_, px| px.iter_mut().for_each(|v| *v = unary.apply(*v)),
+    );
 }
 
 /// `dst = src` channel range by channel range (both views the same size and quantization).
@@ -183,11 +218,17 @@ pub fn instance_norm<T: Element>(
                 let c = i / 256;
                 *t = normalise(codes[i % 256], from[c], means[c], inv_stds[c]).code() as u8;
             }
-            for_each_pixel(data, l, |_, px| {
-                for (c, v) in px.iter_mut().enumerate() {
-                    *v = codes[table[c * 256 + v.code()] as usize];
-                }
-            });
+            for_each_pixel(
+                isa,
+                data,
+                l,
+                #[inline(always)]
+                |_, px| {
+                    for (c, v) in px.iter_mut().enumerate() {
+                        *v = codes[table[c * 256 + v.code()] as usize];
+                    }
+                },
+            );
         }
         None => {
             let row = l.w * l.c;

@@ -362,7 +362,13 @@ impl<T: NetElement> Net<T> {
             uq.hidden,
         );
         let inp = hxl.channels(HIDDEN, HIDDEN);
-        activate(b.hx, inp.with_q(self.context_q), Activation::Relu, uq.inp);
+        activate(
+            ctx.isa,
+            b.hx,
+            inp.with_q(self.context_q),
+            Activation::Relu,
+            uq.inp,
+        );
         ctx.observe(INP, b.hx, inp.with_q(uq.inp));
     }
 

@@ -11,7 +11,7 @@ use super::ctx::Ctx;
 use super::real_flow_conv::{FlowTerm, RealFlowConv};
 use crate::kernels::dotconv::{dot_conv, PackedDot};
 use crate::kernels::fastmath;
-use crate::kernels::ops::{activate, copy, for_each_pixel, Activation, RealMap};
+use crate::kernels::ops::{activate, copy, for_each_pixel, vectorised, Activation, RealMap};
 use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use rayon::prelude::*;
 
@@ -389,15 +389,21 @@ impl<T: NetElement> UpdateBlock<T> {
             zr.add_to(ctx.isa, real_flow, h, w, s.wide, zrl);
         }
         ctx.observe(pass.names[0], s.wide, zrl);
-        activate(s.wide, zrl, Activation::Sigmoid, sq.gate);
+        activate(ctx.isa, s.wide, zrl, Activation::Sigmoid, sq.gate);
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
-        for_each_pixel(s.rhx, hxl.channels(0, HIDDEN), |p, out| {
-            let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
-            let r = &gates[p * 2 * HIDDEN + HIDDEN..(p + 1) * 2 * HIDDEN];
-            for k in 0..HIDDEN {
-                out[k] = T::encode(r[k].decode(sq.gate) * hp[k], sq.hidden);
-            }
-        });
+        for_each_pixel(
+            ctx.isa,
+            s.rhx,
+            hxl.channels(0, HIDDEN),
+            #[inline(always)]
+            |p, out| {
+                let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
+                let r = &gates[p * 2 * HIDDEN + HIDDEN..(p + 1) * 2 * HIDDEN];
+                for k in 0..HIDDEN {
+                    out[k] = T::encode(r[k].decode(sq.gate) * hp[k], sq.hidden);
+                }
+            },
+        );
         let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
         ctx.conv2d(pass.q.weights(), s.rhx, hxl, candidate, ql, false);
@@ -408,18 +414,31 @@ impl<T: NetElement> UpdateBlock<T> {
         let tanh = RealMap::<T, _>::new(ql.q, fastmath::tanh);
         let wide: &[T] = s.wide;
         let candidate: &[T] = candidate;
+        let isa = ctx.isa;
         hidden[..h * w * HIDDEN]
-            .par_chunks_mut(HIDDEN)
-            .zip(hx[..hxl.span()].par_chunks_mut(HX_CHANNELS))
+            .par_chunks_mut(w * HIDDEN)
+            .zip(hx[..hxl.span()].par_chunks_mut(w * HX_CHANNELS))
             .enumerate()
-            .for_each(|(p, (state, stored))| {
-                let z = &wide[p * 2 * HIDDEN..p * 2 * HIDDEN + HIDDEN];
-                let q = &candidate[p * HIDDEN..(p + 1) * HIDDEN];
-                for k in 0..HIDDEN {
-                    let z = z[k].decode(sq.gate);
-                    state[k] = (1.0 - z) * state[k] + z * tanh.apply(q[k]);
-                    stored[k] = T::encode(state[k], sq.hidden);
-                }
+            .for_each(|(y, (states, stored))| {
+                vectorised::<T, _>(
+                    isa,
+                    #[inline(always)]
+                    || {
+                        let pixels = states
+                            .chunks_exact_mut(HIDDEN)
+                            .zip(stored.chunks_exact_mut(HX_CHANNELS));
+                        for (x, (state, stored)) in pixels.enumerate() {
+                            let p = y * w + x;
+                            let z = &wide[p * 2 * HIDDEN..p * 2 * HIDDEN + HIDDEN];
+                            let q = &candidate[p * HIDDEN..(p + 1) * HIDDEN];
+                            for k in 0..HIDDEN {
+                                let z = z[k].decode(sq.gate);
+                                state[k] = (1.0 - z) * state[k] + z * tanh.apply(q[k]);
+                                stored[k] = T::encode(state[k], sq.hidden);
+                            }
+                        }
+                    },
+                )
             });
     }
 }
