@@ -224,7 +224,7 @@ impl<T: CorrElement> Pyramid<'_, T> {
                         let level_out =
                             &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
                         match &windows[i] {
-                            Some(window) => self.sample(window, &tables[i], l, level_out),
+                            Some(window) => self.sample(isa, window, &tables[i], l, level_out),
                             // The reference computation, where non-finite coordinates spread the
                             // taps beyond the table.
                             None => {
@@ -291,18 +291,17 @@ impl<T: CorrElement> Pyramid<'_, T> {
     }
 
     /// One level of one pixel from its tables: the 9×9 bilinear samples of both volume channels.
-    fn sample(&self, w: &Window, t: &Tables, l: usize, out: &mut [T]) {
+    fn sample(&self, isa: IsaToken, w: &Window, t: &Tables, l: usize, out: &mut [T]) {
         let (tx, ty) = (&w.x, &w.y);
         let th = ty.span;
-        let [pairs_q, strip_q] = self.q.lookup[l];
-        let (pairs_out, strip_out) = out.split_at_mut(WINDOW * WINDOW);
         let j0 = ty.index[0];
         let consecutive = (0..WINDOW).all(|b| ty.index[b] == j0 + b);
-        let mut values = [[0f32; WINDOW]; 2];
+        let mut values = [[[0f32; WINDOW]; WINDOW]; 2];
         for a in 0..WINDOW {
             let west = tx.index[a] * th;
             let (ex, wx) = (tx.low[a], tx.high[a]);
             for (t, v) in [&t.pairs, &t.strip].into_iter().zip(&mut values) {
+                let v = &mut v[a];
                 if consecutive {
                     sample_column(
                         &t[west + j0..west + j0 + SPAN],
@@ -324,18 +323,23 @@ impl<T: CorrElement> Pyramid<'_, T> {
                     }
                 }
             }
-            for (o, &v) in pairs_out[WINDOW * a..WINDOW * (a + 1)]
-                .iter_mut()
-                .zip(&values[0])
-            {
-                *o = T::encode(v, pairs_q);
-            }
-            for (o, &v) in strip_out[WINDOW * a..WINDOW * (a + 1)]
-                .iter_mut()
-                .zip(&values[1])
-            {
-                *o = T::encode(v, strip_q);
-            }
+        }
+        // The stored type's rounding (a division per value for int8 codes) vectorises in the ISA's
+        // copy, 81 values of each channel at a time.
+        let (pairs_out, strip_out) = out.split_at_mut(WINDOW * WINDOW);
+        for ((out, v), q) in [pairs_out, strip_out]
+            .into_iter()
+            .zip(&values)
+            .zip(self.q.lookup[l])
+        {
+            isa.vectorised(
+                #[inline(always)]
+                || {
+                    for (o, &v) in out.iter_mut().zip(v.as_flattened()) {
+                        *o = T::encode(v, q);
+                    }
+                },
+            );
         }
     }
 
