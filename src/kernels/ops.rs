@@ -207,16 +207,21 @@ pub fn instance_norm<T: Element>(
         inv_stds[c] = (1.0 / (var + eps as f64).sqrt()) as f32;
     }
     let (means, inv_stds) = (&*means, &*inv_stds);
-    let normalise = |v: T, q: Quant, mean: f32, inv_std: f32| {
-        let n = (v.decode(q) - mean) * inv_std;
-        T::encode(if relu { n.max(0.0) } else { n }, to)
+    let normalise = |x: f32, mean: f32, inv_std: f32| {
+        let n = (x - mean) * inv_std;
+        if relu {
+            n.max(0.0)
+        } else {
+            n
+        }
     };
     match T::CODES {
         Some(codes) => {
             let mut table = [0u8; MAX_NORM_CHANNELS * 256];
             for (i, t) in table[..l.c * 256].iter_mut().enumerate() {
                 let c = i / 256;
-                *t = normalise(codes[i % 256], from[c], means[c], inv_stds[c]).code() as u8;
+                let n = normalise(codes[i % 256].decode(from[c]), means[c], inv_stds[c]);
+                *t = T::encode(n, to).code() as u8;
             }
             for_each_pixel(
                 isa,
@@ -230,22 +235,27 @@ pub fn instance_norm<T: Element>(
                 },
             );
         }
-        None => {
-            let row = l.w * l.c;
-            data[..l.span()].par_chunks_mut(row).for_each(|r| {
-                isa.vectorised(
-                    #[inline(always)]
-                    || {
-                        for px in r.chunks_exact_mut(l.c) {
-                            let channels = px.iter_mut().zip(from).zip(means.iter().zip(inv_stds));
-                            for ((v, &q), (&mean, &inv_std)) in channels {
-                                *v = normalise(*v, q, mean, inv_std);
-                            }
-                        }
-                    },
-                )
-            })
-        }
+        // Decoding, normalising and encoding a pixel as three loops is what vectorises (f16's
+        // conversions inside one loop kept it scalar).
+        None => for_each_pixel(
+            isa,
+            data,
+            l,
+            #[inline(always)]
+            |_, px| {
+                let mut values = [0f32; MAX_NORM_CHANNELS];
+                let values = &mut values[..l.c];
+                for ((x, v), &q) in values.iter_mut().zip(&*px).zip(from) {
+                    *x = v.decode(q);
+                }
+                for ((x, &mean), &inv_std) in values.iter_mut().zip(means).zip(inv_stds) {
+                    *x = normalise(*x, mean, inv_std);
+                }
+                for (v, &x) in px.iter_mut().zip(&*values) {
+                    *v = T::encode(x, to);
+                }
+            },
+        ),
     }
 }
 
