@@ -158,7 +158,14 @@ pub fn copy<T: Element>(src: &[T], sl: Layout, dst: &mut [T], dl: Layout) {
 /// `acc = relu(acc + add)`, the residual join of the encoders' blocks (dense views of one size); the
 /// result is encoded with `to`. For int8 the result of every pair of codes is tabulated first (64 KiB,
 /// on the stack: a frame allocates nothing).
-pub fn add_relu<T: Element>(acc: &mut [T], al: Layout, add: &[T], bl: Layout, to: Quant) {
+pub fn add_relu<T: Element>(
+    isa: IsaToken,
+    acc: &mut [T],
+    al: Layout,
+    add: &[T],
+    bl: Layout,
+    to: Quant,
+) {
     assert!(al.is_dense() && bl.is_dense() && al.span() == bl.span());
     let join = |x: T, y: T| T::encode((x.decode(al.q) + y.decode(bl.q)).max(0.0), to);
     let pairs = acc[..al.span()]
@@ -176,7 +183,12 @@ pub fn add_relu<T: Element>(acc: &mut [T], al: Layout, add: &[T], bl: Layout, to
                 }
             });
         }
-        None => pairs.for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(x, y)| *x = join(*x, *y))),
+        None => pairs.for_each(|(a, b)| {
+            isa.vectorised(
+                #[inline(always)]
+                || a.iter_mut().zip(b).for_each(|(x, y)| *x = join(*x, *y)),
+            )
+        }),
     }
 }
 

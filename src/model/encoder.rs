@@ -229,10 +229,10 @@ impl<T: NetElement> Encoder<T> {
             let yl = self.stage_in_place(ctx, &block.conv2, y, yl, true, bands);
             let out_l = yl.with_q(block.out_q);
             match &block.downsample {
-                None => add_relu(x, xl, y, yl, block.out_q),
+                None => add_relu(ctx.isa, x, xl, y, yl, block.out_q),
                 Some(down) => {
                     let dl = self.stage(ctx, down, x, xl, rest, false);
-                    add_relu(y, yl, rest, dl, block.out_q);
+                    add_relu(ctx.isa, y, yl, rest, dl, block.out_q);
                     std::mem::swap(&mut x, &mut t);
                 }
             }
