@@ -247,24 +247,27 @@ pub fn instance_norm<T: Element>(
                 },
             );
         }
-        // Decoding, normalising and encoding a pixel as three loops is what vectorises (f16's
-        // conversions inside one loop kept it scalar).
+        // Decoding, normalising and encoding as three loops is what vectorises (f16's conversions
+        // inside one loop kept it scalar), 16 channels at a time in registers.
         None => for_each_pixel(
             isa,
             data,
             l,
             #[inline(always)]
             |_, px| {
-                let mut values = [0f32; MAX_NORM_CHANNELS];
-                let values = &mut values[..l.c];
-                for ((x, v), &q) in values.iter_mut().zip(&*px).zip(from) {
-                    *x = v.decode(q);
-                }
-                for ((x, &mean), &inv_std) in values.iter_mut().zip(means).zip(inv_stds) {
-                    *x = normalise(*x, mean, inv_std);
-                }
-                for (v, &x) in px.iter_mut().zip(&*values) {
-                    *v = T::encode(x, to);
+                let lanes = px.chunks_mut(16).zip(from.chunks(16));
+                let stats = means.chunks(16).zip(inv_stds.chunks(16));
+                for ((px, from), (means, inv_stds)) in lanes.zip(stats) {
+                    let mut values = [0f32; 16];
+                    for ((x, v), &q) in values.iter_mut().zip(&*px).zip(from) {
+                        *x = v.decode(q);
+                    }
+                    for ((x, &mean), &inv_std) in values.iter_mut().zip(means).zip(inv_stds) {
+                        *x = normalise(*x, mean, inv_std);
+                    }
+                    for (v, &x) in px.iter_mut().zip(&values) {
+                        *v = T::encode(x, to);
+                    }
                 }
             },
         ),
