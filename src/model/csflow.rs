@@ -87,15 +87,15 @@ impl Plan {
         [buffer, buffer, bands]
     }
 
-    fn update_scratch<T: NetElement>(&self) -> [usize; 6] {
+    fn update_scratch<T: NetElement>(&self) -> [usize; 3] {
         let (h, w) = self.grid();
         UpdateScratch::<T>::CHANNELS.map(|c| c * h * w)
     }
 
     fn strip_words<T: NetElement>(&self) -> usize {
         let (h, w) = self.grid();
-        let [queries, keys, pooled, pooled_t, pooled_q] = StripScratch::<T>::lens(h, w);
-        footprint::<T>(&[queries, keys, pooled_t])
+        let [features, pooled, pooled_t, pooled_q] = StripScratch::<T>::lens(h, w);
+        footprint::<T>(&[features, pooled_t])
             + footprint::<f32>(&[pooled])
             + footprint::<Quant>(&[pooled_q])
     }
@@ -389,11 +389,10 @@ impl<T: NetElement> Net<T> {
         let (h, w) = (pad.height / 8, pad.width / 8);
         let n = h * w;
         let grid = Layout::dense(h, w, FEATURES).with_q(self.pyramid_q.features);
-        let [ql, kl, pl, ptl, pql] = StripScratch::<T>::lens(h, w);
+        let [fl, pl, ptl, pql] = StripScratch::<T>::lens(h, w);
         let mut carver = Carver::new(&mut *b.scratch);
         let strip_scratch = StripScratch {
-            queries: carver.take(ql),
-            keys: carver.take(kl),
+            features: carver.take(fl),
             pooled: carver.take(pl),
             pooled_t: carver.take(ptl),
             pooled_q: carver.take(pql),
@@ -420,19 +419,16 @@ impl<T: NetElement> Net<T> {
             None => offset_grid(coords, w, b.v0),
             Some((previous, mode)) => warm_start::start(coords, w, previous, b.v0, mode),
         }
-        let [corr_buf, wide, motion_in, flow_features, flow_in, rhx] =
-            Carver::new(&mut *b.scratch).take_array::<T, 6>(plan.update_scratch::<T>());
+        let [corr_buf, wide, flow_in] =
+            Carver::new(&mut *b.scratch).take_array::<T, 3>(plan.update_scratch::<T>());
         let mut s = UpdateScratch {
             corr: corr_buf,
             wide,
-            motion_in,
-            flow_features,
             flow: flow_in,
-            rhx,
         };
         let uq = self.update.q;
         let corr_l = Layout::dense(h, w, LOOKUP_CHANNELS);
-        let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[4]).with_q(uq.flow);
+        let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[2]).with_q(uq.flow);
         let (flow, delta) = (&mut *b.flow, &mut *b.delta);
         let stop = loop {
             if let Some(stop) = governor.before() {

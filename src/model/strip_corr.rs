@@ -28,8 +28,8 @@ pub struct StripCorrelation<T: NetElement> {
 
 /// Arena scratch for one evaluation.
 pub struct StripScratch<'a, T> {
-    pub queries: &'a mut [T],
-    pub keys: &'a mut [T],
+    /// A branch's keys until they are pooled, then its queries.
+    pub features: &'a mut [T],
     /// The pooled keys of one branch: as reals, then stored as `T` with a quantization per key.
     pub pooled: &'a mut [f32],
     pub pooled_t: &'a mut [T],
@@ -38,12 +38,10 @@ pub struct StripScratch<'a, T> {
 
 impl<T: NetElement> StripScratch<'_, T> {
     /// Element counts of the fields, in order, for an `h × w` feature grid.
-    pub fn lens(h: usize, w: usize) -> [usize; 5] {
-        let n = h * w;
+    pub fn lens(h: usize, w: usize) -> [usize; 4] {
         let longest = h.max(w);
         [
-            n * 2 * CHANNELS,
-            n * 2 * CHANNELS,
+            h * w * CHANNELS,
             longest * CHANNELS,
             longest * CHANNELS,
             longest,
@@ -97,20 +95,16 @@ impl<T: NetElement> StripCorrelation<T> {
         sh: &mut [f32],
     ) {
         let (h, w) = (grid.h, grid.w);
-        let both = Layout::dense(h, w, 2 * CHANNELS);
+        let dense = Layout::dense(h, w, CHANNELS);
         let mut correlate = |i: usize, strip: Strip, count: usize, out: &mut [f32]| {
             let branch = &self.branches[i];
-            let ql = both
-                .channels(i * CHANNELS, CHANNELS)
-                .with_q(branch.query.out_q);
-            let kl = both
-                .channels(i * CHANNELS, CHANNELS)
-                .with_q(branch.key.out_q);
-            ctx.conv2d(branch.query.weights(), f1, grid, s.queries, ql, true);
-            ctx.observe(&branch.names[0], s.queries, ql);
-            ctx.conv2d(branch.key.weights(), f2, grid, s.keys, kl, true);
-            ctx.observe(&branch.names[1], s.keys, kl);
-            strip_mean(s.keys, kl, s.pooled, strip);
+            let kl = dense.with_q(branch.key.out_q);
+            ctx.conv2d(branch.key.weights(), f2, grid, s.features, kl, true);
+            ctx.observe(&branch.names[1], s.features, kl);
+            strip_mean(s.features, kl, s.pooled, strip);
+            let ql = dense.with_q(branch.query.out_q);
+            ctx.conv2d(branch.query.weights(), f1, grid, s.features, ql, true);
+            ctx.observe(&branch.names[0], s.features, ql);
             encode_rows(
                 &s.pooled[..count * CHANNELS],
                 CHANNELS,
@@ -127,7 +121,7 @@ impl<T: NetElement> StripCorrelation<T> {
             dot_conv(
                 ctx.isa,
                 conv,
-                s.queries,
+                s.features,
                 ql,
                 out,
                 Layout::dense(h, w, count),

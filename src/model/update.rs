@@ -2,7 +2,9 @@
 //!
 //! Channel plan of the GRU's input buffer `hx` (384 channels per pixel), so that every concatenation of
 //! the reference is a view: `[h (128) | inp (128) | motion features (126) | flow (2)]`. `x` = channels
-//! 128..384 is the GRU input `[inp, motion]`; `rhx` holds `[r⊙h | x]` for the candidate convolution.
+//! 128..384 is the GRU input `[inp, motion]`. Once `z` and `r` are computed, `r⊙h` takes the place of
+//! `h` there, so that the candidate convolution reads `[r⊙h | x]` in place (the real hidden state is kept
+//! apart, and `h` is written back with the new state).
 //! In the int8 profile each of those four channel ranges has its own quantization.
 
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
@@ -18,11 +20,16 @@ use rayon::prelude::*;
 pub const HIDDEN: usize = 128;
 pub const HX_CHANNELS: usize = 384;
 pub const MASK_CHANNELS: usize = 576;
-const _: () = assert!(
-    MASK_CHANNELS <= LOOKUP_CHANNELS,
-    "the mask reuses the lookup buffer"
-);
 const MOTION: usize = 126;
+/// Channels of the motion encoder's intermediates, which live in the lookup buffer once `convc1` has
+/// read it: its two convolution branches' inputs to `conv` (256) and `convf1`'s output (128).
+const MOTION_IN_CHANNELS: usize = 256;
+const FLOW_FEATURE_CHANNELS: usize = 128;
+const _: () = assert!(
+    MASK_CHANNELS <= LOOKUP_CHANNELS
+        && MOTION_IN_CHANNELS + FLOW_FEATURE_CHANNELS <= LOOKUP_CHANNELS,
+    "the mask and the motion encoder's intermediates reuse the lookup buffer"
+);
 
 /// Quantization point names of the block's tensors.
 pub const FLOW: &str = "update_block.flow";
@@ -76,7 +83,7 @@ pub struct StateQuant {
 }
 
 impl StateQuant {
-    /// Channel groups of `hx` (and of `rhx`, whose `r⊙h` has the hidden state's range).
+    /// Channel groups of `hx` (also while `r⊙h`, which has the hidden state's range, stands in for `h`).
     fn hx_groups(&self) -> [(Quant, usize); 4] {
         [
             (self.hidden, HIDDEN),
@@ -103,27 +110,18 @@ pub struct UpdateBlock<T: NetElement> {
     pub q: StateQuant,
 }
 
-/// Arena scratch of one iteration (`h·w` pixels each; channel counts in `UpdateScratch::channels`).
+/// Arena scratch of one iteration (`h·w` pixels each; channel counts in `UpdateScratch::CHANNELS`).
 pub struct UpdateScratch<'a, T> {
     pub corr: &'a mut [T],
     pub wide: &'a mut [T],
-    pub motion_in: &'a mut [T],
-    pub flow_features: &'a mut [T],
     pub flow: &'a mut [T],
-    pub rhx: &'a mut [T],
 }
 
 impl<T: NetElement> UpdateScratch<'_, T> {
-    /// Per-pixel channels of the fields, in order. `corr` also holds the mask (576 ≤ 648) and `wide`
-    /// every 256-channel intermediate (convc1, z|r, flow-head and mask-head hidden layers).
-    pub const CHANNELS: [usize; 6] = [
-        LOOKUP_CHANNELS,
-        256,
-        256,
-        128,
-        stored_channels::<T>(2),
-        HX_CHANNELS,
-    ];
+    /// Per-pixel channels of the fields, in order. Once `convc1` has read the lookup, `corr` holds in
+    /// turn the motion encoder's intermediates, the GRU's candidate and the mask; `wide` holds every
+    /// 256-channel intermediate (convc1, z|r, flow-head and mask-head hidden layers).
+    pub const CHANNELS: [usize; 3] = [LOOKUP_CHANNELS, 256, stored_channels::<T>(2)];
 }
 
 const GRU_POINTS: [[&str; 2]; 2] = [
@@ -277,7 +275,7 @@ impl<T: NetElement> UpdateBlock<T> {
             ctx.observe(name, out, ol);
         };
         // Motion encoder: [relu(convc2(relu(convc1(corr)))) (192), relu(convf2(relu(convf1(flow)))) (64)].
-        let motion_in = dense(256);
+        let motion_in = dense(MOTION_IN_CHANNELS);
         conv(
             &self.convc1,
             s.corr,
@@ -287,29 +285,31 @@ impl<T: NetElement> UpdateBlock<T> {
             true,
             "update_block.encoder.convc1",
         );
+        let (motion_buf, rest) = s.corr.split_at_mut(motion_in.span());
+        let flow_features = &mut rest[..h * w * FLOW_FEATURE_CHANNELS];
         conv(
             &self.convc2,
             s.wide,
             dense(256),
-            s.motion_in,
+            motion_buf,
             motion_in.channels(0, 192),
             true,
             MOTION_IN,
         );
-        let flow_l = dense(UpdateScratch::<T>::CHANNELS[4]).with_q(self.q.flow);
-        let ffl = dense(128).with_q(self.convf1.out_q());
+        let flow_l = dense(UpdateScratch::<T>::CHANNELS[2]).with_q(self.q.flow);
+        let ffl = dense(FLOW_FEATURE_CHANNELS).with_q(self.convf1.out_q());
         match &self.convf1 {
-            FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, s.flow_features, ffl, true, CONVF1),
+            FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, flow_features, ffl, true, CONVF1),
             FlowFeatures::Real(c) => {
-                c.run(ctx.isa, real_flow, h, w, s.flow_features, ffl);
-                ctx.observe(CONVF1, s.flow_features, ffl);
+                c.run(ctx.isa, real_flow, h, w, flow_features, ffl);
+                ctx.observe(CONVF1, flow_features, ffl);
             }
         }
         conv(
             &self.convf2,
-            s.flow_features,
+            flow_features,
             ffl,
-            s.motion_in,
+            motion_buf,
             motion_in.channels(192, 64),
             true,
             MOTION_IN,
@@ -317,7 +317,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let motion_l = motion_in.with_q(self.convc2.out_q);
         conv(
             &self.conv,
-            s.motion_in,
+            motion_buf,
             motion_l,
             hx,
             hxl.channels(2 * HIDDEN, MOTION),
@@ -328,8 +328,6 @@ impl<T: NetElement> UpdateBlock<T> {
         copy(s.flow, flow_l.channels(0, 2), hx, gru_flow);
         // Observed where the GRU reads it: an f32 run simulating int8 here leaves `convf1`'s input real.
         ctx.observe(FLOW, hx, gru_flow);
-        let x = hxl.channels(HIDDEN, 256);
-        copy(hx, x, s.rhx, x);
         for pass in &self.gru {
             self.gru_pass(ctx, pass, grid, hidden, hx, s, real_flow);
         }
@@ -390,10 +388,11 @@ impl<T: NetElement> UpdateBlock<T> {
         }
         ctx.observe(pass.names[0], s.wide, zrl);
         activate(ctx.isa, s.wide, zrl, Activation::Sigmoid, sq.gate);
+        // `h` in `hx` has been read by `zr`; the candidate reads `r⊙h` in its place.
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
         for_each_pixel(
             ctx.isa,
-            s.rhx,
+            hx,
             hxl.channels(0, HIDDEN),
             #[inline(always)]
             |p, out| {
@@ -406,7 +405,7 @@ impl<T: NetElement> UpdateBlock<T> {
         );
         let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
         let (candidate, _) = s.corr.split_at_mut(ql.span());
-        ctx.conv2d(pass.q.weights(), s.rhx, hxl, candidate, ql, false);
+        ctx.conv2d(pass.q.weights(), hx, hxl, candidate, ql, false);
         if let Some([_, q]) = &pass.flow_terms {
             q.add_to(ctx.isa, real_flow, h, w, candidate, ql);
         }
