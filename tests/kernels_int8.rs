@@ -138,32 +138,27 @@ fn random_case(rng: &mut Rng, m: usize, n: usize) -> Case {
     }
 }
 
-/// The case's outputs computed by `isa`, split into tiles of at most `q_rows_per_tile(isa.isa())` rows.
+/// The case's outputs computed by `isa` as one tile of all `m` rows (it runs them as register tiles of
+/// `q_rows_per_tile(isa.isa())` rows itself).
 fn run(isa: IsaToken, c: &Case) -> Vec<u8> {
     let mut out = vec![SENTINEL; OUT_BASE + (c.m - 1) * c.out_step + c.n + 5];
-    let mr = q_rows_per_tile(isa.isa());
-    let mut row = 0;
-    while row < c.m {
-        let m = (c.m - row).min(mr);
-        QTile {
-            input: &c.input,
-            taps: &c.taps,
-            panel: &c.panel,
-            bias: &c.bias,
-            requant: &c.requant,
-            out: &mut out,
-            rows: TileRows {
-                a_base: c.a_base + (row * c.a_step) as isize,
-                a_step: c.a_step,
-                out_base: OUT_BASE + row * c.out_step,
-                out_step: c.out_step,
-                m,
-                n: c.n,
-            },
-        }
-        .run(isa);
-        row += m;
+    QTile {
+        input: &c.input,
+        taps: &c.taps,
+        panel: &c.panel,
+        bias: &c.bias,
+        requant: &c.requant,
+        out: &mut out,
+        rows: TileRows {
+            a_base: c.a_base,
+            a_step: c.a_step,
+            out_base: OUT_BASE,
+            out_step: c.out_step,
+            m: c.m,
+            n: c.n,
+        },
     }
+    .run(isa);
     out
 }
 
@@ -203,7 +198,8 @@ fn every_isa_matches_the_scalar_tile_bit_for_bit() {
     println!("ISAs: {isas:?}");
     for isa in isas.into_iter().filter(|&isa| isa != IsaToken::SCALAR) {
         for case in 0..300 {
-            let m = 1 + case % q_rows_per_tile(isa.isa());
+            // Register tiles and runs of several, with a short last one.
+            let m = 1 + case % (3 * q_rows_per_tile(isa.isa()) + 1);
             let n = [1, 5, 17, 31, 32][rng.below(5)];
             let c = random_case(&mut rng, m, n);
             let want = run(IsaToken::SCALAR, &c);
@@ -221,8 +217,9 @@ fn every_isa_matches_the_scalar_tile_bit_for_bit() {
 #[test]
 fn scalar_tile_matches_naive_loops() {
     let mut rng = Rng(17);
+    let mut inside_the_range = 0;
     for case in 0..200 {
-        let m = 1 + rng.below(9);
+        let m = 1 + rng.below(20);
         let n = [1, 5, 17, 31, 32][rng.below(5)];
         let mut c = random_case(&mut rng, m, n);
         // Keep the i32 accumulator from wrapping, which the naive i64 sum does not model.
@@ -234,11 +231,12 @@ fn scalar_tile_matches_naive_loops() {
             "case {case}: first difference at {:?}",
             got.iter().zip(&want).position(|(a, b)| a != b)
         );
-        // Something other than a clamp bound must come out, or the test would prove little.
-        if case == 0 {
-            assert!(got.iter().any(|&v| v != 0 && v != 255 && v != SENTINEL));
+        if got.iter().any(|&v| v != 0 && v != 255 && v != SENTINEL) {
+            inside_the_range += 1;
         }
     }
+    // Values other than the clamp bounds must come out of most cases, or the test would prove little.
+    assert!(inside_the_range > 100, "{inside_the_range} of 200 cases");
 }
 
 #[test]

@@ -37,12 +37,13 @@ pub const fn rows_per_tile(isa: Isa) -> usize {
     }
 }
 
-/// Output pixels `conv_row` hands one `Tile::run` for type `T`: a register tile's rows, or for f16 on
-/// AVX-512 a whole run of interior columns, which the tile splits into register tiles itself (reading
-/// f32 weight blocks widened once for all of them; see `x86::wide_avx512`).
+/// Output pixels `conv_row` hands one `Tile::run` for type `T`: a register tile's rows, or on AVX-512 a
+/// whole run of interior columns, which the tile splits into register tiles itself after checking the
+/// run's bounds once (for f16 also reading f32 weight blocks widened once for all of them; see
+/// `x86::wide_avx512`).
 pub fn tile_pixels<T: FloatElement>(isa: Isa) -> usize {
     match isa {
-        Isa::Avx512 | Isa::Vnni if T::WIDE => usize::MAX,
+        Isa::Avx512 | Isa::Vnni => usize::MAX,
         _ => rows_per_tile(isa),
     }
 }
@@ -63,7 +64,10 @@ impl<T: FloatElement> Tile<'_, T> {
             match isa.isa() {
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: as below; `check` bounded all `m` rows.
-                Isa::Avx512 | Isa::Vnni => unsafe { x86::wide_avx512(self) },
+                Isa::Avx512 | Isa::Vnni if T::WIDE => unsafe { x86::wide_avx512(self) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above.
+                Isa::Avx512 | Isa::Vnni => unsafe { x86::tiles_avx512(self) },
                 _ => unreachable!("only AVX-512 tiles run more than a register tile of pixels"),
             }
             return;
@@ -306,6 +310,24 @@ mod x86 {
                 buf,
             );
             store_rows(&acc, out, t.rows.out_step, t.rows.m, &masks, t.relu);
+        }
+    }
+
+    /// A tile of any height `m`, as register tiles of `MR512` rows one after the other (each exactly
+    /// what `tile_avx512` computes for its rows alone).
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn tiles_avx512<T: FloatElement>(t: &mut Tile<T>) {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and the caller checked the bounds of all `m` rows, which
+        // contain every register tile's.
+        unsafe {
+            for rows in t.rows.register_tiles(MR512) {
+                tile_avx512(&mut Tile {
+                    out: &mut *t.out,
+                    rows,
+                    ..*t
+                });
+            }
         }
     }
 

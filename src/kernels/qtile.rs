@@ -11,7 +11,7 @@ use super::isa::{Isa, IsaToken};
 use super::requant::{output, Requant};
 use super::shape::{check_reach, Reach, Tap, TileRows, NR};
 
-/// One register tile: `m ≤ q_rows_per_tile(isa)` output pixels × `n ≤ NR` channels.
+/// A tile of `m` output pixels × `n ≤ NR` channels, run as register tiles of `q_rows_per_tile(isa)` pixels.
 /// `acc_j(i) = bias[j] + Σ_taps Σ_{k<tap.k} input[a_base + tap.a + i·a_step + k] · panel_value(tap.b + k, j)`
 /// (wrapping i32), where `panel_value(b + k, j) = panel[b + (k/4)·4·NR + 4·j + k%4]` (`b` a multiple of
 /// `4·NR`, `tap.k % 4 == 0`); then `out[out_base + i·out_step + j] = requant(acc_j(i))` for `j < n`.
@@ -60,13 +60,27 @@ impl QTile<'_> {
         check_reach(reach, self.taps, &self.rows, mr);
     }
 
+    /// Runs the tile, of any number of rows: its bounds are checked once, then it goes as register
+    /// tiles of `q_rows_per_tile(isa)` rows one after the other.
     pub fn run(&mut self, isa: IsaToken) {
-        self.check(q_rows_per_tile(isa.isa()));
+        self.check(usize::MAX);
+        for rows in self.rows.register_tiles(q_rows_per_tile(isa.isa())) {
+            QTile {
+                out: &mut *self.out,
+                rows,
+                ..*self
+            }
+            .run_register_tile(isa);
+        }
+    }
+
+    /// One register tile, whose bounds are inside those `run` checked.
+    fn run_register_tile(&mut self, isa: IsaToken) {
         match isa.isa() {
             Isa::Scalar => self.run_scalar(),
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `IsaToken` is only made for a family the CPU has, and `check` bounded
-            // every pointer the tiles dereference.
+            // SAFETY: an `IsaToken` is only made for a family the CPU has, and `run`'s `check`
+            // bounded every pointer of its rows, which hold this tile's `m ≤ q_rows_per_tile` rows.
             Isa::Avx2 => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.

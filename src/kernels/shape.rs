@@ -83,6 +83,18 @@ pub struct TileRows {
     pub n: usize,
 }
 
+impl TileRows {
+    /// The rows as consecutive register tiles of at most `mr` pixels each.
+    pub fn register_tiles(self, mr: usize) -> impl Iterator<Item = TileRows> {
+        (0..self.m).step_by(mr).map(move |first| TileRows {
+            a_base: self.a_base + (first * self.a_step) as isize,
+            out_base: self.out_base + first * self.out_step,
+            m: (self.m - first).min(mr),
+            ..self
+        })
+    }
+}
+
 /// The lengths of a tile's slices.
 pub struct Reach {
     pub input: usize,

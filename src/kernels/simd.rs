@@ -14,8 +14,8 @@ pub trait Simd: Copy + Default {
     /// How many reduction values of an input row are widened at once into a tile's f32 row buffer
     /// (at most `BUF`, a multiple of 16); `usize::MAX` for f32, whose rows are read in place.
     const CHUNK: usize;
-    /// Whether `conv_row` hands this type's AVX-512 tile whole runs of pixels (`tile_pixels`), so
-    /// that each weight block is widened to f32 once per run instead of once per register tile.
+    /// Whether this type's AVX-512 tile of a whole run of pixels (`tile_pixels`) widens each weight
+    /// block to f32 once for the run (`x86::wide_avx512`) instead of reading the weights in place.
     const WIDE: bool;
     #[cfg(target_arch = "x86_64")]
     unsafe fn load16(p: *const Self) -> __m512;

@@ -285,8 +285,9 @@ impl<T: NetElement> UpdateBlock<T> {
             true,
             "update_block.encoder.convc1",
         );
+        let ffl = dense(FLOW_FEATURE_CHANNELS).with_q(self.convf1.out_q());
         let (motion_buf, rest) = s.corr.split_at_mut(motion_in.span());
-        let flow_features = &mut rest[..h * w * FLOW_FEATURE_CHANNELS];
+        let flow_features = &mut rest[..ffl.span()];
         conv(
             &self.convc2,
             s.wide,
@@ -297,7 +298,6 @@ impl<T: NetElement> UpdateBlock<T> {
             MOTION_IN,
         );
         let flow_l = dense(UpdateScratch::<T>::CHANNELS[2]).with_q(self.q.flow);
-        let ffl = dense(FLOW_FEATURE_CHANNELS).with_q(self.convf1.out_q());
         match &self.convf1 {
             FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, flow_features, ffl, true, CONVF1),
             FlowFeatures::Real(c) => {
