@@ -454,7 +454,7 @@ pub mod testing {
         pub use crate::kernels::element::{Element, Quant};
         pub use crate::kernels::isa::IsaToken;
         pub use crate::kernels::layout::Layout;
-        pub use crate::kernels::microkernel::{rows_per_tile, tile_pixels, Tile};
+        pub use crate::kernels::microkernel::{rows_per_tile, Tile};
         pub use crate::kernels::qdot::dot_u8;
         pub use crate::kernels::qpack::{pack_int8_into, zero_sums_into};
         pub use crate::kernels::qtile::{q_rows_per_tile, QTile};

@@ -41,16 +41,14 @@ fn f16_convolutions_round_the_f32_result_once() {
     }
 }
 
-/// A tile taller than a register tile (what `conv_row` hands f16 on AVX-512) over a multi-block
-/// reduction, starting from the stored outputs, against the scalar tile.
+/// A tile taller than a register tile (what `conv_row` hands every tile: a row's whole interior; f16 on
+/// AVX-512 runs it in `wide_avx512`) over a multi-block reduction, starting from the stored outputs,
+/// against the scalar tile one pixel at a time.
 #[test]
 fn tall_f16_tiles_match_the_scalar_tile() {
-    use csflow::testing::kernels::{tile_pixels, Tap, Tile, TileRows, NR};
+    use csflow::testing::kernels::{Tap, Tile, TileRows, NR};
     for isa in IsaToken::available() {
         for &(m, n, accumulate, relu) in &[(150, 32, true, false), (37, 19, false, true)] {
-            if tile_pixels::<f16>(isa.isa()) < m {
-                continue;
-            }
             let a_step = 70;
             let taps = [
                 Tap { a: 0, b: 0, k: 300 },

@@ -4,7 +4,7 @@
 use super::element::{Element, Pod, Quant};
 use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
-use super::microkernel::{rows_per_tile, tile_pixels, Tile};
+use super::microkernel::{rows_per_tile, Tile};
 use super::qpack::{pack_int8_into, zero_sums_into};
 use super::qtile::{q_rows_per_tile, QTile};
 use super::requant::{checked_multiplier, Requant};
@@ -31,11 +31,9 @@ pub trait ConvElement: Element + Pod {
     /// What a packed convolution carries besides weights and bias: nothing for the float types; each
     /// panel's requantization and zero-point sums for int8 (`Int8Stage`).
     type Stage: Stage;
-    /// Output pixels one tile takes in a row's interior (`usize::MAX`: any run of them).
+    /// Output pixels of one register tile. A tile takes any number of pixels and runs them as
+    /// register tiles; the edge columns go in bands of this height, so that the bands run in parallel.
     fn rows_per_tile(isa: Isa) -> usize;
-    /// Output rows one tile of the edge columns takes: a register tile's, so that bands of them run
-    /// in parallel.
-    fn edge_rows(isa: Isa) -> usize;
     /// What every tile of panel `p` over the same taps shares (int8: the zero-point corrected bias).
     type Prepared;
     fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared;
@@ -382,9 +380,6 @@ macro_rules! float_conv_element {
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
             const WINOGRAD: bool = true;
             fn rows_per_tile(isa: Isa) -> usize {
-                tile_pixels::<$t>(isa)
-            }
-            fn edge_rows(isa: Isa) -> usize {
                 rows_per_tile(isa)
             }
             type Prepared = ();
@@ -416,10 +411,7 @@ impl ConvElement for u8 {
     const CHANNEL_MULTIPLE: usize = 4;
     const BLOCKED: bool = false;
     const WINOGRAD: bool = false;
-    fn rows_per_tile(_: Isa) -> usize {
-        usize::MAX
-    }
-    fn edge_rows(isa: Isa) -> usize {
+    fn rows_per_tile(isa: Isa) -> usize {
         q_rows_per_tile(isa)
     }
     type Prepared = ([i32; NR], Requant);
@@ -545,7 +537,7 @@ fn edge_columns<T: ConvElement>(
     if lo == 0 && hi == ol.w {
         return;
     }
-    let mr = T::edge_rows(isa.isa()).min(rows.len()).max(1);
+    let mr = T::rows_per_tile(isa.isa()).min(rows.len()).max(1);
     let row_len = ol.w * ol.stride;
     let a_step = s.stride * il.w * il.stride;
     band.par_chunks_mut(mr * row_len)
@@ -676,7 +668,6 @@ pub(super) fn conv_row<T: ConvElement>(
     relu: bool,
 ) {
     let s = &conv.shape;
-    let mr = T::rows_per_tile(isa.isa());
     let (lo, hi) = interior_columns(s, il.w, ol.w);
     let kc = if T::BLOCKED { KC } else { usize::MAX };
     let (pieces, ends) = blocked(&taps_for(s, il, oy, lo.min(ol.w.saturating_sub(1))), kc);
@@ -711,11 +702,8 @@ pub(super) fn conv_row<T: ConvElement>(
             let block = &pieces[start..end];
             let block_relu = relu && end == pieces.len();
             let prep = T::prepare(&conv, p, block, block_relu);
-            let mut ox = lo;
-            while ox < hi {
-                let m = (hi - ox).min(mr);
-                tile(ox, m, block, &prep, b > 0, block_relu);
-                ox += m;
+            if lo < hi {
+                tile(lo, hi - lo, block, &prep, b > 0, block_relu);
             }
             start = end;
         }

@@ -37,17 +37,6 @@ pub const fn rows_per_tile(isa: Isa) -> usize {
     }
 }
 
-/// Output pixels `conv_row` hands one `Tile::run` for type `T`: a register tile's rows, or on AVX-512 a
-/// whole run of interior columns, which the tile splits into register tiles itself after checking the
-/// run's bounds once (for f16 also reading f32 weight blocks widened once for all of them; see
-/// `x86::wide_avx512`).
-pub fn tile_pixels<T: FloatElement>(isa: Isa) -> usize {
-    match isa {
-        Isa::Avx512 | Isa::Vnni => usize::MAX,
-        _ => rows_per_tile(isa),
-    }
-}
-
 impl<T: FloatElement> Tile<'_, T> {
     /// Checks every index the tile will touch, so the SIMD tiles below may use unchecked pointers.
     fn check(&self, mr: usize) {
@@ -55,27 +44,33 @@ impl<T: FloatElement> Tile<'_, T> {
         check_reach(reach, self.taps, &self.rows, mr);
     }
 
-    /// Runs the tile: `m` at most `rows_per_tile(isa)`, or any `m` where `tile_pixels` allows it (other
-    /// ISAs then run it as register tiles one after another).
+    /// Runs the tile, of any number of rows: its bounds are checked once, then f16 on AVX-512 goes
+    /// through `x86::wide_avx512` (weight blocks widened once for the whole run) and everything else as
+    /// register tiles of `rows_per_tile(isa)` rows one after the other.
     pub fn run(&mut self, isa: IsaToken) {
+        self.check(usize::MAX);
         let mr = rows_per_tile(isa.isa());
-        if self.rows.m > mr && tile_pixels::<T>(isa.isa()) > mr {
-            self.check(usize::MAX);
-            match isa.isa() {
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: as below; `check` bounded all `m` rows.
-                Isa::Avx512 | Isa::Vnni if T::WIDE => unsafe { x86::wide_avx512(self) },
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: as above.
-                Isa::Avx512 | Isa::Vnni => unsafe { x86::tiles_avx512(self) },
-                _ => unreachable!("only AVX-512 tiles run more than a register tile of pixels"),
-            }
+        #[cfg(target_arch = "x86_64")]
+        if T::WIDE && self.rows.m > mr && matches!(isa.isa(), Isa::Avx512 | Isa::Vnni) {
+            // SAFETY: the token proves AVX-512, and `check` bounded all `m` rows.
+            unsafe { x86::wide_avx512(self) };
             return;
         }
-        self.check(mr);
+        for rows in self.rows.register_tiles(mr) {
+            Tile {
+                out: &mut *self.out,
+                rows,
+                ..*self
+            }
+            .run_register_tile(isa);
+        }
+    }
+
+    /// One register tile, whose bounds are inside those `run` checked.
+    fn run_register_tile(&mut self, isa: IsaToken) {
         match isa.isa() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `check` bounded every pointer the tile dereferences.
+            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `run`'s `check` bounded every pointer of its rows, which hold this tile's `m ≤ rows_per_tile` rows.
             Isa::Avx2 if avx2_usable() => unsafe { x86::tile_avx2(self) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
@@ -310,24 +305,6 @@ mod x86 {
                 buf,
             );
             store_rows(&acc, out, t.rows.out_step, t.rows.m, &masks, t.relu);
-        }
-    }
-
-    /// A tile of any height `m`, as register tiles of `MR512` rows one after the other (each exactly
-    /// what `tile_avx512` computes for its rows alone).
-    #[target_feature(enable = "avx512f,avx512bw")]
-    pub unsafe fn tiles_avx512<T: FloatElement>(t: &mut Tile<T>) {
-        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-        // uses (an `IsaToken` proved them) and the caller checked the bounds of all `m` rows, which
-        // contain every register tile's.
-        unsafe {
-            for rows in t.rows.register_tiles(MR512) {
-                tile_avx512(&mut Tile {
-                    out: &mut *t.out,
-                    rows,
-                    ..*t
-                });
-            }
         }
     }
 

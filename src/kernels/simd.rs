@@ -14,7 +14,7 @@ pub trait Simd: Copy + Default {
     /// How many reduction values of an input row are widened at once into a tile's f32 row buffer
     /// (at most `BUF`, a multiple of 16); `usize::MAX` for f32, whose rows are read in place.
     const CHUNK: usize;
-    /// Whether this type's AVX-512 tile of a whole run of pixels (`tile_pixels`) widens each weight
+    /// Whether this type's AVX-512 tile of more than a register tile of pixels widens each weight
     /// block to f32 once for the run (`x86::wide_avx512`) instead of reading the weights in place.
     const WIDE: bool;
     #[cfg(target_arch = "x86_64")]
