@@ -46,36 +46,32 @@ impl<T: FloatElement> Tile<'_, T> {
 
     /// Runs the tile, of any number of rows: its bounds are checked once, then f16 on AVX-512 goes
     /// through `x86::wide_avx512` (weight blocks widened once for the whole run) and everything else as
-    /// register tiles of `rows_per_tile(isa)` rows one after the other.
+    /// register tiles of `rows_per_tile(isa)` rows one after the other, looped inside the ISA's own
+    /// function (a dispatch and call per register tile cost about 1% of an f32 frame).
     pub fn run(&mut self, isa: IsaToken) {
         self.check(usize::MAX);
-        let mr = rows_per_tile(isa.isa());
-        #[cfg(target_arch = "x86_64")]
-        if T::WIDE && self.rows.m > mr && matches!(isa.isa(), Isa::Avx512 | Isa::Vnni) {
-            // SAFETY: the token proves AVX-512, and `check` bounded all `m` rows.
-            unsafe { x86::wide_avx512(self) };
-            return;
-        }
-        for rows in self.rows.register_tiles(mr) {
-            Tile {
-                out: &mut *self.out,
-                rows,
-                ..*self
-            }
-            .run_register_tile(isa);
+        match isa.isa() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `check` bounded every pointer of the run's rows, which contain each register tile's.
+            Isa::Avx2 if avx2_usable() => unsafe { x86::tiles_avx2(self) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx512 | Isa::Vnni if T::WIDE && self.rows.m > rows_per_tile(Isa::Avx512) => unsafe {
+                x86::wide_avx512(self)
+            },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx512 | Isa::Vnni => unsafe { x86::tiles_avx512(self) },
+            _ => self.run_scalar(),
         }
     }
 
-    /// One register tile, whose bounds are inside those `run` checked.
-    fn run_register_tile(&mut self, isa: IsaToken) {
-        match isa.isa() {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `run`'s `check` bounded every pointer of its rows, which hold this tile's `m ≤ rows_per_tile` rows.
-            Isa::Avx2 if avx2_usable() => unsafe { x86::tile_avx2(self) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above.
-            Isa::Avx512 | Isa::Vnni => unsafe { x86::tile_avx512(self) },
-            _ => self.run_scalar(),
+    /// This tile restricted to `rows`, one register tile of its run.
+    fn part(&mut self, rows: TileRows) -> Tile<'_, T> {
+        Tile {
+            out: &mut *self.out,
+            rows,
+            ..*self
         }
     }
 
@@ -118,6 +114,7 @@ mod x86 {
     use std::arch::x86_64::*;
 
     const MR512: usize = super::rows_per_tile(super::Isa::Avx512);
+    const MR256: usize = super::rows_per_tile(super::Isa::Avx2);
     const V: usize = NR / 16;
     /// Reduction length of one weight block of the wide tile: its panel rows widened to f32
     /// (`KC × NR`, 16 KiB) stay in L1 beside the chunk's partial sums.
@@ -279,7 +276,7 @@ mod x86 {
     }
 
     #[target_feature(enable = "avx512f,avx512bw")]
-    pub unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
+    unsafe fn tile_avx512<T: FloatElement>(t: &mut Tile<T>) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
@@ -305,6 +302,16 @@ mod x86 {
                 buf,
             );
             store_rows(&acc, out, t.rows.out_step, t.rows.m, &masks, t.relu);
+        }
+    }
+
+    /// `tile_avx512` on each register tile of the run.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn tiles_avx512<T: FloatElement>(t: &mut Tile<T>) {
+        for rows in t.rows.register_tiles(MR512) {
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses, and the run's checked bounds contain every register tile's.
+            unsafe { tile_avx512(&mut t.part(rows)) }
         }
     }
 
@@ -411,12 +418,21 @@ mod x86 {
         }
     }
 
+    /// `tile_avx2` on each register tile of the run.
     #[target_feature(enable = "avx2,fma,f16c")]
-    pub unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
+    pub unsafe fn tiles_avx2<T: FloatElement>(t: &mut Tile<T>) {
+        for rows in t.rows.register_tiles(MR256) {
+            // SAFETY: as in `tiles_avx512`.
+            unsafe { tile_avx2(&mut t.part(rows)) }
+        }
+    }
+
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
-            const MR: usize = 6;
+            const MR: usize = MR256;
             let input = t.input.as_ptr();
             let panel = t.panel.as_ptr();
             let out = t.out.as_mut_ptr();

@@ -61,35 +61,31 @@ impl QTile<'_> {
     }
 
     /// Runs the tile, of any number of rows: its bounds are checked once, then it goes as register
-    /// tiles of `q_rows_per_tile(isa)` rows one after the other.
+    /// tiles of `q_rows_per_tile(isa)` rows one after the other, looped inside the ISA's own function
+    /// (as the float tiles do).
     pub fn run(&mut self, isa: IsaToken) {
         self.check(usize::MAX);
-        for rows in self.rows.register_tiles(q_rows_per_tile(isa.isa())) {
-            QTile {
-                out: &mut *self.out,
-                rows,
-                ..*self
-            }
-            .run_register_tile(isa);
+        match isa.isa() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: an `IsaToken` is only made for a family the CPU has, and `check` bounded every
+            // pointer of the run's rows, which contain each register tile's.
+            Isa::Avx2 => unsafe { x86::tiles_avx2(self) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx512 => unsafe { x86::tiles_avx512(self) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Vnni => unsafe { x86::tiles_vnni(self) },
+            _ => self.run_scalar(),
         }
     }
 
-    /// One register tile, whose bounds are inside those `run` checked.
-    fn run_register_tile(&mut self, isa: IsaToken) {
-        match isa.isa() {
-            Isa::Scalar => self.run_scalar(),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `IsaToken` is only made for a family the CPU has, and `run`'s `check`
-            // bounded every pointer of its rows, which hold this tile's `m ≤ q_rows_per_tile` rows.
-            Isa::Avx2 => unsafe { x86::tile_avx2(self) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above.
-            Isa::Avx512 => unsafe { x86::tile_avx512(self) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above.
-            Isa::Vnni => unsafe { x86::tile_vnni(self) },
-            #[cfg(not(target_arch = "x86_64"))]
-            _ => self.run_scalar(),
+    /// This tile restricted to `rows`, one register tile of its run.
+    fn part(&mut self, rows: TileRows) -> QTile<'_> {
+        QTile {
+            out: &mut *self.out,
+            rows,
+            ..*self
         }
     }
 
@@ -245,10 +241,20 @@ mod x86 {
         unsafe { core::array::from_fn(|v| _mm512_loadu_si512(t.bias.as_ptr().add(16 * v).cast())) }
     }
 
+    /// `tile_avx512` on each register tile of the run.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn tiles_avx512(t: &mut QTile) {
+        for rows in t.rows.register_tiles(super::q_rows_per_tile(Isa::Avx512)) {
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses, and the run's checked bounds contain every register tile's.
+            unsafe { tile_avx512(&mut t.part(rows)) }
+        }
+    }
+
     /// AVX-512 without VNNI: the 4-wide u8×i8 dot as two exact `vpmaddwd` on the even bytes (0, 2) and
     /// the odd bytes (1, 3) of each group, zero-extended (inputs) and sign-extended (weights) to 16 bits.
     #[target_feature(enable = "avx512f,avx512bw")]
-    pub unsafe fn tile_avx512(t: &mut QTile) {
+    unsafe fn tile_avx512(t: &mut QTile) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
@@ -284,9 +290,19 @@ mod x86 {
         }
     }
 
+    /// `tile_vnni` on each register tile of the run.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn tiles_vnni(t: &mut QTile) {
+        for rows in t.rows.register_tiles(super::q_rows_per_tile(Isa::Vnni)) {
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses, and the run's checked bounds contain every register tile's.
+            unsafe { tile_vnni(&mut t.part(rows)) }
+        }
+    }
+
     /// AVX-512 VNNI: one `vpdpbusd` per 16 channels and group of 4 reduction values.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    pub unsafe fn tile_vnni(t: &mut QTile) {
+    unsafe fn tile_vnni(t: &mut QTile) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
@@ -362,10 +378,20 @@ mod x86 {
         }
     }
 
+    /// `tile_avx2` on each register tile of the run.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn tiles_avx2(t: &mut QTile) {
+        for rows in t.rows.register_tiles(super::q_rows_per_tile(Isa::Avx2)) {
+            // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+            // uses, and the run's checked bounds contain every register tile's.
+            unsafe { tile_avx2(&mut t.part(rows)) }
+        }
+    }
+
     /// AVX2: the same even/odd `vpmaddwd` emulation as `tile_avx512`, the panel done as two
     /// 16-channel halves so that 8 accumulators and 4 decoded weight vectors fit in 16 registers.
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn tile_avx2(t: &mut QTile) {
+    unsafe fn tile_avx2(t: &mut QTile) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
