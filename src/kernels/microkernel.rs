@@ -39,9 +39,9 @@ pub const fn rows_per_tile(isa: Isa) -> usize {
 
 impl<T: FloatElement> Tile<'_, T> {
     /// Checks every index the tile will touch, so the SIMD tiles below may use unchecked pointers.
-    fn check(&self, mr: usize) {
+    fn check(&self) {
         let reach = Reach::of(self.input, self.panel, self.bias, self.out);
-        check_reach(reach, self.taps, &self.rows, mr);
+        check_reach(reach, self.taps, &self.rows);
     }
 
     /// Runs the tile, of any number of rows: its bounds are checked once, then f16 on AVX-512 goes
@@ -49,7 +49,7 @@ impl<T: FloatElement> Tile<'_, T> {
     /// register tiles of `rows_per_tile(isa)` rows one after the other, looped inside the ISA's own
     /// function (a dispatch and call per register tile cost about 1% of an f32 frame).
     pub fn run(&mut self, isa: IsaToken) {
-        self.check(usize::MAX);
+        self.check();
         match isa.isa() {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `check` bounded every pointer of the run's rows, which contain each register tile's.

@@ -40,7 +40,7 @@ pub const fn q_rows_per_tile(isa: Isa) -> usize {
 impl QTile<'_> {
     /// Checks every index the tile will touch and the requantization parameters, so the SIMD tiles
     /// below may use unchecked pointers.
-    fn check(&self, mr: usize) {
+    fn check(&self) {
         let rq = self.requant;
         assert!(
             rq.shift.iter().all(|s| (1..=62).contains(s)),
@@ -57,14 +57,14 @@ impl QTile<'_> {
             "int8 taps must be whole groups of 4 reduction values"
         );
         let reach = Reach::of(self.input, self.panel, self.bias, self.out);
-        check_reach(reach, self.taps, &self.rows, mr);
+        check_reach(reach, self.taps, &self.rows);
     }
 
     /// Runs the tile, of any number of rows: its bounds are checked once, then it goes as register
     /// tiles of `q_rows_per_tile(isa)` rows one after the other, looped inside the ISA's own function
     /// (as the float tiles do).
     pub fn run(&mut self, isa: IsaToken) {
-        self.check(usize::MAX);
+        self.check();
         match isa.isa() {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: an `IsaToken` is only made for a family the CPU has, and `check` bounded every

@@ -114,10 +114,10 @@ impl Reach {
     }
 }
 
-/// Asserts that a tile of `m ≤ mr` pixels × `n ≤ NR` channels, reading `taps` from pixel rows
+/// Asserts that a tile of `m ≥ 1` pixels (a run of any length) × `n ≤ NR` channels, reading `taps` from pixel rows
 /// `a_base + i·a_step` and writing rows `out_base + i·out_step`, stays inside slices of lengths `reach`:
 /// the bound the float and int8 tiles check before their unchecked SIMD code.
-pub fn check_reach(reach: Reach, taps: &[Tap], rows: &TileRows, mr: usize) {
+pub fn check_reach(reach: Reach, taps: &[Tap], rows: &TileRows) {
     let TileRows {
         a_base,
         a_step,
@@ -127,8 +127,8 @@ pub fn check_reach(reach: Reach, taps: &[Tap], rows: &TileRows, mr: usize) {
         n,
     } = *rows;
     assert!(
-        m >= 1 && m <= mr && (1..=NR).contains(&n),
-        "tile {m}x{n} exceeds {mr}x{NR}"
+        m >= 1 && (1..=NR).contains(&n),
+        "tile of {m}x{n}: needs at least one pixel and 1 to {NR} channels"
     );
     assert!(reach.bias >= NR, "bias needs {NR} values");
     for tap in taps {
