@@ -413,21 +413,6 @@ pub fn strip_mean<T: Element>(src: &[T], sl: Layout, dst: &mut [f32], strip: Str
         });
 }
 
-/// 1-D average pooling by 2 with floor length along each row of a `rows × len` matrix (one
-/// quantization for source and destination).
-pub fn pool_pairs<T: Element>(src: &[T], rows: usize, len: usize, dst: &mut [T], q: Quant) {
-    let half = len / 2;
-    dst[..rows * half]
-        .par_chunks_mut(half.max(1))
-        .enumerate()
-        .for_each(|(r, out)| {
-            let s = &src[r * len..r * len + len];
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = T::encode((s[2 * i].decode(q) + s[2 * i + 1].decode(q)) * 0.5, q);
-            }
-        });
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,19 +3,22 @@
 //! Channel 0 is the all-pairs correlation `⟨F1(p), F2(q)⟩ / 16`, channel 1 the strip volume
 //! `Sw[p][x2] + Sh[p][y2]`. Neither is stored as an `h·w × h·w` volume: 2×2 average pooling commutes with
 //! the dot product, so level `l` of channel 0 is the dot product with the pooled frame-2 features, and
-//! pooling the broadcast sum is the sum of the pooled strips. The lookup computes exactly the reference's
-//! sampled values from those small arrays (hundreds of kilobytes instead of half a gigabyte).
+//! pooling the broadcast sum is the sum of the pooled strips. Only level 0 of the strips is stored: a
+//! window reads a dozen strip values per level, each pooled when it is read (`pooled_strip`). The
+//! lookup computes exactly the reference's sampled values from those small arrays (megabytes instead
+//! of half a gigabyte).
 
 use super::ctx::FEATURES;
 use crate::kernels::dot::dot_rows;
 use crate::kernels::dotconv::DotElement;
-use crate::kernels::ops::{avg_pool2, pool_pairs};
+use crate::kernels::ops::avg_pool2;
 use crate::kernels::qdot::dot_rows_u8_i8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
 use crate::kernels::simd::FloatElement;
 use crate::kernels::{IsaToken, Layout, Quant};
 use half::f16;
 use rayon::prelude::*;
+use std::ops::Range;
 
 pub const LEVELS: usize = 4;
 pub const RADIUS: i32 = 4;
@@ -37,14 +40,44 @@ pub fn level_sizes(h: usize, w: usize) -> [(usize, usize); LEVELS] {
     sizes
 }
 
-/// Element counts of the pooled features, column strips and row strips, all levels, for an `h × w` grid.
-pub fn pyramid_lens(h: usize, w: usize) -> [usize; 3] {
-    let n = h * w;
+/// Elements of the pooled features, all levels, for an `h × w` grid.
+pub fn features_len(h: usize, w: usize) -> usize {
     level_sizes(h, w)
         .iter()
-        .fold([0; 3], |[f, c, r], &(hl, wl)| {
-            [f + hl * wl * FEATURES, c + n * wl, r + n * hl]
-        })
+        .map(|&(hl, wl)| hl * wl * FEATURES)
+        .sum()
+}
+
+/// Entries `range` (at most `TABLE`) of level `l` of one pixel's strip, `level0` its level 0, from the
+/// result's start (what follows them is unspecified): the means of pairs taken level by level, with
+/// floor sizes, in the order a stored pyramid would pool them (so the same values). Its copies have a
+/// fixed length where they can, since a call to `memmove` per window costs more than the means.
+#[inline(always)]
+fn pooled_strip(level0: &[f32], l: usize, range: Range<usize>) -> [f32; TABLE] {
+    if l == 0 {
+        return match level0.get(range.start..range.start + TABLE) {
+            Some(values) => values.try_into().unwrap(),
+            None => {
+                let mut values = [0f32; TABLE];
+                values[..range.len()].copy_from_slice(&level0[range]);
+                values
+            }
+        };
+    }
+    // The first level's means straight from level 0, the others in place.
+    let mut means = [0f32; TABLE << (LEVELS - 2)];
+    let mut len = range.len() << (l - 1);
+    let source = &level0[range.start << l..][..2 * len];
+    for (m, pair) in means[..len].iter_mut().zip(source.chunks_exact(2)) {
+        *m = (pair[0] + pair[1]) * 0.5;
+    }
+    for _ in 1..l {
+        len /= 2;
+        for i in 0..len {
+            means[i] = (means[2 * i] + means[2 * i + 1]) * 0.5;
+        }
+    }
+    means[..TABLE].try_into().unwrap()
 }
 
 /// Quantization points of the lookup's output: per level, the all-pairs and the strip channel.
@@ -68,12 +101,14 @@ pub struct PyramidQuant {
     pub lookup: [[Quant; 2]; LEVELS],
 }
 
-/// The pyramid, levels stored one after the other in each array.
+/// The pyramid: the pooled features, levels one after the other, and level 0 of each pixel's strips.
 pub struct Pyramid<'a, T> {
     sizes: [(usize, usize); LEVELS],
     n: usize,
     features: &'a [T],
+    /// `h·w × w`: `Sw` of each pixel.
     columns: &'a [f32],
+    /// `h·w × h`: `Sh` of each pixel.
     rows: &'a [f32],
     /// int8: `Σ` of each pooled feature vector's codes, all levels (empty otherwise).
     sums: &'a [i32],
@@ -125,43 +160,36 @@ impl CorrElement for u8 {
 /// u8 codes, none for floats.
 pub fn sums_len<T: CorrElement>(h: usize, w: usize) -> usize {
     if T::FEATURE_SUMS {
-        pyramid_lens(h, w)[0] / FEATURES
+        features_len(h, w) / FEATURES
     } else {
         0
     }
 }
 
-/// Pools levels 1..3 in place after level 0 of each array was written (features by the feature encoder,
-/// strips by the strip correlation), and fills `sums` (`sums_len` long).
+/// Pools the features' levels 1..3 in place after the feature encoder wrote level 0, and fills `sums`
+/// (`sums_len` long); `columns` and `rows` are the strip correlation's level 0 (`h·w × w`, `h·w × h`).
 pub fn build<'a, T: CorrElement>(
     h: usize,
     w: usize,
     features: &'a mut [T],
-    columns: &'a mut [f32],
-    rows: &'a mut [f32],
+    columns: &'a [f32],
+    rows: &'a [f32],
     sums: &'a mut [i32],
     q: PyramidQuant,
 ) -> Pyramid<'a, T> {
     let sizes = level_sizes(h, w);
     let n = h * w;
-    let mut offsets = [0usize; 3];
+    let mut offset = 0;
     for l in 1..LEVELS {
         let ((ph, pw), (hl, wl)) = (sizes[l - 1], sizes[l]);
-        let prev = [ph * pw * FEATURES, n * pw, n * ph];
-        let (done, rest) = features.split_at_mut(offsets[0] + prev[0]);
+        let (done, rest) = features.split_at_mut(offset + ph * pw * FEATURES);
         avg_pool2(
-            &done[offsets[0]..],
+            &done[offset..],
             Layout::dense(ph, pw, FEATURES).with_q(q.features),
             rest,
             Layout::dense(hl, wl, FEATURES).with_q(q.features),
         );
-        let (done, rest) = columns.split_at_mut(offsets[1] + prev[1]);
-        pool_pairs(&done[offsets[1]..], n, pw, rest, Quant::IDENTITY);
-        let (done, rest) = rows.split_at_mut(offsets[2] + prev[2]);
-        pool_pairs(&done[offsets[2]..], n, ph, rest, Quant::IDENTITY);
-        for (o, p) in offsets.iter_mut().zip(prev) {
-            *o += p;
-        }
+        offset += ph * pw * FEATURES;
     }
     let sums = &mut sums[..sums_len::<T>(h, w)];
     if T::FEATURE_SUMS {
@@ -173,8 +201,8 @@ pub fn build<'a, T: CorrElement>(
         sizes,
         n,
         features,
-        columns,
-        rows,
+        columns: &columns[..n * w],
+        rows: &rows[..n * h],
         sums,
         q,
     }
@@ -206,7 +234,7 @@ impl<T: CorrElement> Pyramid<'_, T> {
                 let first = g * GROUP;
                 let count = group_out.len() / LOOKUP_CHANNELS;
                 let d: [D; GROUP] = std::array::from_fn(|i| dots(first + i.min(count - 1)));
-                let mut at = Offsets::default();
+                let mut at = 0;
                 for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
                     let level_scale = (1u32 << l) as f32;
                     let position = |i: usize| {
@@ -233,16 +261,14 @@ impl<T: CorrElement> Pyramid<'_, T> {
                             }
                         }
                     }
-                    at.pixels += hl * wl;
-                    at.columns += self.n * wl;
-                    at.rows += self.n * hl;
+                    at += hl * wl;
                 }
             });
     }
 
-    /// The tables of the `count` pixels from `first` with a window on level `l`: exactly the grid
-    /// points their taps read (zeros outside the grid), the all-pairs ones a table row at a time,
-    /// grid row by grid row across the pixels.
+    /// The tables of the `count` pixels from `first` with a window on level `l`, whose pooled pixels
+    /// start at `at`: exactly the grid points their taps read (zeros outside the grid), the all-pairs
+    /// ones a table row at a time, grid row by grid row across the pixels.
     #[allow(clippy::too_many_arguments)]
     fn fill<D: Dots>(
         &self,
@@ -251,7 +277,7 @@ impl<T: CorrElement> Pyramid<'_, T> {
         count: usize,
         windows: &[Option<Window>; GROUP],
         l: usize,
-        at: Offsets,
+        at: usize,
         tables: &mut [Tables; GROUP],
     ) {
         let (hl, wl) = self.sizes[l];
@@ -261,17 +287,27 @@ impl<T: CorrElement> Pyramid<'_, T> {
             .flatten()
             .map(|w| inside(w).1)
             .fold((usize::MAX, 0), |(lo, hi), (a, b)| (lo.min(a), hi.max(b)));
+        // Each pixel's strip values over its window, pooled once per level.
+        let strips: [Option<StripWindow>; GROUP] = std::array::from_fn(|i| {
+            let w = windows[i].as_ref().filter(|_| i < count)?;
+            let ((gx0, gx1), (gy0, gy1)) = inside(w);
+            let p = first + i;
+            Some(StripWindow {
+                columns: self.column_strip(p, l, gx0..gx1),
+                rows: self.row_strip(p, l, gy0..gy1),
+            })
+        });
         let mut row = [0f32; TABLE];
         for gy in rows.0..rows.1 {
-            for (i, window) in windows[..count].iter().enumerate() {
-                let Some(w) = window else { continue };
+            for (i, (window, strip)) in windows[..count].iter().zip(&strips).enumerate() {
+                let (Some(w), Some(strip)) = (window, strip) else {
+                    continue;
+                };
                 let ((gx0, gx1), (gy0, gy1)) = inside(w);
                 if gx0 >= gx1 || !(gy0..gy1).contains(&gy) {
                     continue;
                 }
-                let p = first + i;
-                let column_strip = &self.columns[at.columns + p * wl..at.columns + (p + 1) * wl];
-                let row_strip = self.rows[at.rows + p * hl + gy];
+                let row_strip = strip.rows[gy - gy0];
                 // Tables stored column by column (`x·th + y`), so a sample column reads
                 // consecutive values.
                 let (th, i0, j) = (
@@ -280,14 +316,26 @@ impl<T: CorrElement> Pyramid<'_, T> {
                     (gy as i64 - w.y.lo) as usize,
                 );
                 let row = &mut row[..gx1 - gx0];
-                dots[i].dots(at.pixels + gy * wl + gx0, row);
+                dots[i].dots(at + gy * wl + gx0, row);
                 let t = &mut tables[i];
-                for (k, (&v, &c)) in row.iter().zip(&column_strip[gx0..gx1]).enumerate() {
+                for (k, (&v, &c)) in row.iter().zip(&strip.columns).enumerate() {
                     t.pairs[(i0 + k) * th + j] = v;
                     t.strip[(i0 + k) * th + j] = c + row_strip;
                 }
             }
         }
+    }
+
+    /// `Sw` of pixel `p` at columns `gx` of level `l` (see `pooled_strip`).
+    fn column_strip(&self, p: usize, l: usize, gx: Range<usize>) -> [f32; TABLE] {
+        let w = self.sizes[0].1;
+        pooled_strip(&self.columns[p * w..(p + 1) * w], l, gx)
+    }
+
+    /// `Sh` of pixel `p` at rows `gy` of level `l`.
+    fn row_strip(&self, p: usize, l: usize, gy: Range<usize>) -> [f32; TABLE] {
+        let h = self.sizes[0].0;
+        pooled_strip(&self.rows[p * h..(p + 1) * h], l, gy)
     }
 
     /// One level of one pixel from its tables: the 9×9 bilinear samples of both volume channels.
@@ -353,14 +401,12 @@ impl<T: CorrElement> Pyramid<'_, T> {
         l: usize,
         x: f32,
         y: f32,
-        at: Offsets,
+        at: usize,
         level_out: &mut [T],
     ) {
         let fq = self.q.features;
         let (hl, wl) = self.sizes[l];
-        let features = &self.features[at.pixels * FEATURES..];
-        let column_strip = &self.columns[at.columns + p * wl..at.columns + (p + 1) * wl];
-        let row_strip = &self.rows[at.rows + p * hl..at.rows + (p + 1) * hl];
+        let features = &self.features[at * FEATURES..];
         let all_pairs = |gx: usize, gy: usize| {
             let at = (gy * wl + gx) * FEATURES;
             T::dot_real(isa, query, fq, &features[at..at + FEATURES], fq) * ALL_PAIRS_SCALE
@@ -375,7 +421,9 @@ impl<T: CorrElement> Pyramid<'_, T> {
                 let pairs = taps.sample(wl, hl, |gx, gy| {
                     table.get(gx, gy).unwrap_or_else(|| all_pairs(gx, gy))
                 });
-                let strip = taps.sample(wl, hl, |gx, gy| column_strip[gx] + row_strip[gy]);
+                let strip = taps.sample(wl, hl, |gx, gy| {
+                    self.column_strip(p, l, gx..gx + 1)[0] + self.row_strip(p, l, gy..gy + 1)[0]
+                });
                 level_out[WINDOW * a + b] = T::encode(pairs, pairs_q);
                 level_out[WINDOW * WINDOW + WINDOW * a + b] = T::encode(strip, strip_q);
             }
@@ -406,12 +454,10 @@ fn sample_column(
     }
 }
 
-/// Where a level starts: in pooled pixels (features, sums), column strips and row strips.
-#[derive(Clone, Copy, Debug, Default)]
-struct Offsets {
-    pixels: usize,
-    columns: usize,
-    rows: usize,
+/// One pixel's strip values on one level over the grid points its window's taps read inside the grid.
+struct StripWindow {
+    columns: [f32; TABLE],
+    rows: [f32; TABLE],
 }
 
 fn query<E>(f1: &[E], p: usize) -> &[E] {
@@ -620,13 +666,13 @@ mod tests {
     fn grouped_lookup_matches_the_reference_per_pixel() {
         let (h, w) = (11, 13);
         let n = h * w;
-        let [fl, cl, rl] = pyramid_lens(h, w);
-        let (mut features, mut columns, mut rows) = (noise(1, fl), noise(2, cl), noise(3, rl));
+        let mut features = noise(1, features_len(h, w));
+        let (columns, rows) = (noise(2, n * w), noise(3, n * h));
         let q = PyramidQuant {
             features: Quant::IDENTITY,
             lookup: [[Quant::IDENTITY; 2]; LEVELS],
         };
-        let pyramid = build(h, w, &mut features, &mut columns, &mut rows, &mut [], q);
+        let pyramid = build(h, w, &mut features, &columns, &rows, &mut [], q);
         let f1 = noise(4, n * FEATURES);
         let shift = noise(5, 2 * n);
         let mut coords: Vec<f32> = (0..2 * n)
@@ -644,15 +690,13 @@ mod tests {
             pyramid.lookup(isa, &f1, &coords, &mut out);
             let mut reference = [0f32; LOOKUP_CHANNELS];
             for p in 0..n {
-                let mut at = Offsets::default();
+                let mut at = 0;
                 for (l, &(hl, wl)) in pyramid.sizes.iter().enumerate() {
                     let scale = (1u32 << l) as f32;
                     let (x, y) = (coords[2 * p] / scale, coords[2 * p + 1] / scale);
                     let level = &mut reference[l * 2 * WINDOW * WINDOW..][..2 * WINDOW * WINDOW];
                     pyramid.level_generic(isa, p, query(&f1, p), l, x, y, at, level);
-                    at.pixels += hl * wl;
-                    at.columns += n * wl;
-                    at.rows += n * hl;
+                    at += hl * wl;
                 }
                 let got = &out[p * LOOKUP_CHANNELS..][..LOOKUP_CHANNELS];
                 for (k, (&a, &b)) in got.iter().zip(&reference).enumerate() {
@@ -660,6 +704,26 @@ mod tests {
                         (a.is_nan() && b.is_nan()) || (a - b).abs() <= 1e-5 * (1.0 + b.abs());
                     assert!(same, "{isa}: pixel {p}, channel {k}: {a} vs {b}");
                 }
+            }
+        }
+    }
+
+    /// A strip pooled where it is read holds the values of a pyramid pooled level by level, with floor
+    /// sizes (odd lengths drop their last value at each level).
+    #[test]
+    fn pooled_strips_match_a_stored_pyramid() {
+        for len in [13, 16, 23] {
+            let strip = noise(6, len);
+            let mut level = strip.clone();
+            for l in 0..LEVELS {
+                for start in 0..level.len() {
+                    let end = level.len().min(start + TABLE);
+                    let got = pooled_strip(&strip, l, start..end);
+                    for (j, (a, b)) in got.iter().zip(&level[start..end]).enumerate() {
+                        assert_eq!(a.to_bits(), b.to_bits(), "{len}, {l}, {start}+{j}");
+                    }
+                }
+                level = level.chunks_exact(2).map(|p| (p[0] + p[1]) * 0.5).collect();
             }
         }
     }

@@ -61,8 +61,7 @@ impl Plan {
     fn persistent(&self) -> [usize; 3] {
         let (h, w) = self.grid();
         let n = h * w;
-        let [features, _, _] = corr::pyramid_lens(h, w);
-        [n * FEATURES, features, n * HX_CHANNELS]
+        [n * FEATURES, corr::features_len(h, w), n * HX_CHANNELS]
     }
 
     /// Reals in every profile: column strips, row strips, coords1, V0, the flow, its increment and the
@@ -70,8 +69,7 @@ impl Plan {
     fn reals(&self) -> [usize; 7] {
         let (h, w) = self.grid();
         let n = h * w;
-        let [_, columns, rows] = corr::pyramid_lens(h, w);
-        [columns, rows, 2 * n, 2 * n, 2 * n, 2 * n, n * HIDDEN]
+        [n * w, n * h, 2 * n, 2 * n, 2 * n, 2 * n, n * HIDDEN]
     }
 
     /// The pyramid's per-vector code sums (int8 only).
