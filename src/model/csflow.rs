@@ -57,11 +57,36 @@ impl Plan {
         (self.height / 8, self.width / 8)
     }
 
-    /// Stored tensors that live for the whole frame: f1, pooled features, hx.
-    fn persistent(&self) -> [usize; 3] {
+    /// Stored tensors that live for the whole frame: f1 and the pooled features.
+    fn persistent(&self) -> [usize; 2] {
         let (h, w) = self.grid();
-        let n = h * w;
-        [n * FEATURES, corr::features_len(h, w), n * HX_CHANNELS]
+        [h * w * FEATURES, corr::features_len(h, w)]
+    }
+
+    /// The GRU's stored input `hx`, which the context encoder writes after the feature encoders.
+    fn hx_len(&self) -> usize {
+        let (h, w) = self.grid();
+        h * w * HX_CHANNELS
+    }
+
+    /// Where `hx` starts in the region after the persistent tensors: past the reals and the
+    /// refinement's scratch, which it lives beside, and past the encoders' first working buffer,
+    /// where the context encoder's head reads its input while it writes `hx` (the rest of the
+    /// encoders' scratch is free by then, see `Encoder::layers`). So `hx` needs no room of its own
+    /// while the encoders run.
+    pub(super) fn context_offset<T: NetElement>(&self) -> usize {
+        let first_buffer = footprint::<T>(&self.encoder_scratch::<T>()[..1]);
+        self.refinement_words::<T>().max(first_buffer)
+    }
+
+    /// Words of the reals and the refinement's scratch (the strip correlation's, then the update
+    /// block's).
+    fn refinement_words<T: NetElement>(&self) -> usize {
+        footprint::<f32>(&self.reals())
+            + footprint::<i32>(&[self.feature_sums::<T>()])
+            + self
+                .strip_words::<T>()
+                .max(footprint::<T>(&self.update_scratch::<T>()))
     }
 
     /// Reals in every profile: column strips, row strips, coords1, V0, the flow, its increment and the
@@ -115,14 +140,10 @@ impl Plan {
     }
 
     /// Words (4 bytes) of the arena for precision `T`, with or without a float feature encoder. The
-    /// encoders run before the reals exist, so their scratch overlaps the reals and the refinement's
-    /// scratch.
+    /// encoders run before the reals exist, so their scratch overlaps the reals, the refinement's
+    /// scratch and `hx` (`context_offset`).
     pub fn arena_words<T: NetElement>(&self, float_features: bool) -> usize {
-        let refinement = footprint::<f32>(&self.reals())
-            + footprint::<i32>(&[self.feature_sums::<T>()])
-            + self
-                .strip_words::<T>()
-                .max(footprint::<T>(&self.update_scratch::<T>()));
+        let refinement = self.context_offset::<T>() + footprint::<T>(&[self.hx_len()]);
         let mut encoders = footprint::<T>(&self.encoder_scratch::<T>());
         if float_features {
             encoders = encoders.max(self.float_features_words());
@@ -133,22 +154,25 @@ impl Plan {
     }
 
     /// The tensors that live for the whole frame, and the rest of the arena: the encoders' scratch,
-    /// then (`refinement`) the reals and the refinement's scratch.
+    /// then (`refinement`) the reals, the refinement's scratch and `hx`.
     pub(super) fn carve<'a, T: NetElement>(
         &self,
         arena: &'a mut [f32],
     ) -> (Encodings<'a, T>, &'a mut [f32]) {
         let mut carver = Carver::new(arena);
-        let [f1, features, hx] = carver.take_array::<T, 3>(self.persistent());
-        (Encodings { f1, features, hx }, carver.rest())
+        let [f1, features] = carver.take_array::<T, 2>(self.persistent());
+        (Encodings { f1, features }, carver.rest())
     }
 
-    /// The frame's buffers once the encoders are done with `rest`.
+    /// The frame's buffers once the encoders are done with `rest` (the context encoder having
+    /// written `hx` there).
     pub(super) fn refinement<'a, T: NetElement>(
         &self,
         e: Encodings<'a, T>,
         rest: &'a mut [f32],
     ) -> Buffers<'a, T> {
+        let (rest, context) = rest.split_at_mut(self.context_offset::<T>());
+        let hx = Carver::new(context).take::<T>(self.hx_len());
         let mut carver = Carver::new(rest);
         let [columns, rows, coords, v0, flow, delta, hidden] =
             carver.take_array::<f32, 7>(self.reals());
@@ -156,7 +180,7 @@ impl Plan {
         Buffers {
             f1: e.f1,
             features: e.features,
-            hx: e.hx,
+            hx,
             columns,
             rows,
             coords,
@@ -170,11 +194,10 @@ impl Plan {
     }
 }
 
-/// The encoders' outputs: frame 1's features, frame 2's (level 0 of the pyramid) and the context.
+/// The feature encoders' outputs: frame 1's features and frame 2's (level 0 of the pyramid).
 pub struct Encodings<'a, T> {
     pub f1: &'a mut [T],
     pub features: &'a mut [T],
-    pub hx: &'a mut [T],
 }
 
 /// What one frame pair asks for and where its results go.
@@ -269,26 +292,10 @@ impl<T: NetElement> Net<T> {
     pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) -> RunReport {
         let pad = Padding::new(job.frame1.height, job.frame1.width, job.pad);
         let (e, rest) = plan.carve::<T>(arena);
-        let hxl = Self::hx_layout(pad);
         ctx.stage(Stage::Encoders, || {
-            self.encode(
-                ctx,
-                plan,
-                job.frame1,
-                pad,
-                rest,
-                Some(&mut *e.f1),
-                Some((&mut *e.hx, hxl.channels(0, 2 * HIDDEN))),
-            );
-            self.encode(
-                ctx,
-                plan,
-                job.frame2,
-                pad,
-                rest,
-                Some(&mut *e.features),
-                None,
-            );
+            self.encode_features(ctx, plan, job.frame1, pad, rest, e.f1);
+            self.encode_features(ctx, plan, job.frame2, pad, rest, e.features);
+            self.encode_context(ctx, plan, job.frame1, pad, rest);
         });
         let mut b = plan.refinement(e, rest);
         self.start_hidden(ctx, pad, &mut b);
@@ -310,43 +317,54 @@ impl<T: NetElement> Net<T> {
     }
 
     /// Normalises and pads `frame` into the scratch image, then runs the feature encoder into
-    /// `features` (the dense 1/8 grid) and the context encoder into `context`, each when given.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn encode(
+    /// `features` (the dense 1/8 grid).
+    pub(super) fn encode_features(
         &self,
         ctx: &Ctx,
         plan: &Plan,
         frame: &Image,
         pad: Padding,
         scratch: &mut [f32],
-        features: Option<&mut [T]>,
-        context: Option<(&mut [T], Layout)>,
+        features: &mut [T],
     ) {
-        if let Some(features) = features {
-            let grid = Layout::dense(pad.height / 8, pad.width / 8, FEATURES)
-                .with_q(self.pyramid_q.features);
-            match &self.fnet {
-                FeatureEncoder::Native(fnet) => {
-                    run_encoder(fnet, ctx, plan, frame, pad, scratch, features, grid);
-                }
-                FeatureEncoder::Float(fnet) => {
-                    let mut carver = Carver::new(&mut *scratch);
-                    let real = carver.take::<f32>(grid.span());
-                    // Its layers are not quantization points: an int8 report shows only its output.
-                    let quiet = Ctx {
-                        observer: None,
-                        ..*ctx
-                    };
-                    let rl = grid.with_q(Quant::IDENTITY);
-                    run_encoder(fnet, &quiet, plan, frame, pad, carver.rest(), real, rl);
-                    quantize_features(real, features, grid);
-                    ctx.observe(FEATURES_POINT, features, grid);
-                }
+        let grid =
+            Layout::dense(pad.height / 8, pad.width / 8, FEATURES).with_q(self.pyramid_q.features);
+        match &self.fnet {
+            FeatureEncoder::Native(fnet) => {
+                let out = EncoderOutput::Buffer(features);
+                run_encoder(fnet, ctx, plan, frame, pad, scratch, out, grid);
+            }
+            FeatureEncoder::Float(fnet) => {
+                let mut carver = Carver::new(&mut *scratch);
+                let real = carver.take::<f32>(grid.span());
+                // Its layers are not quantization points: an int8 report shows only its output.
+                let quiet = Ctx {
+                    observer: None,
+                    ..*ctx
+                };
+                let rl = grid.with_q(Quant::IDENTITY);
+                let out = EncoderOutput::Buffer(&mut *real);
+                run_encoder(fnet, &quiet, plan, frame, pad, carver.rest(), out, rl);
+                quantize_features(real, features, grid);
+                ctx.observe(FEATURES_POINT, features, grid);
             }
         }
-        if let Some((out, l)) = context {
-            run_encoder(&self.cnet, ctx, plan, frame, pad, scratch, out, l);
-        }
+    }
+
+    /// Normalises and pads `frame` into the scratch image, then runs the context encoder into the
+    /// first channels of `hx`, which lies in `scratch` (`Plan::context_offset`): the last encoder
+    /// to run, since the others' scratch covers `hx`.
+    pub(super) fn encode_context(
+        &self,
+        ctx: &Ctx,
+        plan: &Plan,
+        frame: &Image,
+        pad: Padding,
+        scratch: &mut [f32],
+    ) {
+        let out = EncoderOutput::Scratch(plan.context_offset::<T>());
+        let l = Self::hx_layout(pad).channels(0, 2 * HIDDEN);
+        run_encoder(&self.cnet, ctx, plan, frame, pad, scratch, out, l);
     }
 
     /// The GRU's initial state and input from the context in `hx`: `h = tanh`, `inp = relu`.
@@ -491,6 +509,15 @@ impl<T: NetElement> Net<T> {
 /// Normalises and pads `frame` (quantized as `encoder` reads it) into the encoder's second working
 /// buffer in `scratch` and runs `encoder` on it into `out` (`ol`).
 #[allow(clippy::too_many_arguments)]
+/// Where an encoder's head writes.
+enum EncoderOutput<'a, U> {
+    /// A buffer of its own.
+    Buffer(&'a mut [U]),
+    /// The encoder's scratch from this word on, past its first working buffer.
+    Scratch(usize),
+}
+
+#[allow(clippy::too_many_arguments)]
 fn run_encoder<U: NetElement>(
     encoder: &Encoder<U>,
     ctx: &Ctx,
@@ -498,14 +525,27 @@ fn run_encoder<U: NetElement>(
     frame: &Image,
     pad: Padding,
     scratch: &mut [f32],
-    out: &mut [U],
+    out: EncoderOutput<U>,
     ol: Layout,
 ) {
-    let [a, b, c] = Carver::new(scratch).take_array::<U, 3>(plan.encoder_scratch::<U>());
+    let [first, second, bands] = plan.encoder_scratch::<U>();
+    let first_words = footprint::<U>(&[first]);
+    let (x, others) = scratch.split_at_mut(first_words);
+    let x = Carver::new(x).take::<U>(first);
     let il =
         Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(encoder.input_q);
-    normalise_padded(frame, &ctx.yuv, pad, b, il);
-    encoder.run(ctx, il, [a, b, c], out, ol);
+    let xl = {
+        let [t, bands] = Carver::new(&mut *others).take_array::<U, 2>([second, bands]);
+        normalise_padded(frame, &ctx.yuv, pad, t, il);
+        encoder.layers(ctx, il, [&mut *x, t, bands])
+    };
+    let out = match out {
+        EncoderOutput::Buffer(out) => out,
+        EncoderOutput::Scratch(offset) => {
+            Carver::new(&mut others[offset - first_words..]).take::<U>(ol.span())
+        }
+    };
+    encoder.head(ctx, x, xl, out, ol);
 }
 
 /// The float feature encoder's dense output in the network's stored features (`l`).

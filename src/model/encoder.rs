@@ -216,11 +216,14 @@ impl<T: NetElement> Encoder<T> {
         }
     }
 
-    /// Encodes a normalised, padded image (`il`, at the start of the second working buffer) into
-    /// `out` (`ol`: 256 channels at 1/8 size), with two working buffers: the stem reads the image
-    /// from the second and writes the first, a block's second convolution runs in place, and a
-    /// downsampling block's two branches share the second buffer (each at most 3/8 of it).
-    pub fn run(&self, ctx: &Ctx, il: Layout, scratch: [&mut [T]; 3], out: &mut [T], ol: Layout) {
+    /// The layers before the head, on a normalised, padded image (`il`, at the start of the second
+    /// working buffer), with two working buffers: the stem reads the image from the second and writes
+    /// the first, a block's second convolution runs in place, and a downsampling block's two branches
+    /// share the second buffer (each at most 3/8 of it), then the buffers swap. Their output (128
+    /// channels at 1/8 size, the layout returned) ends at the start of the first buffer, since
+    /// the buffers swap an even number of times; the rest of the scratch is then free.
+    pub fn layers(&self, ctx: &Ctx, il: Layout, scratch: [&mut [T]; 3]) -> Layout {
+        const { assert!(DOWNSAMPLING_BLOCKS.is_multiple_of(2)) };
         let [mut x, mut t, bands] = scratch;
         let mut xl = self.stage(ctx, &self.stem, t, il, x, true);
         for block in &self.blocks {
@@ -239,6 +242,11 @@ impl<T: NetElement> Encoder<T> {
             ctx.observe(&block.name, x, out_l);
             xl = out_l;
         }
+        xl
+    }
+
+    /// The 1×1 head from the layers' output `x` (`xl`) into `out` (`ol`: 256 channels at 1/8 size).
+    pub fn head(&self, ctx: &Ctx, x: &[T], xl: Layout, out: &mut [T], ol: Layout) {
         let hl = Layout {
             q: self.head.out_q,
             ..ol
@@ -247,3 +255,13 @@ impl<T: NetElement> Encoder<T> {
         ctx.observe(&self.head_name, out, hl);
     }
 }
+
+/// Residual blocks with a stride-2 shortcut (each swaps the working buffers, see `Encoder::layers`).
+const DOWNSAMPLING_BLOCKS: usize = {
+    let (mut count, mut i) = (0, 0);
+    while i < ENCODER_BLOCKS.len() {
+        count += (ENCODER_BLOCKS[i].4 == 2) as usize;
+        i += 1;
+    }
+    count
+};

@@ -124,27 +124,19 @@ impl<T: NetElement> Net<T> {
         let (e, rest) = plan.carve::<T>(arena);
         let m = sp.carve::<T>(extra);
         let hxl = Self::hx_layout(pad).channels(0, CONTEXT);
-        if job.has_previous {
-            copy_channels(&m.context[..n * CONTEXT], e.hx, hxl);
-        }
-        self.encode(
-            ctx,
-            plan,
-            job.frame,
-            pad,
-            rest,
-            Some(&mut *e.features),
-            Some((&mut *m.context, Layout::dense(h, w, CONTEXT))),
-        );
+        self.encode_features(ctx, plan, job.frame, pad, rest, e.features);
+        self.encode_context(ctx, plan, job.frame, pad, rest);
         let len = n * FEATURES;
         if job.has_previous {
             e.f1[..len].copy_from_slice(&m.features[..len]);
         }
         m.features[..len].copy_from_slice(&e.features[..len]);
+        let mut b = plan.refinement(e, rest);
+        // This frame's context is kept for the next pair; this pair's is the previous frame's.
+        swap_channels(&mut m.context[..n * CONTEXT], b.hx, hxl);
         if !job.has_previous {
             return None;
         }
-        let mut b = plan.refinement(e, rest);
         self.start_hidden(ctx, pad, &mut b);
         let warm = match job.warm {
             WarmStart::Off => None,
@@ -215,6 +207,14 @@ impl<T: NetElement> Net<T> {
             backward: Some(backward_report),
         })
     }
+}
+
+/// Exchanges a dense tensor with the channel range `l` of a wider buffer.
+fn swap_channels<T: Send>(dense: &mut [T], wide: &mut [T], l: Layout) {
+    wide[..l.span()]
+        .par_chunks_mut(l.stride)
+        .zip(dense.par_chunks_mut(l.c))
+        .for_each(|(w, d)| w[l.offset..l.offset + l.c].swap_with_slice(d));
 }
 
 /// Copies a dense tensor into the channel range `l` of a wider buffer.
