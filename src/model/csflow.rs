@@ -506,9 +506,6 @@ impl<T: NetElement> Net<T> {
     }
 }
 
-/// Normalises and pads `frame` (quantized as `encoder` reads it) into the encoder's second working
-/// buffer in `scratch` and runs `encoder` on it into `out` (`ol`).
-#[allow(clippy::too_many_arguments)]
 /// Where an encoder's head writes.
 enum EncoderOutput<'a, U> {
     /// A buffer of its own.
@@ -517,6 +514,8 @@ enum EncoderOutput<'a, U> {
     Scratch(usize),
 }
 
+/// Normalises and pads `frame` (quantized as `encoder` reads it) into the encoder's second working
+/// buffer in `scratch` and runs `encoder` on it into `out` (`ol`).
 #[allow(clippy::too_many_arguments)]
 fn run_encoder<U: NetElement>(
     encoder: &Encoder<U>,
