@@ -126,6 +126,7 @@ pub trait CorrElement: DotElement {
         isa: IsaToken,
         f1: &[Self],
         coords: &[f32],
+        pixels: Range<usize>,
         out: &mut [Self],
     );
 }
@@ -133,8 +134,15 @@ pub trait CorrElement: DotElement {
 macro_rules! float_corr_element {
     ($t:ty) => {
         impl CorrElement for $t {
-            fn lookup(pyr: &Pyramid<$t>, isa: IsaToken, f1: &[$t], coords: &[f32], out: &mut [$t]) {
-                pyr.lookup_with(isa, f1, coords, out, |p| FloatDots {
+            fn lookup(
+                pyr: &Pyramid<$t>,
+                isa: IsaToken,
+                f1: &[$t],
+                coords: &[f32],
+                pixels: Range<usize>,
+                out: &mut [$t],
+            ) {
+                pyr.lookup_with(isa, f1, coords, pixels, out, |p| FloatDots {
                     isa,
                     query: query(f1, p),
                     features: pyr.features,
@@ -148,9 +156,16 @@ float_corr_element!(f16);
 
 impl CorrElement for u8 {
     const FEATURE_SUMS: bool = true;
-    fn lookup(pyr: &Pyramid<u8>, isa: IsaToken, f1: &[u8], coords: &[f32], out: &mut [u8]) {
+    fn lookup(
+        pyr: &Pyramid<u8>,
+        isa: IsaToken,
+        f1: &[u8],
+        coords: &[f32],
+        pixels: Range<usize>,
+        out: &mut [u8],
+    ) {
         let q = pyr.q.features;
-        pyr.lookup_with(isa, f1, coords, out, |p| {
+        pyr.lookup_with(isa, f1, coords, pixels, out, |p| {
             QuantDots::new(isa, query(f1, p), pyr.features, pyr.sums, q)
         });
     }
@@ -212,8 +227,18 @@ impl<T: CorrElement> Pyramid<'_, T> {
     /// Samples the 9×9 window around `coords` (absolute level-0 positions, x then y, `h·w × 2`) on every
     /// level for every pixel of `f1` (`h·w × 256`). Output channel `162·l + 81·ch + 9·a + b` holds volume
     /// channel `ch` at offset `(a − 4, b − 4)` in (x, y): the reference's transposed-meshgrid order.
-    pub fn lookup(&self, isa: IsaToken, f1: &[T], coords: &[f32], out: &mut [T]) {
-        T::lookup(self, isa, f1, coords, out);
+    /// Only `pixels` are looked up, written to `out` from its start: a band at a time, the lookup
+    /// needs room for a band, not for the whole grid.
+    pub fn lookup(
+        &self,
+        isa: IsaToken,
+        f1: &[T],
+        coords: &[f32],
+        pixels: Range<usize>,
+        out: &mut [T],
+    ) {
+        assert!(pixels.end <= self.n, "pixels of the grid");
+        T::lookup(self, isa, f1, coords, pixels, out);
     }
 
     /// The lookup with the all-pairs values of pixel `p`'s windows computed by `dots(p)`. Pixels go
@@ -224,14 +249,15 @@ impl<T: CorrElement> Pyramid<'_, T> {
         isa: IsaToken,
         f1: &[T],
         coords: &[f32],
+        pixels: Range<usize>,
         out: &mut [T],
         dots: impl Fn(usize) -> D + Sync,
     ) {
-        out[..self.n * LOOKUP_CHANNELS]
+        out[..pixels.len() * LOOKUP_CHANNELS]
             .par_chunks_mut(GROUP * LOOKUP_CHANNELS)
             .enumerate()
             .for_each(|(g, group_out)| {
-                let first = g * GROUP;
+                let first = pixels.start + g * GROUP;
                 let count = group_out.len() / LOOKUP_CHANNELS;
                 let d: [D; GROUP] = std::array::from_fn(|i| dots(first + i.min(count - 1)));
                 let mut at = 0;
@@ -661,7 +687,8 @@ mod tests {
 
     /// The grouped lookup against the reference computation of every pixel and level: a grid whose
     /// pixel count is not a whole number of groups, windows inside, across the border and far
-    /// outside, and non-finite coordinates (which take the reference path inside a group).
+    /// outside, and non-finite coordinates (which take the reference path inside a group). Looked up
+    /// in bands that do not start on a group boundary, the same values bit for bit.
     #[test]
     fn grouped_lookup_matches_the_reference_per_pixel() {
         let (h, w) = (11, 13);
@@ -687,7 +714,18 @@ mod tests {
         coords[62] = 1e6;
         for isa in IsaToken::available() {
             let mut out = vec![0f32; n * LOOKUP_CHANNELS];
-            pyramid.lookup(isa, &f1, &coords, &mut out);
+            pyramid.lookup(isa, &f1, &coords, 0..n, &mut out);
+            let mut band = vec![0f32; 30 * LOOKUP_CHANNELS];
+            for start in (0..n).step_by(30) {
+                let pixels = start..(start + 30).min(n);
+                pyramid.lookup(isa, &f1, &coords, pixels.clone(), &mut band);
+                let whole = &out[pixels.start * LOOKUP_CHANNELS..pixels.end * LOOKUP_CHANNELS];
+                let same = whole
+                    .iter()
+                    .zip(&band)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{isa}: band {pixels:?}");
+            }
             let mut reference = [0f32; LOOKUP_CHANNELS];
             for p in 0..n {
                 let mut at = 0;

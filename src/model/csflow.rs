@@ -9,7 +9,7 @@ use super::encoder::{Encoder, Norm};
 use super::padding::{normalise_padded, PadMode, Padding};
 use super::strip_corr::{StripCorrelation, StripScratch};
 use super::update::{
-    hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
+    bands, hidden_q, UpdateBlock, UpdateScratch, HIDDEN, HX_CHANNELS, INP, MASK_CHANNELS,
 };
 use super::upsample::{convex_upsample, Crop};
 use super::warm_start::{self, WarmStart};
@@ -70,13 +70,12 @@ impl Plan {
     }
 
     /// Where `hx` starts in the region after the persistent tensors: past the reals and the
-    /// refinement's scratch, which it lives beside, and past the encoders' first working buffer,
-    /// where the context encoder's head reads its input while it writes `hx` (the rest of the
-    /// encoders' scratch is free by then, see `Encoder::layers`). So `hx` needs no room of its own
-    /// while the encoders run.
+    /// refinement's scratch, which it lives beside, and past the context encoder's layers' output,
+    /// which its head reads while it writes `hx` (the rest of the encoders' scratch is free by then,
+    /// see `Encoder::layers`). So `hx` needs no room of its own while the encoders run.
     pub(super) fn context_offset<T: NetElement>(&self) -> usize {
-        let first_buffer = footprint::<T>(&self.encoder_scratch::<T>()[..1]);
-        self.refinement_words::<T>().max(first_buffer)
+        let head_input = footprint::<T>(&[Encoder::<T>::layers_len(self.height, self.width)]);
+        self.refinement_words::<T>().max(head_input)
     }
 
     /// Words of the reals and the refinement's scratch (the strip correlation's, then the update
@@ -84,9 +83,7 @@ impl Plan {
     fn refinement_words<T: NetElement>(&self) -> usize {
         footprint::<f32>(&self.reals())
             + footprint::<i32>(&[self.feature_sums::<T>()])
-            + self
-                .strip_words::<T>()
-                .max(footprint::<T>(&self.update_scratch::<T>()))
+            + self.strip_words::<T>().max(self.update_words::<T>())
     }
 
     /// Reals in every profile: column strips, row strips, coords1, V0, the flow, its increment and the
@@ -110,9 +107,15 @@ impl Plan {
         [buffer, buffer, bands]
     }
 
-    fn update_scratch<T: NetElement>(&self) -> [usize; 3] {
+    /// The update block's whole-grid fields, then its band.
+    fn update_scratch<T: NetElement>(&self) -> [usize; 4] {
         let (h, w) = self.grid();
-        UpdateScratch::<T>::CHANNELS.map(|c| c * h * w)
+        let [wide, flow_features, flow] = UpdateScratch::<T>::CHANNELS.map(|c| c * h * w);
+        [wide, flow_features, flow, UpdateScratch::<T>::band_len(w)]
+    }
+
+    fn update_words<T: NetElement>(&self) -> usize {
+        footprint::<T>(&self.update_scratch::<T>())
     }
 
     fn strip_words<T: NetElement>(&self) -> usize {
@@ -435,39 +438,43 @@ impl<T: NetElement> Net<T> {
             None => offset_grid(coords, w, b.v0),
             Some((previous, mode)) => warm_start::start(coords, w, previous, b.v0, mode),
         }
-        let [corr_buf, wide, flow_in] =
-            Carver::new(&mut *b.scratch).take_array::<T, 3>(plan.update_scratch::<T>());
+        let [wide, flow_features, flow_in, band] =
+            Carver::new(&mut *b.scratch).take_array::<T, 4>(plan.update_scratch::<T>());
         let mut s = UpdateScratch {
-            corr: corr_buf,
             wide,
+            flow_features,
             flow: flow_in,
+            band,
         };
         let uq = self.update.q;
-        let corr_l = Layout::dense(h, w, LOOKUP_CHANNELS);
         let flow_l = Layout::dense(h, w, UpdateScratch::<T>::CHANNELS[2]).with_q(uq.flow);
         let (flow, delta) = (&mut *b.flow, &mut *b.delta);
         let stop = loop {
             if let Some(stop) = governor.before() {
                 break stop;
             }
-            ctx.stage(Stage::Lookup, || {
-                ctx.count_macs(n * corr::LOOKUP_MACS_PER_PIXEL);
-                pyramid.lookup(ctx.isa, b.f1, coords, s.corr)
-            });
-            for (l, names) in LOOKUP_POINTS.iter().enumerate() {
-                for (ch, name) in names.iter().enumerate() {
-                    ctx.observe(
-                        name,
-                        s.corr,
-                        corr::lookup_group(corr_l, l, ch).with_q(pq.lookup[l][ch]),
-                    );
+            for rows in bands(h) {
+                let pixels = rows.start * w..rows.end * w;
+                ctx.stage(Stage::Lookup, || {
+                    ctx.count_macs(pixels.len() * corr::LOOKUP_MACS_PER_PIXEL);
+                    pyramid.lookup(ctx.isa, b.f1, coords, pixels, s.band)
+                });
+                let band_l = Layout::dense(rows.len(), w, LOOKUP_CHANNELS);
+                for (l, names) in LOOKUP_POINTS.iter().enumerate() {
+                    for (ch, name) in names.iter().enumerate() {
+                        let group = corr::lookup_group(band_l, l, ch).with_q(pq.lookup[l][ch]);
+                        ctx.observe_band(name, s.band, group, rows.start == 0);
+                    }
                 }
+                ctx.stage(Stage::Update, || {
+                    self.update.correlation_features(ctx, w, rows, &mut s)
+                });
             }
             ctx.stage(Stage::Update, || {
                 flow_from_coords(coords, w, flow);
                 encode_flow(flow, s.flow, flow_l);
                 self.update
-                    .step(ctx, (h, w), b.hidden, b.hx, &mut s, corr_l, flow, delta);
+                    .step(ctx, (h, w), b.hidden, b.hx, &mut s, flow, delta);
                 coords
                     .par_iter_mut()
                     .zip(&delta[..2 * n])
@@ -478,7 +485,7 @@ impl<T: NetElement> Net<T> {
             }
         };
         ctx.stage(Stage::Upsampling, || {
-            self.update.mask(ctx, (h, w), b.hx, &mut s);
+            self.update.mask_hidden(ctx, (h, w), b.hx, &mut s);
             flow_from_coords(coords, w, flow);
             let crop = Crop {
                 top: pad.top,
@@ -486,15 +493,12 @@ impl<T: NetElement> Net<T> {
                 height: out.height,
                 width: out.width,
             };
-            convex_upsample(
-                flow,
-                &s.corr[..n * MASK_CHANNELS],
-                self.update.mask_q(),
-                (h, w),
-                crop,
-                out.flow,
-                out.flow_stride,
-            );
+            for rows in bands(h) {
+                self.update.mask(ctx, (h, w), rows.clone(), &mut s);
+                let mask = &s.band[..rows.len() * w * MASK_CHANNELS];
+                let (mask_q, stride) = (self.update.mask_q(), out.flow_stride);
+                convex_upsample(flow, mask, mask_q, (h, w), rows, crop, out.flow, stride);
+            }
         });
         if let Some(low) = out.low {
             low[..2 * n].copy_from_slice(&flow[..2 * n]);
@@ -510,7 +514,7 @@ impl<T: NetElement> Net<T> {
 enum EncoderOutput<'a, U> {
     /// A buffer of its own.
     Buffer(&'a mut [U]),
-    /// The encoder's scratch from this word on, past its first working buffer.
+    /// The encoder's scratch from this word on, past the layers' output.
     Scratch(usize),
 }
 
@@ -528,23 +532,24 @@ fn run_encoder<U: NetElement>(
     ol: Layout,
 ) {
     let [first, second, bands] = plan.encoder_scratch::<U>();
-    let first_words = footprint::<U>(&[first]);
-    let (x, others) = scratch.split_at_mut(first_words);
-    let x = Carver::new(x).take::<U>(first);
     let il =
         Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(encoder.input_q);
     let xl = {
-        let [t, bands] = Carver::new(&mut *others).take_array::<U, 2>([second, bands]);
+        let (x, others) = scratch.split_at_mut(footprint::<U>(&[first]));
+        let x = Carver::new(x).take::<U>(first);
+        let [t, bands] = Carver::new(others).take_array::<U, 2>([second, bands]);
         normalise_padded(frame, &ctx.yuv, pad, t, il);
-        encoder.layers(ctx, il, [&mut *x, t, bands])
+        encoder.layers(ctx, il, [x, t, bands])
     };
-    let out = match out {
-        EncoderOutput::Buffer(out) => out,
+    // The layers' output is at the start of the scratch.
+    let (x, out) = match out {
+        EncoderOutput::Buffer(out) => (scratch, out),
         EncoderOutput::Scratch(offset) => {
-            Carver::new(&mut others[offset - first_words..]).take::<U>(ol.span())
+            let (x, rest) = scratch.split_at_mut(offset);
+            (x, Carver::new(rest).take::<U>(ol.span()))
         }
     };
-    encoder.head(ctx, x, xl, out, ol);
+    encoder.head(ctx, Carver::new(x).take::<U>(xl.span()), xl, out, ol);
 }
 
 /// The float feature encoder's dense output in the network's stored features (`l`).

@@ -90,8 +90,9 @@ impl Ctx<'_> {
         conv2d_rows(self.isa, conv, input, il, out, ol, rows, relu);
     }
 
-    /// A same-size, stride-1 convolution from view `il` of `data` into view `ol` of `data` itself,
-    /// with the same results as `conv2d` into another buffer: bands of output rows go to the two
+    /// A same-size, stride-1 convolution from view `il` of `data` into view `ol` of `data` itself
+    /// (the first channels of the same pixels, when it has fewer outputs than inputs), with the same
+    /// results as `conv2d` into another buffer: bands of output rows go to the two
     /// halves of `bands` in turn, and each band is copied back once the next one is computed, when
     /// no later output reads its input rows any more. Saves a whole tensor for two bands.
     pub fn conv2d_in_place<T: ConvElement>(
@@ -109,8 +110,8 @@ impl Ctx<'_> {
             "a same-size convolution"
         );
         assert!(
-            il.is_dense() && ol.is_dense() && il.c == ol.c,
-            "one dense buffer"
+            il.is_dense() && ol.offset == 0 && ol.stride == il.stride,
+            "one buffer, rows of the same length"
         );
         let row_len = ol.w * ol.stride;
         // Every band starts on a Winograd tile row, and spans at least the kernel's reach.
@@ -137,8 +138,19 @@ impl Ctx<'_> {
     /// quantization (an f32 run simulating int8 at chosen points).
     #[inline]
     pub fn observe<T: Element>(&self, name: &str, data: &mut [T], l: Layout) {
+        self.observe_band(name, data, l, true);
+    }
+
+    /// `observe` for a point computed a band of pixels at a time (`l` the band): the observer sees
+    /// the bands, in order, as one occurrence, which `first` starts.
+    #[inline]
+    pub fn observe_band<T: Element>(&self, name: &str, data: &mut [T], l: Layout, first: bool) {
         if let Some(o) = self.observer {
-            o.record(name, &decoded(data, l), 1);
+            let values = decoded(data, l);
+            match first {
+                true => o.record(name, &values, 1),
+                false => o.record_more(name, &values, 1),
+            }
             if let Some(q) = o.simulated(name) {
                 round_to(data, l, &[l.q], &q);
             }

@@ -153,6 +153,12 @@ impl<T: NetElement> Encoder<T> {
         [(h / 2) * widest_row, 2 * BAND_ROWS * widest_row]
     }
 
+    /// Elements of the layers' output (the head's input) for a padded `h × w` image (multiples of 8).
+    pub fn layers_len(h: usize, w: usize) -> usize {
+        let channels = ENCODER_BLOCKS[ENCODER_BLOCKS.len() - 1].3;
+        (h / 8) * (w / 8) * channels
+    }
+
     /// Channels of the image buffer the encoder reads.
     pub const IMAGE_CHANNELS: usize = stored_channels::<T>(3);
 

@@ -49,6 +49,10 @@ pub trait Observer: Sync {
     /// `values`: the real values of the point's channel range, pixel by pixel, `channels` per pixel
     /// when the point is quantized per channel, else 1.
     fn record(&self, name: &str, values: &[f32], channels: usize);
+    /// More values of the occurrence of `name` recorded last (a point computed a band at a time).
+    fn record_more(&self, name: &str, values: &[f32], channels: usize) {
+        self.record(name, values, channels);
+    }
     /// The quantization (one, or one per channel) to round the point's values to, when this observer
     /// simulates int8 at that point in a float run.
     fn simulated(&self, _name: &str) -> Option<Vec<Quant>> {
@@ -187,5 +191,13 @@ impl Observer for Recorder {
     fn record(&self, name: &str, values: &[f32], _: usize) {
         let mut t = self.tensors.lock().unwrap_or_else(|e| e.into_inner());
         t.push((name.to_string(), values.to_vec()));
+    }
+    fn record_more(&self, name: &str, values: &[f32], _: usize) {
+        let mut t = self.tensors.lock().unwrap_or_else(|e| e.into_inner());
+        let last = t.iter().rposition(|(n, _)| n == name);
+        match last {
+            Some(i) => t[i].1.extend_from_slice(values),
+            None => t.push((name.to_string(), values.to_vec())),
+        }
     }
 }

@@ -16,19 +16,20 @@ use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, copy, for_each_pixel, vectorised, Activation, RealMap};
 use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use rayon::prelude::*;
+use std::ops::Range;
 
 pub const HIDDEN: usize = 128;
 pub const HX_CHANNELS: usize = 384;
 pub const MASK_CHANNELS: usize = 576;
 const MOTION: usize = 126;
-/// Channels of the motion encoder's intermediates, which live in the lookup buffer once `convc1` has
-/// read it: its two convolution branches' inputs to `conv` (256) and `convf1`'s output (128).
+/// Channels of the motion encoder's two branches' outputs, `conv`'s input.
 const MOTION_IN_CHANNELS: usize = 256;
 const FLOW_FEATURE_CHANNELS: usize = 128;
+/// Channels of every wide intermediate (`UpdateScratch::wide`).
+const WIDE: usize = 256;
 const _: () = assert!(
-    MASK_CHANNELS <= LOOKUP_CHANNELS
-        && MOTION_IN_CHANNELS + FLOW_FEATURE_CHANNELS <= LOOKUP_CHANNELS,
-    "the mask and the motion encoder's intermediates reuse the lookup buffer"
+    MASK_CHANNELS <= LOOKUP_CHANNELS && MOTION_IN_CHANNELS == WIDE && 2 * HIDDEN == WIDE,
+    "the mask's bands reuse the lookup's; the motion encoder's input and the gates fill `wide`"
 );
 
 /// Quantization point names of the block's tensors.
@@ -110,18 +111,42 @@ pub struct UpdateBlock<T: NetElement> {
     pub q: StateQuant,
 }
 
-/// Arena scratch of one iteration (`h·w` pixels each; channel counts in `UpdateScratch::CHANNELS`).
+/// Arena scratch of one iteration: three whole-grid fields (`h·w` pixels each; channel counts in
+/// `UpdateScratch::CHANNELS`) and a band of grid rows.
 pub struct UpdateScratch<'a, T> {
-    pub corr: &'a mut [T],
+    /// Every 256-channel intermediate in turn: `convc1`'s output, the motion encoder's input to
+    /// `conv` (`convc2` writes its part in place), `z|r` and then `z|q`, the flow head's and the mask
+    /// head's hidden layers.
     pub wide: &'a mut [T],
+    /// `convf1`'s output.
+    pub flow_features: &'a mut [T],
+    /// The flow as the motion encoder reads it.
     pub flow: &'a mut [T],
+    /// `BAND_ROWS` grid rows of the lookup (which `convc1` reads a band at a time) or of the mask
+    /// (which the upsampling reads so), and the band buffers of the in-place `convc2`.
+    pub band: &'a mut [T],
 }
 
 impl<T: NetElement> UpdateScratch<'_, T> {
-    /// Per-pixel channels of the fields, in order. Once `convc1` has read the lookup, `corr` holds in
-    /// turn the motion encoder's intermediates, the GRU's candidate and the mask; `wide` holds every
-    /// 256-channel intermediate (convc1, z|r, flow-head and mask-head hidden layers).
-    pub const CHANNELS: [usize; 3] = [LOOKUP_CHANNELS, 256, stored_channels::<T>(2)];
+    /// Per-pixel channels of the whole-grid fields, in order.
+    pub const CHANNELS: [usize; 3] = [WIDE, FLOW_FEATURE_CHANNELS, stored_channels::<T>(2)];
+
+    /// Elements of `band` for a grid `w` wide.
+    pub fn band_len(w: usize) -> usize {
+        BAND_ROWS * w * LOOKUP_CHANNELS
+    }
+}
+
+/// Grid rows per band of the lookup and of the mask. Eight rows of the lookup are as large as 20 of
+/// `convc2`'s output: enough for its in-place bands.
+const BAND_ROWS: usize = 8;
+const _: () = assert!(BAND_ROWS * LOOKUP_CHANNELS >= 2 * 8 * WIDE);
+
+/// The bands of an `h`-row grid, in order.
+pub fn bands(h: usize) -> impl Iterator<Item = Range<usize>> {
+    (0..h)
+        .step_by(BAND_ROWS)
+        .map(move |y| y..(y + BAND_ROWS).min(h))
 }
 
 const GRU_POINTS: [[&str; 2]; 2] = [
@@ -244,9 +269,28 @@ impl<T: NetElement> UpdateBlock<T> {
         self.mask2.out_q
     }
 
-    /// One refinement step. `corr` holds this iteration's lookup and `flow` the current flow
-    /// (`coords1 − coords0`); updates the hidden state in `hx` and writes the flow increment to
-    /// `delta`. `real_flow` is the same flow as reals (`h × w × 2`).
+    /// `convc1` of the lookup of grid rows `rows` (in `s.band`) into those rows of `s.wide`: the
+    /// motion encoder's first layer, a band at a time (a 1×1 convolution, so each band is exact).
+    pub fn correlation_features(
+        &self,
+        ctx: &Ctx,
+        w: usize,
+        rows: Range<usize>,
+        s: &mut UpdateScratch<T>,
+    ) {
+        let (lookup_l, out_l) = (
+            Layout::dense(rows.len(), w, LOOKUP_CHANNELS),
+            Layout::dense(rows.len(), w, WIDE).with_q(self.convc1.out_q),
+        );
+        let out = &mut s.wide[rows.start * w * WIDE..];
+        ctx.conv2d(self.convc1.weights(), s.band, lookup_l, out, out_l, true);
+        let first = rows.start == 0;
+        ctx.observe_band("update_block.encoder.convc1", out, out_l, first);
+    }
+
+    /// The rest of a refinement step, once `correlation_features` has filled `s.wide` for every band.
+    /// `s.flow` holds the current flow (`coords1 − coords0`); updates the hidden state in `hx` and
+    /// writes the flow increment to `delta`. `real_flow` is the same flow as reals (`h × w × 2`).
     // The step reads and writes the whole recurrent state; bundling it would only rename it.
     #[allow(clippy::too_many_arguments)]
     pub fn step(
@@ -256,7 +300,6 @@ impl<T: NetElement> UpdateBlock<T> {
         hidden: &mut [f32],
         hx: &mut [T],
         s: &mut UpdateScratch<T>,
-        corr: Layout,
         real_flow: &[f32],
         delta: &mut [f32],
     ) {
@@ -274,29 +317,21 @@ impl<T: NetElement> UpdateBlock<T> {
             ctx.conv2d(c.weights(), input, il, out, ol, relu);
             ctx.observe(name, out, ol);
         };
-        // Motion encoder: [relu(convc2(relu(convc1(corr)))) (192), relu(convf2(relu(convf1(flow)))) (64)].
+        // Motion encoder: [relu(convc2(relu(convc1(corr)))) (192), relu(convf2(relu(convf1(flow)))) (64)],
+        // both in `wide`, where convc1's output was.
         let motion_in = dense(MOTION_IN_CHANNELS);
-        conv(
-            &self.convc1,
-            s.corr,
-            corr,
+        let convc2_l = motion_in.channels(0, 192).with_q(self.convc2.out_q);
+        ctx.conv2d_in_place(
+            self.convc2.weights(),
             s.wide,
-            dense(256),
+            dense(WIDE).with_q(self.convc1.out_q),
+            convc2_l,
             true,
-            "update_block.encoder.convc1",
+            s.band,
         );
+        ctx.observe(MOTION_IN, s.wide, convc2_l);
         let ffl = dense(FLOW_FEATURE_CHANNELS).with_q(self.convf1.out_q());
-        let (motion_buf, rest) = s.corr.split_at_mut(motion_in.span());
-        let flow_features = &mut rest[..ffl.span()];
-        conv(
-            &self.convc2,
-            s.wide,
-            dense(256),
-            motion_buf,
-            motion_in.channels(0, 192),
-            true,
-            MOTION_IN,
-        );
+        let flow_features = &mut *s.flow_features;
         let flow_l = dense(UpdateScratch::<T>::CHANNELS[2]).with_q(self.q.flow);
         match &self.convf1 {
             FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, flow_features, ffl, true, CONVF1),
@@ -309,7 +344,7 @@ impl<T: NetElement> UpdateBlock<T> {
             &self.convf2,
             flow_features,
             ffl,
-            motion_buf,
+            s.wide,
             motion_in.channels(192, 64),
             true,
             MOTION_IN,
@@ -317,7 +352,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let motion_l = motion_in.with_q(self.convc2.out_q);
         conv(
             &self.conv,
-            motion_buf,
+            s.wide,
             motion_l,
             hx,
             hxl.channels(2 * HIDDEN, MOTION),
@@ -353,17 +388,36 @@ impl<T: NetElement> UpdateBlock<T> {
         ctx.observe("update_block.flow_head.conv2", delta, dense(2));
     }
 
-    /// The upsampling mask of the hidden state in `hx`, to `s.corr` (after the last step).
-    pub fn mask(&self, ctx: &Ctx, grid: (usize, usize), hx: &[T], s: &mut UpdateScratch<T>) {
+    /// The mask head's hidden layer, from the hidden state in `hx` to `s.wide` (after the last step).
+    pub fn mask_hidden(&self, ctx: &Ctx, grid: (usize, usize), hx: &[T], s: &mut UpdateScratch<T>) {
         let (h, w) = grid;
-        let dense = |c| Layout::dense(h, w, c);
-        let hl = dense(HX_CHANNELS).channels(0, HIDDEN).with_q(self.q.hidden);
-        let wide = dense(256).with_q(self.mask1.out_q);
+        let hl = Layout::dense(h, w, HX_CHANNELS)
+            .channels(0, HIDDEN)
+            .with_q(self.q.hidden);
+        let wide = self.mask_hidden_layout(grid);
         ctx.conv2d(self.mask1.weights(), hx, hl, s.wide, wide, true);
         ctx.observe("update_block.mask.0", s.wide, wide);
-        let ml = dense(MASK_CHANNELS).with_q(self.mask2.out_q);
-        ctx.conv2d(self.mask2.weights(), s.wide, wide, s.corr, ml, false);
-        ctx.observe("update_block.mask.2", s.corr, ml);
+    }
+
+    fn mask_hidden_layout(&self, (h, w): (usize, usize)) -> Layout {
+        Layout::dense(h, w, WIDE).with_q(self.mask1.out_q)
+    }
+
+    /// The upsampling mask of grid rows `rows`, to `s.band` (after `mask_hidden`).
+    pub fn mask(
+        &self,
+        ctx: &Ctx,
+        grid: (usize, usize),
+        rows: Range<usize>,
+        s: &mut UpdateScratch<T>,
+    ) {
+        let (h, w) = grid;
+        let ml = Layout::dense(h, w, MASK_CHANNELS).with_q(self.mask2.out_q);
+        let wide = self.mask_hidden_layout(grid);
+        let first = rows.start == 0;
+        let band_l = Layout::dense(rows.len(), w, MASK_CHANNELS).with_q(ml.q);
+        ctx.conv2d_rows(self.mask2.weights(), s.wide, wide, s.band, ml, rows, false);
+        ctx.observe_band("update_block.mask.2", s.band, band_l, first);
     }
 
     /// `z = σ(convz[h, x])`, `r = σ(convr[h, x])`, `q = tanh(convq[r⊙h, x])`, `h ← (1 − z)⊙h + z⊙q`.
@@ -403,16 +457,15 @@ impl<T: NetElement> UpdateBlock<T> {
                 }
             },
         );
-        let ql = Layout::dense(h, w, HIDDEN).with_q(pass.q.out_q);
-        let (candidate, _) = s.corr.split_at_mut(ql.span());
-        ctx.conv2d(pass.q.weights(), hx, hxl, candidate, ql, false);
+        // The candidate takes `r`'s place.
+        let ql = zrl.channels(HIDDEN, HIDDEN).with_q(pass.q.out_q);
+        ctx.conv2d(pass.q.weights(), hx, hxl, s.wide, ql, false);
         if let Some([_, q]) = &pass.flow_terms {
-            q.add_to(ctx.isa, real_flow, h, w, candidate, ql);
+            q.add_to(ctx.isa, real_flow, h, w, s.wide, ql);
         }
-        ctx.observe(pass.names[1], candidate, ql);
+        ctx.observe(pass.names[1], s.wide, ql);
         let tanh = RealMap::<T, _>::new(ql.q, fastmath::tanh);
         let wide: &[T] = s.wide;
-        let candidate: &[T] = candidate;
         let isa = ctx.isa;
         hidden[..h * w * HIDDEN]
             .par_chunks_mut(w * HIDDEN)
@@ -428,8 +481,7 @@ impl<T: NetElement> UpdateBlock<T> {
                             .zip(stored.chunks_exact_mut(HX_CHANNELS));
                         for (x, (state, stored)) in pixels.enumerate() {
                             let p = y * w + x;
-                            let z = &wide[p * 2 * HIDDEN..p * 2 * HIDDEN + HIDDEN];
-                            let q = &candidate[p * HIDDEN..(p + 1) * HIDDEN];
+                            let (z, q) = wide[p * WIDE..(p + 1) * WIDE].split_at(HIDDEN);
                             for k in 0..HIDDEN {
                                 let z = z[k].decode(sq.gate);
                                 state[k] = (1.0 - z) * state[k] + z * tanh.apply(q[k]);
