@@ -98,13 +98,18 @@ impl StageClock {
 
     /// Runs `work` as (part of) `stage`, adding its wall time to the stage.
     pub fn time<R>(&self, stage: Stage, work: impl FnOnce() -> R) -> R {
+        self.time_band(stage, true, work)
+    }
+
+    /// `time` for one band of a stage that runs a band at a time: only the `first` counts a call.
+    pub fn time_band<R>(&self, stage: Stage, first: bool, work: impl FnOnce() -> R) -> R {
         let i = stage.index();
         self.current.store(i, Ordering::Relaxed);
         let start = Instant::now();
         let result = work();
         let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
         self.nanos[i].fetch_add(nanos, Ordering::Relaxed);
-        self.calls[i].fetch_add(1, Ordering::Relaxed);
+        self.calls[i].fetch_add(first as u64, Ordering::Relaxed);
         result
     }
 

@@ -454,8 +454,8 @@ impl<T: NetElement> Net<T> {
                 break stop;
             }
             for rows in bands(h) {
-                let pixels = rows.start * w..rows.end * w;
-                ctx.stage(Stage::Lookup, || {
+                let (first, pixels) = (rows.start == 0, rows.start * w..rows.end * w);
+                ctx.stage_band(Stage::Lookup, first, || {
                     ctx.count_macs(pixels.len() * corr::LOOKUP_MACS_PER_PIXEL);
                     pyramid.lookup(ctx.isa, b.f1, coords, pixels, s.band)
                 });
@@ -463,10 +463,11 @@ impl<T: NetElement> Net<T> {
                 for (l, names) in LOOKUP_POINTS.iter().enumerate() {
                     for (ch, name) in names.iter().enumerate() {
                         let group = corr::lookup_group(band_l, l, ch).with_q(pq.lookup[l][ch]);
-                        ctx.observe_band(name, s.band, group, rows.start == 0);
+                        ctx.observe_band(name, s.band, group, first);
                     }
                 }
-                ctx.stage(Stage::Update, || {
+                // The update block's call is counted below.
+                ctx.stage_band(Stage::Update, false, || {
                     self.update.correlation_features(ctx, w, rows, &mut s)
                 });
             }

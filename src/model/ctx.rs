@@ -40,6 +40,15 @@ impl Ctx<'_> {
         }
     }
 
+    /// `stage` for one band of a stage that runs a band at a time, the `first` counting as its call.
+    #[inline]
+    pub fn stage_band<R>(&self, stage: Stage, first: bool, work: impl FnOnce() -> R) -> R {
+        match self.clock {
+            Some(clock) => clock.time_band(stage, first, work),
+            None => work(),
+        }
+    }
+
     /// Counts `macs` multiply-accumulates towards the stage running now (when timing).
     #[inline]
     pub fn count_macs(&self, macs: usize) {
