@@ -1,10 +1,10 @@
 //! The session's memory: one block planned when the session is created and carved into the network's
 //! typed buffers on every frame, without allocating.
 //!
-//! Buffers fall in two groups. Persistent ones live for the whole frame (the features and their
-//! pyramid). The others live for one phase or from one phase on — the encoders' scratch, then the
-//! refinement's state (strips, coordinates, GRU state and input) and scratch — and share one region
-//! sized for the larger phase.
+//! Buffers fall in two groups. Persistent ones live for the whole frame (the features of both frames).
+//! The others live for one phase or from one phase on — the encoders' scratch, then the pyramid's
+//! pooled levels, the refinement's state (strips, coordinates, GRU state and input) and scratch — and
+//! share one region sized for the larger phase.
 
 use std::mem;
 

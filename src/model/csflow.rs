@@ -69,13 +69,31 @@ impl Plan {
         h * w * HX_CHANNELS
     }
 
-    /// Where `hx` starts in the region after the persistent tensors: past the reals and the
-    /// refinement's scratch, which it lives beside, and past the context encoder's layers' output,
-    /// which its head reads while it writes `hx` (the rest of the encoders' scratch is free by then,
-    /// see `Encoder::layers`). So `hx` needs no room of its own while the encoders run.
-    pub(super) fn context_offset<T: NetElement>(&self) -> usize {
+    /// Where the encoders' scratch starts: past f1 and frame 2's features, over the pyramid's pooled
+    /// levels, which are made from those features after the encoders.
+    fn encoders_start<T: NetElement>(&self) -> usize {
+        let (h, w) = self.grid();
+        footprint::<T>(&[h * w * FEATURES, h * w * FEATURES])
+    }
+
+    /// Where the refinement's region starts: past the persistent tensors.
+    fn refinement_start<T: NetElement>(&self) -> usize {
+        footprint::<T>(&self.persistent())
+    }
+
+    /// Where `hx` starts: past the reals and the refinement's scratch, which it lives beside, and
+    /// past the context encoder's layers' output at the start of the encoders' scratch, which its
+    /// head reads while it writes `hx` (the rest of that scratch is free by then, see
+    /// `Encoder::layers`). So `hx` needs no room of its own while the encoders run.
+    fn context_start<T: NetElement>(&self) -> usize {
         let head_input = footprint::<T>(&[Encoder::<T>::layers_len(self.height, self.width)]);
-        self.refinement_words::<T>().max(head_input)
+        (self.refinement_start::<T>() + self.refinement_words::<T>())
+            .max(self.encoders_start::<T>() + head_input)
+    }
+
+    /// `hx`'s start in the encoders' scratch (see `EncoderOutput::Scratch`).
+    pub(super) fn context_offset<T: NetElement>(&self) -> usize {
+        self.context_start::<T>() - self.encoders_start::<T>()
     }
 
     /// Words of the reals and the refinement's scratch (the strip correlation's, then the update
@@ -143,46 +161,44 @@ impl Plan {
     }
 
     /// Words (4 bytes) of the arena for precision `T`, with or without a float feature encoder. The
-    /// encoders run before the reals exist, so their scratch overlaps the reals, the refinement's
-    /// scratch and `hx` (`context_offset`).
+    /// encoders run before the pooled levels and the reals exist, so their scratch overlaps those,
+    /// the refinement's scratch and `hx` (`context_start`).
     pub fn arena_words<T: NetElement>(&self, float_features: bool) -> usize {
-        let refinement = self.context_offset::<T>() + footprint::<T>(&[self.hx_len()]);
+        let refinement = self.context_start::<T>() + footprint::<T>(&[self.hx_len()]);
         let mut encoders = footprint::<T>(&self.encoder_scratch::<T>());
         if float_features {
             encoders = encoders.max(self.float_features_words());
         }
-        footprint::<T>(&self.persistent())
-            + refinement.max(encoders)
+        refinement.max(self.encoders_start::<T>() + encoders)
             + Self::kernel_scratch_words::<T>(float_features)
     }
 
-    /// The tensors that live for the whole frame, and the rest of the arena: the encoders' scratch,
-    /// then (`refinement`) the reals, the refinement's scratch and `hx`.
-    pub(super) fn carve<'a, T: NetElement>(
+    /// The arena while the encoders run: their outputs f1 and frame 2's features (level 0 of the
+    /// pyramid), then the encoders' scratch.
+    pub(super) fn encoder_buffers<'a, T: NetElement>(
         &self,
         arena: &'a mut [f32],
     ) -> (Encodings<'a, T>, &'a mut [f32]) {
+        let (h, w) = self.grid();
         let mut carver = Carver::new(arena);
-        let [f1, features] = carver.take_array::<T, 2>(self.persistent());
+        let [f1, features] = carver.take_array::<T, 2>([h * w * FEATURES; 2]);
         (Encodings { f1, features }, carver.rest())
     }
 
-    /// The frame's buffers once the encoders are done with `rest` (the context encoder having
-    /// written `hx` there).
-    pub(super) fn refinement<'a, T: NetElement>(
-        &self,
-        e: Encodings<'a, T>,
-        rest: &'a mut [f32],
-    ) -> Buffers<'a, T> {
-        let (rest, context) = rest.split_at_mut(self.context_offset::<T>());
+    /// The frame's buffers once the encoders are done with the arena (the context encoder having
+    /// written `hx` in it): the persistent tensors where `encoder_buffers` put them, the pyramid's
+    /// levels after frame 2's features, then the reals, the refinement's scratch and `hx`.
+    pub(super) fn refinement<'a, T: NetElement>(&self, arena: &'a mut [f32]) -> Buffers<'a, T> {
+        let (rest, context) = arena.split_at_mut(self.context_start::<T>());
         let hx = Carver::new(context).take::<T>(self.hx_len());
         let mut carver = Carver::new(rest);
+        let [f1, features] = carver.take_array::<T, 2>(self.persistent());
         let [columns, rows, coords, v0, flow, delta, hidden] =
             carver.take_array::<f32, 7>(self.reals());
         let sums = carver.take::<i32>(self.feature_sums::<T>());
         Buffers {
-            f1: e.f1,
-            features: e.features,
+            f1,
+            features,
             hx,
             columns,
             rows,
@@ -197,7 +213,8 @@ impl Plan {
     }
 }
 
-/// The feature encoders' outputs: frame 1's features and frame 2's (level 0 of the pyramid).
+/// The feature encoders' outputs: frame 1's features and frame 2's (level 0 of the pyramid, whose
+/// pooled levels follow it in `Buffers::features`).
 pub struct Encodings<'a, T> {
     pub f1: &'a mut [T],
     pub features: &'a mut [T],
@@ -294,13 +311,13 @@ impl<T: NetElement> Net<T> {
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
     pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) -> RunReport {
         let pad = Padding::new(job.frame1.height, job.frame1.width, job.pad);
-        let (e, rest) = plan.carve::<T>(arena);
+        let (e, scratch) = plan.encoder_buffers::<T>(arena);
         ctx.stage(Stage::Encoders, || {
-            self.encode_features(ctx, plan, job.frame1, pad, rest, e.f1);
-            self.encode_features(ctx, plan, job.frame2, pad, rest, e.features);
-            self.encode_context(ctx, plan, job.frame1, pad, rest);
+            self.encode_features(ctx, plan, job.frame1, pad, scratch, e.f1);
+            self.encode_features(ctx, plan, job.frame2, pad, scratch, e.features);
+            self.encode_context(ctx, plan, job.frame1, pad, scratch);
         });
-        let mut b = plan.refinement(e, rest);
+        let mut b = plan.refinement::<T>(arena);
         self.start_hidden(ctx, pad, &mut b);
         let target = Target {
             height: job.frame1.height,

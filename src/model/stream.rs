@@ -121,17 +121,17 @@ impl<T: NetElement> Net<T> {
         let plan = &sp.plan;
         let (h, w) = (pad.height / 8, pad.width / 8);
         let n = h * w;
-        let (e, rest) = plan.carve::<T>(arena);
+        let (e, scratch) = plan.encoder_buffers::<T>(arena);
         let m = sp.carve::<T>(extra);
         let hxl = Self::hx_layout(pad).channels(0, CONTEXT);
-        self.encode_features(ctx, plan, job.frame, pad, rest, e.features);
-        self.encode_context(ctx, plan, job.frame, pad, rest);
+        self.encode_features(ctx, plan, job.frame, pad, scratch, e.features);
+        self.encode_context(ctx, plan, job.frame, pad, scratch);
+        let mut b = plan.refinement::<T>(arena);
         let len = n * FEATURES;
         if job.has_previous {
-            e.f1[..len].copy_from_slice(&m.features[..len]);
+            b.f1[..len].copy_from_slice(&m.features[..len]);
         }
-        m.features[..len].copy_from_slice(&e.features[..len]);
-        let mut b = plan.refinement(e, rest);
+        m.features[..len].copy_from_slice(&b.features[..len]);
         // This frame's context is kept for the next pair; this pair's is the previous frame's.
         swap_channels(&mut m.context[..n * CONTEXT], b.hx, hxl);
         if !job.has_previous {
