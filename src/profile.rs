@@ -96,12 +96,8 @@ impl StageClock {
         }
     }
 
-    /// Runs `work` as (part of) `stage`, adding its wall time to the stage.
-    pub fn time<R>(&self, stage: Stage, work: impl FnOnce() -> R) -> R {
-        self.time_band(stage, true, work)
-    }
-
-    /// `time` for one band of a stage that runs a band at a time: only the `first` counts a call.
+    /// Runs `work` as (part of) `stage`, adding its wall time to the stage; `first` counts a call (a
+    /// stage that runs a band at a time counts its first band only).
     pub fn time_band<R>(&self, stage: Stage, first: bool, work: impl FnOnce() -> R) -> R {
         let i = stage.index();
         self.current.store(i, Ordering::Relaxed);

@@ -69,11 +69,16 @@ impl Plan {
         h * w * HX_CHANNELS
     }
 
-    /// Where the encoders' scratch starts: past f1 and frame 2's features, over the pyramid's pooled
-    /// levels, which are made from those features after the encoders.
-    fn encoders_start<T: NetElement>(&self) -> usize {
+    /// The feature encoders' outputs: f1 and frame 2's features (level 0 of the pyramid).
+    fn encoder_outputs(&self) -> [usize; 2] {
         let (h, w) = self.grid();
-        footprint::<T>(&[h * w * FEATURES, h * w * FEATURES])
+        [h * w * FEATURES; 2]
+    }
+
+    /// Where the encoders' scratch starts: past their outputs, over the pyramid's pooled levels,
+    /// which are made from frame 2's features after the encoders.
+    fn encoders_start<T: NetElement>(&self) -> usize {
+        footprint::<T>(&self.encoder_outputs())
     }
 
     /// Where the refinement's region starts: past the persistent tensors.
@@ -179,9 +184,8 @@ impl Plan {
         &self,
         arena: &'a mut [f32],
     ) -> (Encodings<'a, T>, &'a mut [f32]) {
-        let (h, w) = self.grid();
         let mut carver = Carver::new(arena);
-        let [f1, features] = carver.take_array::<T, 2>([h * w * FEATURES; 2]);
+        let [f1, features] = carver.take_array::<T, 2>(self.encoder_outputs());
         (Encodings { f1, features }, carver.rest())
     }
 

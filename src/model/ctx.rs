@@ -34,10 +34,7 @@ impl Ctx<'_> {
     /// Runs `work` as part of `stage` (timed when stage timing is on).
     #[inline]
     pub fn stage<R>(&self, stage: Stage, work: impl FnOnce() -> R) -> R {
-        match self.clock {
-            Some(clock) => clock.time(stage, work),
-            None => work(),
-        }
+        self.stage_band(stage, true, work)
     }
 
     /// `stage` for one band of a stage that runs a band at a time, the `first` counting as its call.

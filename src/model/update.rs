@@ -12,8 +12,8 @@ use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::ctx::Ctx;
 use super::real_flow_conv::{FlowTerm, RealFlowConv};
 use crate::kernels::dotconv::{dot_conv, PackedDot};
-use crate::kernels::fastmath;
 use crate::kernels::ops::{activate, copy, for_each_pixel, vectorised, Activation, RealMap};
+use crate::kernels::{fastmath, winograd};
 use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use rayon::prelude::*;
 use std::ops::Range;
@@ -138,9 +138,9 @@ impl<T: NetElement> UpdateScratch<'_, T> {
 }
 
 /// Grid rows per band of the lookup and of the mask. Eight rows of the lookup are as large as 20 of
-/// `convc2`'s output: enough for its in-place bands.
+/// `convc2`'s output: enough for its two in-place bands of whole Winograd tile rows.
 const BAND_ROWS: usize = 8;
-const _: () = assert!(BAND_ROWS * LOOKUP_CHANNELS >= 2 * 8 * WIDE);
+const _: () = assert!(BAND_ROWS * LOOKUP_CHANNELS >= 2 * winograd::BAND_ALIGNMENT * WIDE);
 
 /// The bands of an `h`-row grid, in order.
 pub fn bands(h: usize) -> impl Iterator<Item = Range<usize>> {
