@@ -66,6 +66,11 @@
 #define CSFLOW_SESSION_OPTIONS_SIZE_V2 88
 
 /**
+ * Size of the third version of `CsflowSessionOptions` (`encoder_bands` appended).
+ */
+#define CSFLOW_SESSION_OPTIONS_SIZE_V3 96
+
+/**
  * Size of the first version of `CsflowPlanarImage`.
  */
 #define CSFLOW_PLANAR_IMAGE_SIZE_V1 72
@@ -370,6 +375,24 @@ typedef enum CsflowSchedPolicy {
 } CsflowSchedPolicy;
 
 /**
+ * Whether a session's encoders run their half-resolution blocks in row bands, holding one
+ * half-resolution tensor instead of two; results are the same bit for bit. Values for
+ * `CsflowSessionOptions.encoder_bands`.
+ */
+typedef enum CsflowEncoderBands {
+    /**
+     * In bands where an encoder's half-resolution buffer would exceed 64 MiB and banding saves
+     * memory (f32 from about a million padded pixels, f16 from two, int8 from four): at 1920x1080
+     * in f32 a 244 instead of a 324 MiB arena, the encoders about 70% slower. The default.
+     */
+    CSFLOW_ENCODER_BANDS_AUTO = 0,
+    /**
+     * Never: whole tensors, the fastest encoders.
+     */
+    CSFLOW_ENCODER_BANDS_NEVER = 1,
+} CsflowEncoderBands;
+
+/**
  * How a stream starts each pair's iterations. Values for `CsflowStreamOptions.warm_start`.
  */
 typedef enum CsflowWarmStart {
@@ -553,6 +576,15 @@ typedef struct CsflowSessionOptions {
      * The nice value (`CSFLOW_SCHED_POLICY_OTHER`) or real-time priority (`FIFO`, `RR`).
      */
     int32_t sched_priority;
+    /**
+     * Version 3 (`CSFLOW_SESSION_OPTIONS_SIZE_V3`) from here; older structs get the defaults.
+     * A `CsflowEncoderBands` value. Default `CSFLOW_ENCODER_BANDS_AUTO`.
+     */
+    int32_t encoder_bands;
+    /**
+     * Must be 0.
+     */
+    uint32_t reserved_v3;
 } CsflowSessionOptions;
 
 /**

@@ -52,7 +52,8 @@ pub use quantize::{
     PointError, QuantReport, QuantizeOptions,
 };
 pub use session::{
-    CancelHandle, FlowOutput, Session, SessionOptions, Stream, StreamOptions, StreamOutput,
+    CancelHandle, EncoderBands, FlowOutput, Session, SessionOptions, Stream, StreamOptions,
+    StreamOutput,
 };
 pub use threads::{CpuSet, WorkerPriority};
 pub use weights::{ARCHITECTURE, FORMAT_VERSION};

@@ -64,7 +64,7 @@ pub fn quantize_with_log(
     let model = Model::from_weights(float_weights)?;
     let max_width = pairs.iter().map(|p| p.0.width).max().unwrap_or(0);
     let max_height = pairs.iter().map(|p| p.0.height).max().unwrap_or(0);
-    let mut session = Session::new(
+    let mut session = Session::observing(
         &model,
         SessionOptions {
             max_width,
@@ -317,7 +317,7 @@ pub fn quantization_report(
     options: SessionOptions,
 ) -> Result<QuantReport> {
     let record = |precision| -> Result<Vec<(String, Vec<f32>)>> {
-        let mut session = Session::new(
+        let mut session = Session::observing(
             model,
             SessionOptions {
                 precision,
@@ -406,7 +406,7 @@ pub fn sensitivity(
         invalid("the model has no int8 section to measure: make one with `csflow quantize`")
     })?;
     let model = Model::from_bytes_for(model_bytes, &[crate::Precision::F32])?;
-    let mut session = Session::new(
+    let mut session = Session::observing(
         &model,
         SessionOptions {
             precision: crate::Precision::F32,

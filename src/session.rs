@@ -4,7 +4,7 @@ use crate::budget::{Budget, RunReport};
 use crate::error::{invalid, Error, Result};
 use crate::kernels::IsaToken;
 use crate::limits::{MAX_ITERS, MAX_SIDE, MAX_THREADS};
-use crate::model::csflow::{Job, Plan};
+use crate::model::csflow::{Job, Plan, BAND_ENCODERS_ABOVE};
 use crate::model::ctx::Ctx;
 use crate::model::padding::{PadMode, Padding};
 use crate::model::quant::Observer;
@@ -43,6 +43,23 @@ pub struct SessionOptions {
     pub affinity: Option<CpuSet>,
     /// Scheduling of the worker threads; `None` inherits the creating thread's.
     pub priority: Option<WorkerPriority>,
+    /// Whether the encoders may trade time for memory at large frames.
+    pub encoder_bands: EncoderBands,
+}
+
+/// Whether a session's encoders run their half-resolution residual blocks in row bands, holding one
+/// half-resolution tensor instead of two. Results are the same bit for bit either way.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum EncoderBands {
+    /// In bands where an encoder's half-resolution buffer would exceed 64 MiB and banding saves
+    /// memory: f32 frames from about a million padded pixels, f16 from two, int8 from four. At
+    /// 1920×1080 in f32 the arena is 244 instead of 324 MiB, and the encoders take about 70% longer
+    /// (the feature encoder computes its half-resolution convolutions again for the instance
+    /// norms' statistics).
+    #[default]
+    Auto,
+    /// Never: whole tensors, the fastest encoders.
+    Never,
 }
 
 impl Default for SessionOptions {
@@ -58,6 +75,7 @@ impl Default for SessionOptions {
             yuv: YuvEncoding::default(),
             affinity: None,
             priority: None,
+            encoder_bands: EncoderBands::Auto,
         }
     }
 }
@@ -92,6 +110,10 @@ impl SessionOptions {
         Ok(Plan {
             height: pad.height.max(MIN_PADDED_SIDE),
             width: pad.width.max(MIN_PADDED_SIDE),
+            band_encoders_above: match self.encoder_bands {
+                EncoderBands::Auto => BAND_ENCODERS_ABOVE,
+                EncoderBands::Never => usize::MAX,
+            },
         })
     }
 
@@ -110,11 +132,15 @@ impl SessionOptions {
     /// Words of the arena with `model`, or (`None`) with any model: then with room for an f32 feature
     /// encoder in int8 (see `Plan::arena_words`).
     pub(crate) fn arena_words(&self, model: Option<&Model>) -> Result<usize> {
+        self.plan_words(model, self.plan()?)
+    }
+
+    /// `arena_words` with `plan`.
+    fn plan_words(&self, model: Option<&Model>, plan: Plan) -> Result<usize> {
         let float_features = match model {
             Some(model) => model.net(self.precision)?.float_features(),
             None => self.precision == Precision::Int8,
         };
-        let plan = self.plan()?;
         Ok(match self.precision {
             Precision::F32 => plan.arena_words::<f32>(float_features),
             Precision::F16 => plan.arena_words::<half::f16>(float_features),
@@ -318,8 +344,28 @@ impl Session<'static> {
         options: SessionOptions,
         extra: usize,
     ) -> Result<Session<'static>> {
+        Session::owning(model, options, options.plan()?, extra)
+    }
+
+    /// A session for observing the quantization points (calibration, error reports), which need
+    /// the encoders' whole tensors: its plan never runs them in bands (`Plan::bands_encoders`).
+    pub(crate) fn observing(model: &Model, options: SessionOptions) -> Result<Session<'static>> {
+        let plan = Plan {
+            band_encoders_above: usize::MAX,
+            ..options.plan()?
+        };
+        Session::owning(model, options, plan, 0)
+    }
+
+    /// A session owning an arena for `plan` with `extra` words after the network's.
+    fn owning(
+        model: &Model,
+        options: SessionOptions,
+        plan: Plan,
+        extra: usize,
+    ) -> Result<Session<'static>> {
         let bytes = options
-            .arena_words(Some(model))?
+            .plan_words(Some(model), plan)?
             .checked_add(extra)
             .and_then(|w| w.checked_mul(4))
             .filter(|&b| b <= isize::MAX as usize)
@@ -330,7 +376,7 @@ impl Session<'static> {
             Error::OutOfMemory(format!("cannot allocate a {} MiB arena", bytes >> 20))
         })?;
         arena.resize(len, 0.0);
-        Session::build(model, options, Memory::Owned(arena))
+        Session::build(model, options, plan, Memory::Owned(arena))
     }
 }
 
@@ -371,10 +417,15 @@ impl<'a> Session<'a> {
                 needed * 4
             )));
         }
-        Session::build(model, options, Memory::Borrowed(arena))
+        Session::build(model, options, options.plan()?, Memory::Borrowed(arena))
     }
 
-    fn build(model: &Model, options: SessionOptions, memory: Memory<'a>) -> Result<Session<'a>> {
+    fn build(
+        model: &Model,
+        options: SessionOptions,
+        plan: Plan,
+        memory: Memory<'a>,
+    ) -> Result<Session<'a>> {
         options.validate()?;
         let float_features = model.net(options.precision)?.float_features();
         let isa = IsaToken::resolve(options.max_isa).map_err(invalid)?;
@@ -400,10 +451,10 @@ impl<'a> Session<'a> {
             options,
             iters,
             isa,
-            plan: options.plan()?,
+            plan,
             driver,
             memory,
-            net_words: options.arena_words(Some(model))?,
+            net_words: options.plan_words(Some(model), plan)?,
             kernel_words: match options.precision {
                 Precision::F32 => Plan::kernel_scratch_words::<f32>(float_features),
                 Precision::F16 => Plan::kernel_scratch_words::<half::f16>(float_features),
@@ -569,6 +620,17 @@ impl<'a> Session<'a> {
         observer: Option<&dyn Observer>,
     ) -> Result<RunReport> {
         self.check(frame1, frame2, out)?;
+        let bands = match self.model.net(self.options.precision)? {
+            NetRef::F32(net) => net.bands_encoders(&self.plan),
+            NetRef::F16(net) => net.bands_encoders(&self.plan),
+            NetRef::Int8(net) => net.bands_encoders(&self.plan),
+        };
+        if observer.is_some() && bands {
+            return Err(Error::Internal(
+                "an observed run on a session whose encoders run in bands (use Session::observing)"
+                    .into(),
+            ));
+        }
         let pad = self.options.pad_mode;
         self.execute(observer, |run| {
             let job = Job {

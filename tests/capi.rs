@@ -409,7 +409,7 @@ fn struct_size_too_small_or_too_large() {
         expect(
             csflow_session_create(model.0, &newer.known, &mut s),
             Unsupported,
-            &["struct_size is 104", "knows 88 bytes", "newer header"],
+            &["struct_size is 112", "knows 96 bytes", "newer header"],
         );
         assert!(s.is_null());
         // Out-structs: too small is rejected, larger gets its unknown tail zeroed.
@@ -484,6 +484,8 @@ fn unknown_enum_values() {
             ("yuv_matrix", 2, "unknown yuv_matrix value 2"),
             ("yuv_range", -1, "unknown yuv_range value -1"),
             ("sched_policy", 4, "unknown sched_policy value 4"),
+            ("encoder_bands", 2, "unknown encoder_bands value 2"),
+            ("reserved_v3", 1, "options.reserved_v3 is 1, it must be 0"),
             (
                 "sched_priority",
                 5,
@@ -495,6 +497,8 @@ fn unknown_enum_values() {
                 "yuv_matrix" => o.yuv_matrix = value,
                 "yuv_range" => o.yuv_range = value,
                 "sched_policy" => o.sched_policy = value,
+                "encoder_bands" => o.encoder_bands = value,
+                "reserved_v3" => o.reserved_v3 = value as u32,
                 _ => o.sched_priority = value,
             }
             expect(

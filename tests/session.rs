@@ -2,7 +2,9 @@
 
 mod common;
 use common::*;
-use csflow::{Error, FlowOutput, Image, Isa, PixelFormat, Precision, Session, SessionOptions};
+use csflow::{
+    EncoderBands, Error, FlowOutput, Image, Isa, PixelFormat, Precision, Session, SessionOptions,
+};
 
 fn frame(data: &[u8], w: usize, h: usize) -> Image<'_> {
     Image::packed(data, w, h, PixelFormat::Rgb8).unwrap()
@@ -210,4 +212,29 @@ fn pixel_formats_agree() {
             .collect();
         assert_eq!(packed, reference, "{format:?}");
     }
+}
+
+/// At 1920×1080 the f32 encoders run in bands by default, which keeps the arena within 250 MiB;
+/// `EncoderBands::Never` plans whole tensors (more memory). At 1024×440 both plan the same.
+#[test]
+fn large_frames_plan_banded_encoders_unless_asked_not_to() {
+    let model = csflow::Model::bundled().unwrap();
+    let mib = |o: SessionOptions| o.arena_bytes_for(&model).unwrap() as f64 / (1 << 20) as f64;
+    let never = |o: SessionOptions| SessionOptions {
+        encoder_bands: EncoderBands::Never,
+        ..o
+    };
+    let hd = SessionOptions {
+        max_width: 1920,
+        max_height: 1080,
+        ..Default::default()
+    };
+    assert!(
+        mib(hd) <= 250.0 && mib(never(hd)) > 300.0,
+        "{} {}",
+        mib(hd),
+        mib(never(hd))
+    );
+    let sd = SessionOptions::default();
+    assert_eq!(mib(sd), mib(never(sd)));
 }

@@ -18,8 +18,8 @@ mod util;
 pub use stream::*;
 
 use crate::{
-    CancelHandle, CpuSet, FlowOutput, Isa, Model, PadMode, PixelFormat, Precision, Session,
-    SessionOptions, WorkerPriority, YuvEncoding, YuvMatrix, YuvRange,
+    CancelHandle, CpuSet, EncoderBands, FlowOutput, Isa, Model, PadMode, PixelFormat, Precision,
+    Session, SessionOptions, WorkerPriority, YuvEncoding, YuvMatrix, YuvRange,
 };
 use std::ffi::{c_char, c_void};
 use util::{
@@ -144,6 +144,20 @@ pub enum CsflowYuvRange {
     Full = 1,
 }
 
+/// Whether a session's encoders run their half-resolution blocks in row bands, holding one
+/// half-resolution tensor instead of two; results are the same bit for bit. Values for
+/// `CsflowSessionOptions.encoder_bands`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsflowEncoderBands {
+    /// In bands where an encoder's half-resolution buffer would exceed 64 MiB and banding saves
+    /// memory (f32 from about a million padded pixels, f16 from two, int8 from four): at 1920x1080
+    /// in f32 a 244 instead of a 324 MiB arena, the encoders about 70% slower. The default.
+    Auto = 0,
+    /// Never: whole tensors, the fastest encoders.
+    Never = 1,
+}
+
 /// Scheduling of a session's worker threads (Linux). Values for `CsflowSessionOptions.sched_policy`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -245,6 +259,7 @@ c_enum!(CsflowSchedPolicy: Inherit, Other, Fifo, Rr);
 c_enum!(CsflowPrecision: F32, F16, Int8);
 c_enum!(CsflowPadMode: Sintel, Kitti);
 c_enum!(CsflowIsa: Auto, Scalar, Avx2, Avx512, Vnni);
+c_enum!(CsflowEncoderBands: Auto, Never);
 
 /// The error for a value of `field` that is not one of `E`'s.
 pub(crate) fn unknown_value<E: CEnum>(field: &str, v: i32) -> Fail {
@@ -260,6 +275,8 @@ pub const CSFLOW_SESSION_OPTIONS_SIZE_V1: usize = 56;
 /// Size of the second version of `CsflowSessionOptions` (YUV encoding, worker affinity and
 /// scheduling appended).
 pub const CSFLOW_SESSION_OPTIONS_SIZE_V2: usize = 88;
+/// Size of the third version of `CsflowSessionOptions` (`encoder_bands` appended).
+pub const CSFLOW_SESSION_OPTIONS_SIZE_V3: usize = 96;
 /// Size of the first version of `CsflowPlanarImage`.
 pub const CSFLOW_PLANAR_IMAGE_SIZE_V1: usize = 72;
 /// Size of the first version of `CsflowModelInfo`.
@@ -381,6 +398,11 @@ pub struct CsflowSessionOptions {
     pub sched_policy: i32,
     /// The nice value (`CSFLOW_SCHED_POLICY_OTHER`) or real-time priority (`FIFO`, `RR`).
     pub sched_priority: i32,
+    /// Version 3 (`CSFLOW_SESSION_OPTIONS_SIZE_V3`) from here; older structs get the defaults.
+    /// A `CsflowEncoderBands` value. Default `CSFLOW_ENCODER_BANDS_AUTO`.
+    pub encoder_bands: i32,
+    /// Must be 0.
+    pub reserved_v3: u32,
 }
 
 /// What a session resolved its options to (`csflow_session_get_info`). Versioned like
@@ -468,7 +490,7 @@ pub struct CsflowFlowOutput {
 }
 
 const _: () = {
-    assert!(std::mem::size_of::<CsflowSessionOptions>() == CSFLOW_SESSION_OPTIONS_SIZE_V2);
+    assert!(std::mem::size_of::<CsflowSessionOptions>() == CSFLOW_SESSION_OPTIONS_SIZE_V3);
     assert!(std::mem::size_of::<CsflowPlanarImage>() == CSFLOW_PLANAR_IMAGE_SIZE_V1);
     assert!(std::mem::size_of::<CsflowModelInfo>() == CSFLOW_MODEL_INFO_SIZE_V1);
     assert!(std::mem::size_of::<CsflowSessionInfo>() == CSFLOW_SESSION_INFO_SIZE_V1);
@@ -497,6 +519,8 @@ impl CsflowSessionOptions {
             cpu_core_count: 0,
             sched_policy: CsflowSchedPolicy::Inherit as i32,
             sched_priority: 0,
+            encoder_bands: CsflowEncoderBands::Auto as i32,
+            reserved_v3: 0,
         }
     }
 
@@ -592,12 +616,24 @@ impl CsflowSessionOptions {
             Some(CsflowIsa::Vnni) => Some(Isa::Vnni),
             None => return Err(unknown_value::<CsflowIsa>("max_isa", self.max_isa)),
         };
-        if self.reserved != 0 {
-            return Err(fail::invalid(format!(
-                "options.reserved is {}, it must be 0",
-                self.reserved
-            )));
+        for (name, value) in [
+            ("reserved", self.reserved),
+            ("reserved_v3", self.reserved_v3),
+        ] {
+            if value != 0 {
+                return Err(fail::invalid(format!(
+                    "options.{name} is {value}, it must be 0"
+                )));
+            }
         }
+        let encoder_bands = match CEnum::from_value(self.encoder_bands) {
+            Some(CsflowEncoderBands::Auto) => EncoderBands::Auto,
+            Some(CsflowEncoderBands::Never) => EncoderBands::Never,
+            None => {
+                let value = self.encoder_bands;
+                return Err(unknown_value::<CsflowEncoderBands>("encoder_bands", value));
+            }
+        };
         if self.arena.is_null() != (self.arena_size == 0) {
             return Err(fail::invalid(format!(
                 "options.arena is {:?} with arena_size {}: give both or neither",
@@ -616,6 +652,7 @@ impl CsflowSessionOptions {
             // SAFETY: `cpu_cores` is this function's caller's to keep readable (same contract).
             affinity: unsafe { self.affinity() }?,
             priority: self.priority()?,
+            encoder_bands,
         })
     }
 }

@@ -206,19 +206,30 @@ pub fn instance_norm<T: Element>(
     relu: bool,
     to: Quant,
 ) {
+    let mut moments = Moments::new(l);
+    moments.add(isa, &data[..l.span()], 0, from);
+    normalise(isa, data, l, from, &moments.stats::<T>(from, eps), relu, to);
+}
+
+/// What an instance norm subtracts and multiplies by, per channel.
+pub struct NormStats {
+    means: [f32; MAX_NORM_CHANNELS],
+    inv_stds: [f32; MAX_NORM_CHANNELS],
+}
+
+/// The second half of `instance_norm`: normalises a dense view (a whole tensor, or a band of its
+/// pixels) with statistics already taken.
+pub fn normalise<T: Element>(
+    isa: IsaToken,
+    data: &mut [T],
+    l: Layout,
+    from: &[Quant],
+    stats: &NormStats,
+    relu: bool,
+    to: Quant,
+) {
     assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS && from.len() == l.c);
-    let mut means = [0f32; MAX_NORM_CHANNELS];
-    let mut inv_stds = [0f32; MAX_NORM_CHANNELS];
-    let (means, inv_stds) = (&mut means[..l.c], &mut inv_stds[..l.c]);
-    let (sum, sq) = channel_sums(isa, &data[..l.span()], l, from);
-    let count = l.pixels() as f64;
-    for c in 0..l.c {
-        let m = sum[c] / count;
-        let var = (sq[c] / count - m * m).max(0.0);
-        means[c] = m as f32;
-        inv_stds[c] = (1.0 / (var + eps as f64).sqrt()) as f32;
-    }
-    let (means, inv_stds) = (&*means, &*inv_stds);
+    let (means, inv_stds) = (&stats.means[..l.c], &stats.inv_stds[..l.c]);
     let normalise = |x: f32, mean: f32, inv_std: f32| {
         let n = (x - mean) * inv_std;
         if relu {
@@ -278,44 +289,83 @@ pub fn instance_norm<T: Element>(
 /// result, do not depend on the thread count.
 const MOMENT_BANDS: usize = 16;
 
-/// Per-channel sums and sums of squares of the real values of a dense view whose channel `c` is stored
-/// with quantization `q[c]`: per band of pixels in parallel, reading each pixel's channels together,
-/// then the bands' sums in band order; int8 codes' exact integer moments are shifted and scaled to
-/// (code − z)·s once, at the end.
-fn channel_sums<T: Element>(
-    isa: IsaToken,
-    data: &[T],
-    l: Layout,
-    q: &[Quant],
-) -> ([f64; MAX_NORM_CHANNELS], [f64; MAX_NORM_CHANNELS]) {
-    let band_pixels = l.pixels().div_ceil(MOMENT_BANDS).max(1);
-    let mut partial = [[[0f64; MAX_NORM_CHANNELS]; 2]; MOMENT_BANDS];
-    partial
-        .par_iter_mut()
-        .zip(data.par_chunks(band_pixels * l.c))
-        .for_each(|(sums, band)| {
-            isa.vectorised(
-                #[inline(always)]
-                || band_sums(band, l.c, q, sums),
-            )
-        });
-    let (mut sum, mut sq) = ([0f64; MAX_NORM_CHANNELS], [0f64; MAX_NORM_CHANNELS]);
-    for [s1, s2] in &partial {
-        for c in 0..l.c {
-            sum[c] += s1[c];
-            sq[c] += s2[c];
+/// Per-channel sums and sums of squares of the real values of a dense tensor, per band of pixels
+/// (`MOMENT_BANDS` of them) in pixel order, then the bands' sums in band order; int8 codes' exact
+/// integer moments are shifted and scaled to (code − z)·s once, at the end. The tensor may be given
+/// whole or a run of pixels at a time, in order: the sums are the same.
+pub struct Moments {
+    c: usize,
+    pixels: usize,
+    band_pixels: usize,
+    partial: [[[f64; MAX_NORM_CHANNELS]; 2]; MOMENT_BANDS],
+}
+
+impl Moments {
+    /// Empty moments of a tensor of layout `l`.
+    pub fn new(l: Layout) -> Moments {
+        assert!(l.is_dense() && l.c <= MAX_NORM_CHANNELS);
+        Moments {
+            c: l.c,
+            pixels: l.pixels(),
+            band_pixels: l.pixels().div_ceil(MOMENT_BANDS).max(1),
+            partial: [[[0f64; MAX_NORM_CHANNELS]; 2]; MOMENT_BANDS],
         }
     }
-    if T::CODES.is_some() {
-        let count = l.pixels() as f64;
-        for c in 0..l.c {
-            let (z, s) = (q[c].zero as f64, q[c].scale as f64);
-            let (a, b) = (sum[c], sq[c]);
-            sum[c] = (a - z * count) * s;
-            sq[c] = (b - 2.0 * z * a + z * z * count) * s * s;
-        }
+
+    /// Adds the tensor's pixels from `first` on, held densely in `data` (channel `c` stored with
+    /// quantization `q[c]`), to the sums of the pixel bands they fall in, those bands in parallel.
+    pub fn add<T: Element>(&mut self, isa: IsaToken, data: &[T], first: usize, q: &[Quant]) {
+        let c = self.c;
+        let end = first + data.len() / c;
+        assert!(data.len().is_multiple_of(c) && end <= self.pixels && q.len() == c);
+        let band_pixels = self.band_pixels;
+        self.partial
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(band, sums)| {
+                let start = (band * band_pixels).max(first);
+                let stop = ((band + 1) * band_pixels).min(end);
+                if start < stop {
+                    let values = &data[(start - first) * c..(stop - first) * c];
+                    isa.vectorised(
+                        #[inline(always)]
+                        || band_sums(values, c, q, sums),
+                    )
+                }
+            });
     }
-    (sum, sq)
+
+    /// The statistics of the whole tensor (every pixel added, as `T` with channel quantizations `q`).
+    pub fn stats<T: Element>(&self, q: &[Quant], eps: f32) -> NormStats {
+        let c = self.c;
+        let (mut sum, mut sq) = ([0f64; MAX_NORM_CHANNELS], [0f64; MAX_NORM_CHANNELS]);
+        for [s1, s2] in &self.partial {
+            for k in 0..c {
+                sum[k] += s1[k];
+                sq[k] += s2[k];
+            }
+        }
+        let count = self.pixels as f64;
+        if T::CODES.is_some() {
+            for k in 0..c {
+                let (z, s) = (q[k].zero as f64, q[k].scale as f64);
+                let (a, b) = (sum[k], sq[k]);
+                sum[k] = (a - z * count) * s;
+                sq[k] = (b - 2.0 * z * a + z * z * count) * s * s;
+            }
+        }
+        let mut stats = NormStats {
+            means: [0f32; MAX_NORM_CHANNELS],
+            inv_stds: [0f32; MAX_NORM_CHANNELS],
+        };
+        for k in 0..c {
+            let m = sum[k] / count;
+            let var = (sq[k] / count - m * m).max(0.0);
+            stats.means[k] = m as f32;
+            stats.inv_stds[k] = (1.0 / (var + eps as f64).sqrt()) as f32;
+        }
+        stats
+    }
 }
 
 /// One band's sums: of int8 codes as exact integers (held in f64, exact below 2^53), of other types

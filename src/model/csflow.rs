@@ -50,7 +50,16 @@ pub struct Net<T: NetElement> {
 pub struct Plan {
     pub height: usize,
     pub width: usize,
+    /// Bytes of an encoder's half-resolution working buffer above which the encoders keep one such
+    /// buffer, not two, running their half-resolution blocks in bands (`Encoder::layers`): slower
+    /// (the feature encoder recomputes its convolutions for the instance norms' statistics), so
+    /// only where the memory it saves is large. `BAND_ENCODERS_ABOVE` in sessions.
+    pub band_encoders_above: usize,
 }
+
+/// Sessions' `Plan::band_encoders_above`: the f32 encoders of frames from about a million padded
+/// pixels (1920×1080 is two) run in bands, f16's from two, int8's from four.
+pub const BAND_ENCODERS_ABOVE: usize = 64 << 20;
 
 impl Plan {
     fn grid(&self) -> (usize, usize) {
@@ -126,8 +135,24 @@ impl Plan {
     /// The encoders' two working buffers (the image they read at the start of the second) and their
     /// band buffers.
     fn encoder_scratch<T: NetElement>(&self) -> [usize; 3] {
-        let [buffer, bands] = Encoder::<T>::scratch_len(self.height, self.width);
-        [buffer, buffer, bands]
+        let (h, w) = (self.height, self.width);
+        match self.bands_encoders::<T>() {
+            true => Encoder::<T>::banded_scratch_len(h, w),
+            false => {
+                let [buffer, bands] = Encoder::<T>::scratch_len(h, w);
+                [buffer, buffer, bands]
+            }
+        }
+    }
+
+    /// Whether encoders in precision `T` run their half-resolution blocks in bands: where a working
+    /// buffer is above `band_encoders_above` and banding saves memory (not in frames so short that
+    /// the bands are most of a buffer).
+    pub fn bands_encoders<T: NetElement>(&self) -> bool {
+        let (h, w) = (self.height, self.width);
+        let [buffer, bands] = Encoder::<T>::scratch_len(h, w);
+        let banded: usize = Encoder::<T>::banded_scratch_len(h, w).iter().sum();
+        buffer * std::mem::size_of::<T>() > self.band_encoders_above && banded < 2 * buffer + bands
     }
 
     /// The update block's whole-grid fields, then its band.
@@ -310,6 +335,11 @@ impl<T: NetElement> Net<T> {
     /// Whether the feature encoder runs in f32 (the arena must have room for it: `Plan::arena_words`).
     pub fn float_features(&self) -> bool {
         matches!(self.fnet, FeatureEncoder::Float(_))
+    }
+
+    /// Whether any of its encoders runs in bands with `plan` (see `Plan::bands_encoders`).
+    pub fn bands_encoders(&self, plan: &Plan) -> bool {
+        plan.bands_encoders::<T>() || self.float_features() && plan.bands_encoders::<f32>()
     }
 
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
@@ -561,7 +591,7 @@ fn run_encoder<U: NetElement>(
         let x = Carver::new(x).take::<U>(first);
         let [t, bands] = Carver::new(others).take_array::<U, 2>([second, bands]);
         normalise_padded(frame, &ctx.yuv, pad, t, il);
-        encoder.layers(ctx, il, [x, t, bands])
+        encoder.layers(ctx, il, [x, t, bands], plan.bands_encoders::<U>())
     };
     // The layers' output is at the start of the scratch.
     let (x, out) = match out {
@@ -629,4 +659,74 @@ fn encode_flow<T: Element>(flow: &[f32], out: &mut [T], l: Layout) {
                 *v = T::encode(f.get(k).copied().unwrap_or(0.0), l.q);
             }
         });
+}
+
+#[cfg(all(test, feature = "bundled-model"))]
+mod tests {
+    use super::*;
+    use crate::kernels::IsaToken;
+    use crate::{Model, NetRef, PixelFormat, Precision};
+    use std::sync::Mutex;
+
+    /// The encoders with their half-resolution blocks in bands compute exactly what they compute
+    /// with whole tensors, in every precision and on every ISA: 520 × 30 pads to 520 × 32, whose 260
+    /// half-resolution rows make four whole bands and a short one, and 130 quarter-resolution rows 17
+    /// shortcut bands, the last short (a frame tall enough for bands to save memory).
+    #[test]
+    fn banded_encoders_match_whole_tensors_exactly() {
+        let (h, w) = (520, 30);
+        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 7919 % 251) as u8).collect();
+        let frame = Image::packed(&rgb, w, h, PixelFormat::Rgb8).unwrap();
+        let model = Model::bundled().unwrap();
+        for precision in [Precision::F32, Precision::F16, Precision::Int8] {
+            match model.net(precision).unwrap() {
+                NetRef::F32(net) => same_in_bands(net, &frame),
+                NetRef::F16(net) => same_in_bands(net, &frame),
+                NetRef::Int8(net) => same_in_bands(net, &frame),
+            }
+        }
+    }
+
+    fn same_in_bands<T: NetElement>(net: &Net<T>, frame: &Image) {
+        let whole = Plan {
+            height: 520,
+            width: 32,
+            band_encoders_above: usize::MAX,
+        };
+        let banded = Plan {
+            band_encoders_above: 0,
+            ..whole
+        };
+        assert!(net.bands_encoders(&banded) && !net.bands_encoders(&whole));
+        for isa in IsaToken::available() {
+            let [a, b] = [whole, banded].map(|plan| encodings(net, &plan, isa, frame));
+            assert!(a == b, "{isa}, {}", std::any::type_name::<T>());
+        }
+    }
+
+    /// Both frames' features and the context (the channels of `hx` the context encoder writes), as
+    /// bit patterns.
+    fn encodings<T: NetElement>(
+        net: &Net<T>,
+        plan: &Plan,
+        isa: IsaToken,
+        frame: &Image,
+    ) -> Vec<u32> {
+        let mut arena = vec![0f32; plan.arena_words::<T>(net.float_features())];
+        let mut words = vec![0f32; winograd::SCRATCH];
+        let kernel_scratch = Mutex::new(words.as_mut_slice());
+        let ctx = Ctx::plain(isa, &kernel_scratch);
+        let pad = Padding::new(frame.height, frame.width, PadMode::Sintel);
+        let (e, scratch) = plan.encoder_buffers::<T>(&mut arena);
+        net.encode_features(&ctx, plan, frame, pad, scratch, e.f1);
+        net.encode_features(&ctx, plan, frame, pad, scratch, e.features);
+        net.encode_context(&ctx, plan, frame, pad, scratch);
+        let bits = |v: &T| v.decode(Quant::IDENTITY).to_bits();
+        let mut all: Vec<u32> = e.f1.iter().chain(&*e.features).map(bits).collect();
+        let hx = &mut scratch[plan.context_offset::<T>()..];
+        let hx = Carver::new(hx).take::<T>(plan.hx_len());
+        let context = hx.chunks(HX_CHANNELS).flat_map(|px| &px[..2 * HIDDEN]);
+        all.extend(context.map(bits));
+        all
+    }
 }

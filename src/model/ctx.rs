@@ -181,6 +181,24 @@ impl Ctx<'_> {
     }
 }
 
+#[cfg(test)]
+impl<'a> Ctx<'a> {
+    /// A context for unit tests: the default YUV conversion, no cancel, observer or timing.
+    pub fn plain(isa: IsaToken, kernel_scratch: &'a Mutex<&'a mut [f32]>) -> Ctx<'a> {
+        fn never() -> bool {
+            false
+        }
+        Ctx {
+            isa,
+            yuv: Coefficients::of(crate::yuv::YuvEncoding::default()),
+            cancelled: &never,
+            observer: None,
+            clock: None,
+            kernel_scratch: Some(kernel_scratch),
+        }
+    }
+}
+
 /// Rounds every value of view `l` of `data` (stored with `stored`, one quantization or one per channel)
 /// to the nearest code of `target` (likewise), as the int8 profile would store it.
 fn round_to<T: Element>(data: &mut [T], l: Layout, stored: &[Quant], target: &[Quant]) {
@@ -197,7 +215,7 @@ fn round_to<T: Element>(data: &mut [T], l: Layout, stored: &[Quant], target: &[Q
 }
 
 /// Output rows `rows` (held from the start of `band`) into their place in `data`.
-fn copy_rows<T: Copy + Send + Sync>(
+pub fn copy_rows<T: Copy + Send + Sync>(
     band: &[T],
     data: &mut [T],
     rows: Range<usize>,
@@ -214,7 +232,6 @@ mod tests {
     use super::*;
     use crate::kernels::noise;
     use crate::kernels::{ConvShape, PackedConv};
-    use crate::yuv::YuvEncoding;
 
     /// In place, band by band, gives exactly what the convolution into another buffer gives, on
     /// every ISA (Winograd where the ISA runs it): heights that are and are not whole bands, bands
@@ -238,14 +255,7 @@ mod tests {
             let l = Layout::dense(h, w, c);
             let input = noise(seed + 2, l.span());
             for isa in IsaToken::available() {
-                let ctx = Ctx {
-                    isa,
-                    yuv: Coefficients::of(YuvEncoding::default()),
-                    cancelled: &|| false,
-                    observer: None,
-                    clock: None,
-                    kernel_scratch: Some(&kernel_scratch),
-                };
+                let ctx = Ctx::plain(isa, &kernel_scratch);
                 let mut plain = vec![0f32; l.span()];
                 ctx.conv2d(conv.weights(), &input, l, &mut plain, l, relu);
                 let mut data = input.clone();

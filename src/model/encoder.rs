@@ -4,15 +4,27 @@
 //! uses BatchNorm in eval mode, folded into its convolutions when the model loads.
 
 use super::build::{stored_channels, Builder, ConvSpec, NetElement};
-use super::ctx::Ctx;
-use crate::kernels::ops::{add_relu, instance_norm};
+use super::ctx::{copy_rows, Ctx};
+use crate::kernels::ops::{add_relu, instance_norm, normalise, Moments, NormStats};
+use crate::kernels::winograd::BAND_ALIGNMENT;
 use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use crate::weights::ENCODER_BLOCKS;
+use std::ops::Range;
 
 const EPS: f32 = 1e-5;
 
 /// Output rows per band of an in-place convolution (`Ctx::conv2d_in_place`).
 const BAND_ROWS: usize = 8;
+
+/// Output rows per band of a half-resolution residual block run in bands (`Encoder::block_in_bands`).
+const BLOCK_BAND_ROWS: usize = 64;
+
+/// Rows of a band's first convolution computed past each side of the band: the second convolution
+/// reads one, and a band must start on a Winograd tile row to hold exactly the whole tensor's values.
+const HALO_ROWS: usize = BAND_ALIGNMENT;
+
+/// Output rows per band of a downsampling shortcut recomputed in bands (`Encoder::shortcut_in_bands`).
+const SHORTCUT_BAND_ROWS: usize = 8;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Norm {
@@ -153,6 +165,19 @@ impl<T: NetElement> Encoder<T> {
         [(h / 2) * widest_row, 2 * BAND_ROWS * widest_row]
     }
 
+    /// `scratch_len` when the half-resolution blocks run in bands (`layers` with `banded`): the one
+    /// whole half-resolution buffer, the second buffer, which holds the image, the blocks' bands, and
+    /// later the first downsampling block's output, and the band buffers.
+    pub fn banded_scratch_len(h: usize, w: usize) -> [usize; 3] {
+        let widest_row = (w / 2) * 64;
+        let quarter_row = (w / 4) * ENCODER_BLOCKS[FIRST_DOWNSAMPLING].3;
+        let image = h * w * Self::IMAGE_CHANNELS;
+        let blocks = (3 * BLOCK_BAND_ROWS + 2 * HALO_ROWS) * widest_row;
+        let second = image.max((h / 4) * quarter_row).max(blocks);
+        let bands = (2 * BAND_ROWS).max(SHORTCUT_BAND_ROWS) * quarter_row;
+        [(h / 2) * widest_row, second, bands]
+    }
+
     /// Elements of the layers' output (the head's input) for a padded `h × w` image (multiples of 8).
     pub fn layers_len(h: usize, w: usize) -> usize {
         let channels = ENCODER_BLOCKS[ENCODER_BLOCKS.len() - 1].3;
@@ -227,18 +252,34 @@ impl<T: NetElement> Encoder<T> {
     /// the first, a block's second convolution runs in place, and a downsampling block's two branches
     /// share the second buffer (each at most 3/8 of it), then the buffers swap. Their output (128
     /// channels at 1/8 size, the layout returned) ends at the start of the first buffer, since
-    /// the buffers swap an even number of times; the rest of the scratch is then free.
-    pub fn layers(&self, ctx: &Ctx, il: Layout, scratch: [&mut [T]; 3]) -> Layout {
+    /// the buffers swap an even number of times; the rest of the scratch is then free. `banded`
+    /// (`banded_scratch_len`'s buffers): the half-resolution blocks run in bands, so that the second
+    /// buffer only needs to hold the first downsampling block's output.
+    pub fn layers(&self, ctx: &Ctx, il: Layout, scratch: [&mut [T]; 3], banded: bool) -> Layout {
         const { assert!(DOWNSAMPLING_BLOCKS.is_multiple_of(2)) };
+        assert!(
+            !banded || ctx.observer.is_none(),
+            "observed runs keep whole tensors"
+        );
         let [mut x, mut t, bands] = scratch;
         let mut xl = self.stage(ctx, &self.stem, t, il, x, true);
+        let half_height = xl.h;
         for block in &self.blocks {
+            let in_bands = banded && xl.h == half_height;
+            if in_bands && block.downsample.is_none() {
+                xl = self.block_in_bands(ctx, block, x, xl, t);
+                continue;
+            }
             let yl = self.stage(ctx, &block.conv1, x, xl, t, true);
             let (y, rest) = t.split_at_mut(yl.span());
             let yl = self.stage_in_place(ctx, &block.conv2, y, yl, true, bands);
             let out_l = yl.with_q(block.out_q);
             match &block.downsample {
                 None => add_relu(ctx.isa, x, xl, y, yl, block.out_q),
+                Some(down) if in_bands => {
+                    self.shortcut_in_bands(ctx, down, x, xl, y, yl, bands, block.out_q);
+                    std::mem::swap(&mut x, &mut t);
+                }
                 Some(down) => {
                     let dl = self.stage(ctx, down, x, xl, rest, false);
                     add_relu(ctx.isa, y, yl, rest, dl, block.out_q);
@@ -251,6 +292,193 @@ impl<T: NetElement> Encoder<T> {
         xl
     }
 
+    /// A same-size residual block on `x` (`xl`) in place, a band of output rows at a time, with
+    /// `memory` for its bands instead of a second whole tensor: a band's second convolution reads the
+    /// first's output for its rows and `HALO_ROWS` more on each side, and a band's output is written
+    /// back once the next band has read its input (as in `Ctx::conv2d_in_place`). Instance norms
+    /// need the whole tensor's statistics before any of it is normalised, so with them the bands are
+    /// computed three times: for the first convolution's statistics, for the second's, and for the
+    /// output. Every value is the one `layers` computes with two whole tensors.
+    fn block_in_bands(
+        &self,
+        ctx: &Ctx,
+        block: &ResidualBlock<T>,
+        x: &mut [T],
+        xl: Layout,
+        memory: &mut [T],
+    ) -> Layout {
+        assert!(xl.is_dense());
+        let row = xl.w * xl.c;
+        let (window, slots) = memory.split_at_mut((BLOCK_BAND_ROWS + 2 * HALO_ROWS) * row);
+        let (first, rest) = slots.split_at_mut(BLOCK_BAND_ROWS * row);
+        let second = &mut rest[..BLOCK_BAND_ROWS * row];
+        let bands = || {
+            (0..xl.h)
+                .step_by(BLOCK_BAND_ROWS)
+                .map(|start| start..(start + BLOCK_BAND_ROWS).min(xl.h))
+        };
+        let instance = self.norm == Norm::Instance;
+        let conv1 = &block.conv1;
+        let stats1 = instance.then(|| {
+            let l1 = conv1.conv.output_layout(xl.h, xl.w);
+            let mut moments = Moments::new(l1);
+            for rows in bands() {
+                let (start, len) = (rows.start, rows.len());
+                ctx.conv2d_rows(conv1.conv.weights(), x, xl, window, l1, rows, false);
+                moments.add(ctx.isa, &window[..len * row], start * xl.w, &conv1.conv_q);
+            }
+            moments.stats::<T>(&conv1.conv_q, EPS)
+        });
+        let stats1 = stats1.as_ref();
+        let conv2 = &block.conv2;
+        let stats2 = instance.then(|| {
+            let mut moments = Moments::new(conv2.conv.output_layout(xl.h, xl.w));
+            for rows in bands() {
+                let (start, len) = (rows.start, rows.len());
+                self.second_conv_band(ctx, block, x, xl, rows, stats1, window, first);
+                moments.add(ctx.isa, &first[..len * row], start * xl.w, &conv2.conv_q);
+            }
+            moments.stats::<T>(&conv2.conv_q, EPS)
+        });
+        let mut pending: Option<Range<usize>> = None;
+        for (k, rows) in bands().enumerate() {
+            let (slot, other) = match k % 2 {
+                0 => (&mut *first, &*second),
+                _ => (&mut *second, &*first),
+            };
+            let yl = self.second_conv_band(ctx, block, x, xl, rows.clone(), stats1, window, slot);
+            let yl = self.normalise_band(ctx, conv2, slot, yl, stats2.as_ref(), true);
+            let band_x = &x[rows.start * row..rows.end * row];
+            add_relu(
+                ctx.isa,
+                slot,
+                yl,
+                band_x,
+                Layout {
+                    h: rows.len(),
+                    ..xl
+                },
+                block.out_q,
+            );
+            if let Some(done) = pending.replace(rows) {
+                copy_rows(other, x, done, row);
+            }
+        }
+        if let Some(done) = pending {
+            let slots = [&*first, &*second];
+            copy_rows(slots[(xl.h - 1) / BLOCK_BAND_ROWS % 2], x, done, row);
+        }
+        xl.with_q(block.out_q)
+    }
+
+    /// The block's second convolution, normalised with `stats1`, for output rows `rows` into `out`
+    /// (the band's layout returned): its input, the first convolution's output for the rows around
+    /// them, goes to `window`.
+    #[allow(clippy::too_many_arguments)]
+    fn second_conv_band(
+        &self,
+        ctx: &Ctx,
+        block: &ResidualBlock<T>,
+        x: &[T],
+        xl: Layout,
+        rows: Range<usize>,
+        stats1: Option<&NormStats>,
+        window: &mut [T],
+        out: &mut [T],
+    ) -> Layout {
+        let (conv1, conv2) = (&block.conv1, &block.conv2);
+        let l1 = conv1.conv.output_layout(xl.h, xl.w);
+        let top = rows.start.saturating_sub(HALO_ROWS);
+        let bottom = (rows.end + HALO_ROWS).min(l1.h);
+        let relu = self.fused_relu(true);
+        ctx.conv2d_rows(conv1.conv.weights(), x, xl, window, l1, top..bottom, relu);
+        let wl = Layout {
+            h: bottom - top,
+            ..l1
+        };
+        let wl = self.normalise_band(ctx, conv1, window, wl, stats1, true);
+        let l2 = conv2.conv.output_layout(wl.h, wl.w);
+        let band = rows.start - top..rows.end - top;
+        ctx.conv2d_rows(conv2.conv.weights(), window, wl, out, l2, band, relu);
+        Layout {
+            h: rows.len(),
+            ..l2
+        }
+    }
+
+    /// Normalises a band `l` of a stage's convolution output with the whole output's `stats`
+    /// (instance norm; with BatchNorm, `None`, the band is already normalised).
+    fn normalise_band(
+        &self,
+        ctx: &Ctx,
+        s: &Stage<T>,
+        data: &mut [T],
+        l: Layout,
+        stats: Option<&NormStats>,
+        relu: bool,
+    ) -> Layout {
+        match stats {
+            Some(stats) => {
+                normalise(
+                    ctx.isa,
+                    &mut data[..l.span()],
+                    l,
+                    &s.conv_q,
+                    stats,
+                    relu,
+                    s.norm_q,
+                );
+                l.with_q(s.norm_q)
+            }
+            None => l,
+        }
+    }
+
+    /// A downsampling block's shortcut `down` of `x` (`xl`) added into the block's other branch `y`
+    /// (`yl`), with ReLU, in place, encoded with `to`: the shortcut's 1×1 convolution is
+    /// recomputed a band of rows at a time in `band` (twice with instance norm: once for the
+    /// statistics), so that it needs no whole tensor.
+    #[allow(clippy::too_many_arguments)]
+    fn shortcut_in_bands(
+        &self,
+        ctx: &Ctx,
+        down: &Stage<T>,
+        x: &[T],
+        xl: Layout,
+        y: &mut [T],
+        yl: Layout,
+        band: &mut [T],
+        to: Quant,
+    ) {
+        let dl = down.conv.output_layout(xl.h, xl.w);
+        let row = dl.w * dl.c;
+        let bands = || {
+            (0..dl.h)
+                .step_by(SHORTCUT_BAND_ROWS)
+                .map(|start| start..(start + SHORTCUT_BAND_ROWS).min(dl.h))
+        };
+        let weights = down.conv.weights();
+        let stats = (self.norm == Norm::Instance).then(|| {
+            let mut moments = Moments::new(dl);
+            for rows in bands() {
+                let (start, len) = (rows.start, rows.len());
+                ctx.conv2d_rows(weights, x, xl, band, dl, rows, false);
+                moments.add(ctx.isa, &band[..len * row], start * dl.w, &down.conv_q);
+            }
+            moments.stats::<T>(&down.conv_q, EPS)
+        });
+        for rows in bands() {
+            let bl = Layout {
+                h: rows.len(),
+                ..dl
+            };
+            let y_band = &mut y[rows.start * row..rows.end * row];
+            ctx.conv2d_rows(weights, x, xl, band, dl, rows, false);
+            let bl = self.normalise_band(ctx, down, band, bl, stats.as_ref(), false);
+            add_relu(ctx.isa, y_band, Layout { h: bl.h, ..yl }, band, bl, to);
+        }
+    }
+
     /// The 1×1 head from the layers' output `x` (`xl`) into `out` (`ol`: 256 channels at 1/8 size).
     pub fn head(&self, ctx: &Ctx, x: &[T], xl: Layout, out: &mut [T], ol: Layout) {
         let hl = Layout {
@@ -261,6 +489,15 @@ impl<T: NetElement> Encoder<T> {
         ctx.observe(&self.head_name, out, hl);
     }
 }
+
+/// The first residual block with a stride-2 shortcut: its output is the first below half resolution.
+const FIRST_DOWNSAMPLING: usize = {
+    let mut i = 0;
+    while ENCODER_BLOCKS[i].4 != 2 {
+        i += 1;
+    }
+    i
+};
 
 /// Residual blocks with a stride-2 shortcut (each swaps the working buffers, see `Encoder::layers`).
 const DOWNSAMPLING_BLOCKS: usize = {

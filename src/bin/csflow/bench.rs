@@ -174,6 +174,10 @@ fn bench_in_child(args: &Args, precision: Precision) -> CliResult<Measured> {
         ("--threads", args.threads.to_string()),
         ("--precision", name),
         ("--pad", format!("{:?}", args.common.pad)),
+        (
+            "--encoder-bands",
+            common::encoder_bands_name(args.common.encoder_bands).into(),
+        ),
     ] {
         command.arg(flag).arg(value);
     }

@@ -1,7 +1,9 @@
 //! What every subcommand shares: the model and session options, loading frames and the model, opening a
 //! session.
 
-use csflow::{Image, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions};
+use csflow::{
+    EncoderBands, Image, Isa, Model, PadMode, PixelFormat, Precision, Session, SessionOptions,
+};
 use std::path::{Path, PathBuf};
 
 pub type CliResult<T> = Result<T, String>;
@@ -20,6 +22,9 @@ pub struct Common {
     /// Widest instruction set: scalar, avx2, avx512 or vnni.
     #[arg(long, value_parser = parse_isa)]
     pub max_isa: Option<Isa>,
+    /// Encoders in row bands at large frames (auto: less memory, slower encoders) or never.
+    #[arg(long, default_value = "auto", value_parser = parse_encoder_bands)]
+    pub encoder_bands: EncoderBands,
 }
 
 pub fn parse_pad(s: &str) -> Result<PadMode, String> {
@@ -30,6 +35,19 @@ pub fn parse_precision(s: &str) -> Result<Precision, String> {
 }
 pub fn parse_isa(s: &str) -> Result<Isa, String> {
     Isa::parse(s).ok_or_else(|| format!("{s:?} is not scalar, avx2, avx512 or vnni"))
+}
+
+pub fn parse_encoder_bands(s: &str) -> Result<EncoderBands, String> {
+    [EncoderBands::Auto, EncoderBands::Never]
+        .into_iter()
+        .find(|b| encoder_bands_name(*b) == s)
+        .ok_or_else(|| format!("{s:?} is not auto or never"))
+}
+pub fn encoder_bands_name(bands: EncoderBands) -> &'static str {
+    match bands {
+        EncoderBands::Auto => "auto",
+        EncoderBands::Never => "never",
+    }
 }
 
 pub fn load_rgb(path: &Path) -> CliResult<image::RgbImage> {
@@ -81,6 +99,7 @@ pub fn session_options(common: &Common, run: Run, width: usize, height: usize) -
         pad_mode: common.pad,
         precision: run.precision,
         max_isa: common.max_isa,
+        encoder_bands: common.encoder_bands,
         ..Default::default()
     }
 }

@@ -157,6 +157,7 @@ fn protocol(args: &Args) -> Common {
         iters: Some(args.iters.unwrap_or(iters)),
         pad: args.pad.unwrap_or(pad),
         max_isa: args.max_isa,
+        encoder_bands: csflow::EncoderBands::Auto,
     }
 }
 
