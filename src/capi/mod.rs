@@ -152,7 +152,7 @@ pub enum CsflowYuvRange {
 pub enum CsflowEncoderBands {
     /// In bands where an encoder's half-resolution buffer would exceed 64 MiB and banding saves
     /// memory (f32 from about a million padded pixels, f16 from two, int8 from four): at 1920x1080
-    /// in f32 a 244 instead of a 324 MiB arena, the encoders about 70% slower. The default.
+    /// in f32 a 244 instead of a 324 MiB arena, and 43% more encoder work. The default.
     Auto = 0,
     /// Never: whole tensors, the fastest encoders.
     Never = 1,

@@ -583,15 +583,25 @@ fn run_encoder<U: NetElement>(
     out: EncoderOutput<U>,
     ol: Layout,
 ) {
+    let banded = plan.bands_encoders::<U>();
     let [first, second, bands] = plan.encoder_scratch::<U>();
     let il =
         Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(encoder.input_q);
+    let mut out = out;
     let xl = {
         let (x, others) = scratch.split_at_mut(footprint::<U>(&[first]));
         let x = Carver::new(x).take::<U>(first);
         let [t, bands] = Carver::new(others).take_array::<U, 2>([second, bands]);
-        normalise_padded(frame, &ctx.yuv, pad, t, il);
-        encoder.layers(ctx, il, [x, t, bands], plan.bands_encoders::<U>())
+        match &mut out {
+            EncoderOutput::Buffer(image) if encoder.reads_image_apart(banded) => {
+                normalise_padded(frame, &ctx.yuv, pad, image, il);
+                encoder.layers(ctx, Some(&image[..il.span()]), il, [x, t, bands], banded)
+            }
+            _ => {
+                normalise_padded(frame, &ctx.yuv, pad, t, il);
+                encoder.layers(ctx, None, il, [x, t, bands], banded)
+            }
+        }
     };
     // The layers' output is at the start of the scratch.
     let (x, out) = match out {

@@ -217,6 +217,13 @@ impl<T: NetElement> Encoder<T> {
         self.normalise(ctx, s, data, ol, relu)
     }
 
+    /// Whether `layers` with `banded` reads the image from a buffer apart (the feature encoder's
+    /// output, which its head writes last): then the first block, instead of computing its
+    /// convolutions a third time around the instance norms, makes its input again from the image.
+    pub fn reads_image_apart(&self, banded: bool) -> bool {
+        banded && self.norm == Norm::Instance
+    }
+
     /// With BatchNorm the affine part is in the weights and ReLU is fused into the convolution.
     fn fused_relu(&self, relu: bool) -> bool {
         relu && self.norm == Norm::Batch
@@ -254,20 +261,43 @@ impl<T: NetElement> Encoder<T> {
     /// channels at 1/8 size, the layout returned) ends at the start of the first buffer, since
     /// the buffers swap an even number of times; the rest of the scratch is then free. `banded`
     /// (`banded_scratch_len`'s buffers): the half-resolution blocks run in bands, so that the second
-    /// buffer only needs to hold the first downsampling block's output.
-    pub fn layers(&self, ctx: &Ctx, il: Layout, scratch: [&mut [T]; 3], banded: bool) -> Layout {
+    /// buffer only needs to hold the first downsampling block's output; `image`, given with
+    /// `banded` where `reads_image_apart` says so: the image is there, not in the second buffer.
+    pub fn layers(
+        &self,
+        ctx: &Ctx,
+        image: Option<&[T]>,
+        il: Layout,
+        scratch: [&mut [T]; 3],
+        banded: bool,
+    ) -> Layout {
         const { assert!(DOWNSAMPLING_BLOCKS.is_multiple_of(2)) };
+        assert!(
+            banded || image.is_none(),
+            "an image apart is for the blocks in bands"
+        );
         assert!(
             !banded || ctx.observer.is_none(),
             "observed runs keep whole tensors"
         );
         let [mut x, mut t, bands] = scratch;
-        let mut xl = self.stage(ctx, &self.stem, t, il, x, true);
+        let (mut xl, stem_stats) = match image {
+            Some(image) => {
+                let (l, stats) = self.stem_keeping_stats(ctx, image, il, x);
+                (l, Some(stats))
+            }
+            None => (self.stage(ctx, &self.stem, t, il, x, true), None),
+        };
+        let mut stem_input = image
+            .zip(stem_stats.as_ref())
+            .map(|(image, stats)| StemInput { image, il, stats });
         let half_height = xl.h;
         for block in &self.blocks {
             let in_bands = banded && xl.h == half_height;
             if in_bands && block.downsample.is_none() {
-                xl = self.block_in_bands(ctx, block, x, xl, t);
+                // Only the first block's input is the stem's output.
+                let input = stem_input.take();
+                xl = self.block_in_bands(ctx, block, x, xl, t, input);
                 continue;
             }
             let yl = self.stage(ctx, &block.conv1, x, xl, t, true);
@@ -295,10 +325,12 @@ impl<T: NetElement> Encoder<T> {
     /// A same-size residual block on `x` (`xl`) in place, a band of output rows at a time, with
     /// `memory` for its bands instead of a second whole tensor: a band's second convolution reads the
     /// first's output for its rows and `HALO_ROWS` more on each side, and a band's output is written
-    /// back once the next band has read its input (as in `Ctx::conv2d_in_place`). Instance norms
-    /// need the whole tensor's statistics before any of it is normalised, so with them the bands are
-    /// computed three times: for the first convolution's statistics, for the second's, and for the
-    /// output. Every value is the one `layers` computes with two whole tensors.
+    /// back once the next band has read its input (`bands_in_place`). Instance norms need the whole
+    /// tensor's statistics before any of it is normalised, so with them the bands are computed three
+    /// times: for the first convolution's statistics, for the second's, and for the output; a block
+    /// whose input can be made again from the image (`input`) computes them twice, keeping the second
+    /// convolution's output in `x` and adding the remade input to it at the end. Every value is the
+    /// one `layers` computes with two whole tensors.
     fn block_in_bands(
         &self,
         ctx: &Ctx,
@@ -306,69 +338,112 @@ impl<T: NetElement> Encoder<T> {
         x: &mut [T],
         xl: Layout,
         memory: &mut [T],
+        input: Option<StemInput<T>>,
     ) -> Layout {
         assert!(xl.is_dense());
         let row = xl.w * xl.c;
         let (window, slots) = memory.split_at_mut((BLOCK_BAND_ROWS + 2 * HALO_ROWS) * row);
         let (first, rest) = slots.split_at_mut(BLOCK_BAND_ROWS * row);
-        let second = &mut rest[..BLOCK_BAND_ROWS * row];
-        let bands = || {
-            (0..xl.h)
-                .step_by(BLOCK_BAND_ROWS)
-                .map(|start| start..(start + BLOCK_BAND_ROWS).min(xl.h))
-        };
+        let mut slots = [first, &mut rest[..BLOCK_BAND_ROWS * row]];
+        let (conv1, conv2) = (&block.conv1, &block.conv2);
+        let (l1, l2) = (
+            conv1.conv.output_layout(xl.h, xl.w),
+            conv2.conv.output_layout(xl.h, xl.w),
+        );
+        let band_of = |l: Layout, rows: &Range<usize>| Layout { h: rows.len(), ..l };
         let instance = self.norm == Norm::Instance;
-        let conv1 = &block.conv1;
         let stats1 = instance.then(|| {
-            let l1 = conv1.conv.output_layout(xl.h, xl.w);
-            let mut moments = Moments::new(l1);
-            for rows in bands() {
-                let (start, len) = (rows.start, rows.len());
-                ctx.conv2d_rows(conv1.conv.weights(), x, xl, window, l1, rows, false);
-                moments.add(ctx.isa, &window[..len * row], start * xl.w, &conv1.conv_q);
-            }
-            moments.stats::<T>(&conv1.conv_q, EPS)
+            self.band_stats(ctx, conv1, l1, BLOCK_BAND_ROWS, window, |rows, out| {
+                ctx.conv2d_rows(conv1.conv.weights(), x, xl, out, l1, rows.clone(), false);
+                band_of(l1, &rows)
+            })
         });
         let stats1 = stats1.as_ref();
-        let conv2 = &block.conv2;
-        let stats2 = instance.then(|| {
-            let mut moments = Moments::new(conv2.conv.output_layout(xl.h, xl.w));
-            for rows in bands() {
-                let (start, len) = (rows.start, rows.len());
-                self.second_conv_band(ctx, block, x, xl, rows, stats1, window, first);
-                moments.add(ctx.isa, &first[..len * row], start * xl.w, &conv2.conv_q);
+        let mut second = |x: &[T], rows: Range<usize>, out: &mut [T]| {
+            self.second_conv_band(ctx, block, x, xl, rows, stats1, window, out)
+        };
+        match input.filter(|_| instance) {
+            Some(input) => {
+                let mut moments = Moments::new(l2);
+                bands_in_place(x, xl.h, row, &mut slots, |x, rows, slot| {
+                    let yl = second(x, rows.clone(), slot);
+                    moments.add(
+                        ctx.isa,
+                        &slot[..yl.span()],
+                        rows.start * xl.w,
+                        &conv2.conv_q,
+                    );
+                });
+                let stats2 = moments.stats::<T>(&conv2.conv_q, EPS);
+                for rows in bands(xl.h, BLOCK_BAND_ROWS) {
+                    let x0l = self.stem_rows(ctx, &input, rows.clone(), window);
+                    let y = &mut x[rows.start * row..rows.end * row];
+                    let yl =
+                        self.normalise_band(ctx, conv2, y, band_of(l2, &rows), Some(&stats2), true);
+                    add_relu(ctx.isa, y, yl, window, x0l, block.out_q);
+                }
             }
-            moments.stats::<T>(&conv2.conv_q, EPS)
-        });
-        let mut pending: Option<Range<usize>> = None;
-        for (k, rows) in bands().enumerate() {
-            let (slot, other) = match k % 2 {
-                0 => (&mut *first, &*second),
-                _ => (&mut *second, &*first),
-            };
-            let yl = self.second_conv_band(ctx, block, x, xl, rows.clone(), stats1, window, slot);
-            let yl = self.normalise_band(ctx, conv2, slot, yl, stats2.as_ref(), true);
-            let band_x = &x[rows.start * row..rows.end * row];
-            add_relu(
-                ctx.isa,
-                slot,
-                yl,
-                band_x,
-                Layout {
-                    h: rows.len(),
-                    ..xl
-                },
-                block.out_q,
-            );
-            if let Some(done) = pending.replace(rows) {
-                copy_rows(other, x, done, row);
+            None => {
+                let stats2 = instance.then(|| {
+                    let band = |rows, out: &mut [T]| second(x, rows, out);
+                    self.band_stats(ctx, conv2, l2, BLOCK_BAND_ROWS, slots[0], band)
+                });
+                bands_in_place(x, xl.h, row, &mut slots, |x, rows, slot| {
+                    let yl = second(x, rows.clone(), slot);
+                    let yl = self.normalise_band(ctx, conv2, slot, yl, stats2.as_ref(), true);
+                    let band_x = &x[rows.start * row..rows.end * row];
+                    add_relu(ctx.isa, slot, yl, band_x, band_of(xl, &rows), block.out_q);
+                });
             }
-        }
-        if let Some(done) = pending {
-            let slots = [&*first, &*second];
-            copy_rows(slots[(xl.h - 1) / BLOCK_BAND_ROWS % 2], x, done, row);
         }
         xl.with_q(block.out_q)
+    }
+
+    /// The stem on an image kept outside the working buffers, into `x`, its statistics kept for
+    /// `stem_rows` (instance norm, without an observer: `instance_norm`'s steps, one by one).
+    fn stem_keeping_stats(
+        &self,
+        ctx: &Ctx,
+        image: &[T],
+        il: Layout,
+        x: &mut [T],
+    ) -> (Layout, NormStats) {
+        let stem = &self.stem;
+        let sl = stem.conv.output_layout(il.h, il.w);
+        ctx.conv2d(stem.conv.weights(), image, il, x, sl, false);
+        let mut moments = Moments::new(sl);
+        moments.add(ctx.isa, &x[..sl.span()], 0, &stem.conv_q);
+        let stats = moments.stats::<T>(&stem.conv_q, EPS);
+        (
+            self.normalise_band(ctx, stem, x, sl, Some(&stats), true),
+            stats,
+        )
+    }
+
+    /// Rows `rows` of the stem's normalised output, made again from the image, into `out`.
+    fn stem_rows(
+        &self,
+        ctx: &Ctx,
+        input: &StemInput<T>,
+        rows: Range<usize>,
+        out: &mut [T],
+    ) -> Layout {
+        let stem = &self.stem;
+        let sl = stem.conv.output_layout(input.il.h, input.il.w);
+        let bl = Layout {
+            h: rows.len(),
+            ..sl
+        };
+        ctx.conv2d_rows(
+            stem.conv.weights(),
+            input.image,
+            input.il,
+            out,
+            sl,
+            rows,
+            false,
+        );
+        self.normalise_band(ctx, stem, out, bl, Some(input.stats), true)
     }
 
     /// The block's second convolution, normalised with `stats1`, for output rows `rows` into `out`
@@ -452,31 +527,41 @@ impl<T: NetElement> Encoder<T> {
     ) {
         let dl = down.conv.output_layout(xl.h, xl.w);
         let row = dl.w * dl.c;
-        let bands = || {
-            (0..dl.h)
-                .step_by(SHORTCUT_BAND_ROWS)
-                .map(|start| start..(start + SHORTCUT_BAND_ROWS).min(dl.h))
-        };
-        let weights = down.conv.weights();
-        let stats = (self.norm == Norm::Instance).then(|| {
-            let mut moments = Moments::new(dl);
-            for rows in bands() {
-                let (start, len) = (rows.start, rows.len());
-                ctx.conv2d_rows(weights, x, xl, band, dl, rows, false);
-                moments.add(ctx.isa, &band[..len * row], start * dl.w, &down.conv_q);
-            }
-            moments.stats::<T>(&down.conv_q, EPS)
-        });
-        for rows in bands() {
-            let bl = Layout {
+        let shortcut = |rows: Range<usize>, out: &mut [T]| {
+            ctx.conv2d_rows(down.conv.weights(), x, xl, out, dl, rows.clone(), false);
+            Layout {
                 h: rows.len(),
                 ..dl
-            };
+            }
+        };
+        let stats = (self.norm == Norm::Instance)
+            .then(|| self.band_stats(ctx, down, dl, SHORTCUT_BAND_ROWS, band, shortcut));
+        for rows in bands(dl.h, SHORTCUT_BAND_ROWS) {
             let y_band = &mut y[rows.start * row..rows.end * row];
-            ctx.conv2d_rows(weights, x, xl, band, dl, rows, false);
+            let bl = shortcut(rows, band);
             let bl = self.normalise_band(ctx, down, band, bl, stats.as_ref(), false);
             add_relu(ctx.isa, y_band, Layout { h: bl.h, ..yl }, band, bl, to);
         }
+    }
+
+    /// The statistics of stage `s`'s convolution output (`l`), computed by `band(rows, out)` a band
+    /// of `band_rows` rows at a time into `out` (the band's layout returned).
+    fn band_stats(
+        &self,
+        ctx: &Ctx,
+        s: &Stage<T>,
+        l: Layout,
+        band_rows: usize,
+        out: &mut [T],
+        mut band: impl FnMut(Range<usize>, &mut [T]) -> Layout,
+    ) -> NormStats {
+        let mut moments = Moments::new(l);
+        for rows in bands(l.h, band_rows) {
+            let first = rows.start * l.w;
+            let bl = band(rows, out);
+            moments.add(ctx.isa, &out[..bl.span()], first, &s.conv_q);
+        }
+        moments.stats::<T>(&s.conv_q, EPS)
     }
 
     /// The 1×1 head from the layers' output `x` (`xl`) into `out` (`ol`: 256 channels at 1/8 size).
@@ -487,6 +572,45 @@ impl<T: NetElement> Encoder<T> {
         };
         ctx.conv2d(self.head.weights(), x, xl, out, hl, false);
         ctx.observe(&self.head_name, out, hl);
+    }
+}
+
+/// What the first half-resolution block's input is made from: the image (`il`) and the stem's
+/// statistics.
+struct StemInput<'a, T> {
+    image: &'a [T],
+    il: Layout,
+    stats: &'a NormStats,
+}
+
+/// Row ranges of `band_rows` rows (the last one shorter) covering `h` rows.
+fn bands(h: usize, band_rows: usize) -> impl Iterator<Item = Range<usize>> {
+    (0..h)
+        .step_by(band_rows)
+        .map(move |start| start..(start + band_rows).min(h))
+}
+
+/// Runs `band(x, rows, slot)` for each band of the first `h` rows of `x` (each `row` elements), the
+/// bands going to the two `slots` in turn, and copies a band into its rows of `x` once the next band
+/// is done: so a band may read its neighbours' rows of `x`, as far as a slot is high, before they
+/// change.
+fn bands_in_place<T: Copy + Send + Sync>(
+    x: &mut [T],
+    h: usize,
+    row: usize,
+    slots: &mut [&mut [T]; 2],
+    mut band: impl FnMut(&[T], Range<usize>, &mut [T]),
+) {
+    let band_rows = slots[0].len() / row;
+    let mut pending: Option<Range<usize>> = None;
+    for (k, rows) in bands(h, band_rows).enumerate() {
+        band(x, rows.clone(), &mut *slots[k % 2]);
+        if let Some(done) = pending.replace(rows) {
+            copy_rows(&*slots[(k + 1) % 2], x, done, row);
+        }
+    }
+    if let Some(done) = pending {
+        copy_rows(&*slots[(h - 1) / band_rows % 2], x, done, row);
     }
 }
 
