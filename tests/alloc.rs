@@ -3,8 +3,8 @@
 mod common;
 use common::*;
 use csflow::{
-    Budget, FlowOutput, PlaneMut, Precision, Session, SessionOptions, Stream, StreamOptions,
-    StreamOutput, WarmStart,
+    Budget, EncoderBands, FlowOutput, PlaneMut, Precision, Session, SessionOptions, Stream,
+    StreamOptions, StreamOutput, WarmStart,
 };
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -153,4 +153,36 @@ fn pushes_allocate_nothing(precision: Precision) {
         during, 0,
         "{precision:?}: {during} allocations during thirty pushes"
     );
+}
+
+/// Frames large enough for the encoders to run in bands (`EncoderBands::Auto`) allocate nothing
+/// either: an f32 session at 1024×1032 (half-resolution buffers just over 64 MiB), one iteration.
+#[test]
+fn banded_encoders_allocate_nothing() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let model = csflow::Model::bundled_for(&[Precision::F32]).unwrap();
+    let (w, h) = (1024, 1032);
+    let options = SessionOptions {
+        max_width: w,
+        max_height: h,
+        iters: 1,
+        ..Default::default()
+    };
+    let whole = SessionOptions {
+        encoder_bands: EncoderBands::Never,
+        ..options
+    };
+    let bytes = |o: &SessionOptions| o.arena_bytes_for(&model).unwrap();
+    assert!(bytes(&options) < bytes(&whole), "bands at this size");
+    let mut session = Session::new(&model, options).unwrap();
+    let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 31 % 251) as u8).collect();
+    let frame = csflow::Image::packed(&rgb, w, h, csflow::PixelFormat::Rgb8).unwrap();
+    let mut flow = vec![0f32; 2 * w * h];
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    for _ in 0..2 {
+        let mut out = FlowOutput::dense(&mut flow, w);
+        session.run(&frame, &frame, &mut out).unwrap();
+    }
+    let during = ALLOCATIONS.load(Ordering::SeqCst) - before;
+    assert_eq!(during, 0, "{during} allocations during two banded frames");
 }
