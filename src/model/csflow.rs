@@ -571,7 +571,8 @@ enum EncoderOutput<'a, U> {
 }
 
 /// Normalises and pads `frame` (quantized as `encoder` reads it) into the encoder's second working
-/// buffer in `scratch` and runs `encoder` on it into `out` (`ol`).
+/// buffer in `scratch`, or into its own output buffer where its blocks in bands read the image apart
+/// (`Encoder::reads_image_apart`), and runs `encoder` on it into `out` (`ol`).
 #[allow(clippy::too_many_arguments)]
 fn run_encoder<U: NetElement>(
     encoder: &Encoder<U>,
@@ -580,14 +581,13 @@ fn run_encoder<U: NetElement>(
     frame: &Image,
     pad: Padding,
     scratch: &mut [f32],
-    out: EncoderOutput<U>,
+    mut out: EncoderOutput<U>,
     ol: Layout,
 ) {
     let banded = plan.bands_encoders::<U>();
     let [first, second, bands] = plan.encoder_scratch::<U>();
     let il =
         Layout::dense(pad.height, pad.width, Encoder::<U>::IMAGE_CHANNELS).with_q(encoder.input_q);
-    let mut out = out;
     let xl = {
         let (x, others) = scratch.split_at_mut(footprint::<U>(&[first]));
         let x = Carver::new(x).take::<U>(first);
