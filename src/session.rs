@@ -54,7 +54,7 @@ pub enum EncoderBands {
     /// In bands where an encoder's half-resolution buffer would exceed 64 MiB and banding saves
     /// memory: f32 frames from about a million padded pixels, f16 from two, int8 from four. At
     /// 1920×1080 in f32 the arena is 244 instead of 324 MiB, and the encoders do 43% more work
-    /// (about 2 s a frame on 2 AVX2 cores): the feature encoder computes its half-resolution
+    /// (about 1.7 s a frame on 2 AVX2 cores): the feature encoder computes its half-resolution
     /// convolutions again for the instance norms' statistics.
     #[default]
     Auto,
