@@ -620,17 +620,6 @@ impl<'a> Session<'a> {
         observer: Option<&dyn Observer>,
     ) -> Result<RunReport> {
         self.check(frame1, frame2, out)?;
-        let bands = match self.model.net(self.options.precision)? {
-            NetRef::F32(net) => net.bands_encoders(&self.plan),
-            NetRef::F16(net) => net.bands_encoders(&self.plan),
-            NetRef::Int8(net) => net.bands_encoders(&self.plan),
-        };
-        if observer.is_some() && bands {
-            return Err(Error::Internal(
-                "an observed run on a session whose encoders run in bands (use Session::observing)"
-                    .into(),
-            ));
-        }
         let pad = self.options.pad_mode;
         self.execute(observer, |run| {
             let job = Job {

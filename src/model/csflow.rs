@@ -337,11 +337,6 @@ impl<T: NetElement> Net<T> {
         matches!(self.fnet, FeatureEncoder::Float(_))
     }
 
-    /// Whether any of its encoders runs in bands with `plan` (see `Plan::bands_encoders`).
-    pub fn bands_encoders(&self, plan: &Plan) -> bool {
-        plan.bands_encoders::<T>() || self.float_features() && plan.bands_encoders::<f32>()
-    }
-
     /// Runs the network; the caller has validated sizes against the plan the arena was made for.
     pub fn run(&self, ctx: &Ctx, plan: &Plan, arena: &mut [f32], job: Job) -> RunReport {
         let pad = Padding::new(job.frame1.height, job.frame1.width, job.pad);
@@ -707,7 +702,7 @@ mod tests {
             band_encoders_above: 0,
             ..whole
         };
-        assert!(net.bands_encoders(&banded) && !net.bands_encoders(&whole));
+        assert!(banded.bands_encoders::<T>() && !whole.bands_encoders::<T>());
         for isa in IsaToken::available() {
             let [a, b] = [whole, banded].map(|plan| encodings(net, &plan, isa, frame));
             assert!(a == b, "{isa}, {}", std::any::type_name::<T>());

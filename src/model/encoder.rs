@@ -278,7 +278,7 @@ impl<T: NetElement> Encoder<T> {
         );
         assert!(
             !banded || ctx.observer.is_none(),
-            "observed runs keep whole tensors"
+            "observed runs keep whole tensors (Session::observing)"
         );
         let [mut x, mut t, bands] = scratch;
         let (mut xl, stem_stats) = match image {
@@ -410,10 +410,11 @@ impl<T: NetElement> Encoder<T> {
     ) -> (Layout, NormStats) {
         let stem = &self.stem;
         let sl = stem.conv.output_layout(il.h, il.w);
-        ctx.conv2d(stem.conv.weights(), image, il, x, sl, false);
-        let mut moments = Moments::new(sl);
-        moments.add(ctx.isa, &x[..sl.span()], 0, &stem.conv_q);
-        let stats = moments.stats::<T>(&stem.conv_q, EPS);
+        let whole = |rows: Range<usize>, out: &mut [T]| {
+            ctx.conv2d_rows(stem.conv.weights(), image, il, out, sl, rows, false);
+            sl
+        };
+        let stats = self.band_stats(ctx, stem, sl, sl.h, x, whole);
         (
             self.normalise_band(ctx, stem, x, sl, Some(&stats), true),
             stats,
