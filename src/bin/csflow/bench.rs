@@ -366,10 +366,14 @@ fn parse_stages(text: &str) -> CliResult<Vec<(f64, u64, u32)>> {
 
 /// The machine's peak GMAC/s for a profile: anchors.md's two-thread figures (AVX-512 FMA 207, AVX2
 /// FMA 106, VNNI 760; f16 computes in f32; the scalar path's 13 is an estimate, not measured), scaled
-/// linearly by the worker threads.
+/// linearly by the worker threads. Without VNNI, int8 multiplies with `vpmaddwd`, 16 (AVX2) or 32
+/// (AVX-512) products per instruction where an FMA makes 8 or 16, at the FMA's issue rate (measured on
+/// an AVX2 host; assumed for AVX-512): twice the f32 peak.
 fn assumed_peak(precision: Precision, isa: &str, threads: usize) -> f64 {
     let two_threads = match (precision, isa) {
         (Precision::Int8, "vnni") => 760.0,
+        (Precision::Int8, "avx512") => 414.0,
+        (Precision::Int8, "avx2") => 212.0,
         (_, "avx512" | "vnni") => 207.0,
         (_, "avx2") => 106.0,
         _ => 13.0,
