@@ -26,7 +26,8 @@ pub struct Args {
     #[arg(long, default_value = "f32,f16,int8", value_delimiter = ',', value_parser = common::parse_precision)]
     precision: Vec<Precision>,
     /// Peak multiply-accumulate rate of this machine for the stage table, in GMAC/s (default: the
-    /// figures of ../shared/perf/anchors.md for the ISA and precision, scaled by the threads).
+    /// figures of ../shared/perf/anchors.md for the ISA and precision, int8 without VNNI at twice the
+    /// f32 peak, scaled by the threads).
     #[arg(long)]
     peak_gmacs: Option<f64>,
     /// Internal: measure the one profile in this process, write its flow to this .flo file and print
