@@ -33,6 +33,11 @@ impl Layout {
         Layout { q, ..self }
     }
 
+    /// The first `h` rows of this view: a band of rows, as a kernel run a band at a time sees it.
+    pub const fn with_rows(self, h: usize) -> Layout {
+        Layout { h, ..self }
+    }
+
     /// Channels `start .. start + count` of this view.
     pub fn channels(self, start: usize, count: usize) -> Layout {
         assert!(

@@ -388,7 +388,7 @@ pub fn winograd_conv2d<T: ConvElement>(
         input,
         il,
         // Outputs past the band are not written.
-        ol: Layout { h: rows.end, ..ol },
+        ol: ol.with_rows(rows.end),
         relu,
     };
     let first = rows.start;

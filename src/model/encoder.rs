@@ -350,12 +350,11 @@ impl<T: NetElement> Encoder<T> {
             conv1.conv.output_layout(xl.h, xl.w),
             conv2.conv.output_layout(xl.h, xl.w),
         );
-        let band_of = |l: Layout, rows: &Range<usize>| Layout { h: rows.len(), ..l };
         let instance = self.norm == Norm::Instance;
         let stats1 = instance.then(|| {
             self.band_stats(ctx, conv1, l1, BLOCK_BAND_ROWS, window, |rows, out| {
                 ctx.conv2d_rows(conv1.conv.weights(), x, xl, out, l1, rows.clone(), false);
-                band_of(l1, &rows)
+                l1.with_rows(rows.len())
             })
         });
         let stats1 = stats1.as_ref();
@@ -378,8 +377,14 @@ impl<T: NetElement> Encoder<T> {
                 for rows in bands(xl.h, BLOCK_BAND_ROWS) {
                     let x0l = self.stem_rows(ctx, &input, rows.clone(), window);
                     let y = &mut x[rows.start * row..rows.end * row];
-                    let yl =
-                        self.normalise_band(ctx, conv2, y, band_of(l2, &rows), Some(&stats2), true);
+                    let yl = self.normalise_band(
+                        ctx,
+                        conv2,
+                        y,
+                        l2.with_rows(rows.len()),
+                        Some(&stats2),
+                        true,
+                    );
                     add_relu(ctx.isa, y, yl, window, x0l, block.out_q);
                 }
             }
@@ -392,7 +397,14 @@ impl<T: NetElement> Encoder<T> {
                     let yl = second(x, rows.clone(), slot);
                     let yl = self.normalise_band(ctx, conv2, slot, yl, stats2.as_ref(), true);
                     let band_x = &x[rows.start * row..rows.end * row];
-                    add_relu(ctx.isa, slot, yl, band_x, band_of(xl, &rows), block.out_q);
+                    add_relu(
+                        ctx.isa,
+                        slot,
+                        yl,
+                        band_x,
+                        xl.with_rows(rows.len()),
+                        block.out_q,
+                    );
                 });
             }
         }
@@ -431,10 +443,7 @@ impl<T: NetElement> Encoder<T> {
     ) -> Layout {
         let stem = &self.stem;
         let sl = stem.conv.output_layout(input.il.h, input.il.w);
-        let bl = Layout {
-            h: rows.len(),
-            ..sl
-        };
+        let bl = sl.with_rows(rows.len());
         ctx.conv2d_rows(
             stem.conv.weights(),
             input.image,
@@ -468,18 +477,12 @@ impl<T: NetElement> Encoder<T> {
         let bottom = (rows.end + HALO_ROWS).min(l1.h);
         let relu = self.fused_relu(true);
         ctx.conv2d_rows(conv1.conv.weights(), x, xl, window, l1, top..bottom, relu);
-        let wl = Layout {
-            h: bottom - top,
-            ..l1
-        };
+        let wl = l1.with_rows(bottom - top);
         let wl = self.normalise_band(ctx, conv1, window, wl, stats1, true);
         let l2 = conv2.conv.output_layout(wl.h, wl.w);
         let band = rows.start - top..rows.end - top;
         ctx.conv2d_rows(conv2.conv.weights(), window, wl, out, l2, band, relu);
-        Layout {
-            h: rows.len(),
-            ..l2
-        }
+        l2.with_rows(rows.len())
     }
 
     /// Normalises a band `l` of a stage's convolution output with the whole output's `stats`
@@ -530,10 +533,7 @@ impl<T: NetElement> Encoder<T> {
         let row = dl.w * dl.c;
         let shortcut = |rows: Range<usize>, out: &mut [T]| {
             ctx.conv2d_rows(down.conv.weights(), x, xl, out, dl, rows.clone(), false);
-            Layout {
-                h: rows.len(),
-                ..dl
-            }
+            dl.with_rows(rows.len())
         };
         let stats = (self.norm == Norm::Instance)
             .then(|| self.band_stats(ctx, down, dl, SHORTCUT_BAND_ROWS, band, shortcut));
@@ -541,7 +541,7 @@ impl<T: NetElement> Encoder<T> {
             let y_band = &mut y[rows.start * row..rows.end * row];
             let bl = shortcut(rows, band);
             let bl = self.normalise_band(ctx, down, band, bl, stats.as_ref(), false);
-            add_relu(ctx.isa, y_band, Layout { h: bl.h, ..yl }, band, bl, to);
+            add_relu(ctx.isa, y_band, yl.with_rows(bl.h), band, bl, to);
         }
     }
 
