@@ -127,34 +127,9 @@ mod x86 {
 
     /// f32 pointers to reduction values `k0..k0 + len` of the tile's `m` rows (`a_step` apart): in
     /// place for f32, widened into `buf` (a row per tile row) for f16, so the FMA loops broadcast f32
-    /// scalars either way instead of converting one activation per multiply. Rows past `m` repeat the
-    /// last valid row: wasted work, but no out-of-bounds read. 8-lane (AVX2 + F16C) widening.
-    #[inline(always)]
-    unsafe fn rows<T: FloatElement, const MR: usize>(
-        origin: *const T,
-        m: usize,
-        a_step: usize,
-        k0: usize,
-        len: usize,
-        buf: *mut f32,
-    ) -> [*const f32; MR] {
-        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-        unsafe {
-            let mut rows = [core::ptr::null(); MR];
-            for i in 0..MR {
-                rows[i] = if i < m {
-                    T::widen8(origin.add(i * a_step + k0), len, buf.add(i * BUF))
-                } else {
-                    rows[m - 1]
-                };
-            }
-            rows
-        }
-    }
-
-    /// `rows` for AVX-512, widening the `MR` rows together (rows past `m` widen the last valid row
-    /// again), a vector of each row per step: more independent conversions and one loop for all rows.
+    /// scalars either way instead of converting one activation per multiply. The `MR` rows are widened
+    /// together (rows past `m` widen the last valid row again), a vector of each row per step: more
+    /// independent conversions and one loop for all rows.
     #[inline(always)]
     unsafe fn rows16<T: FloatElement, const MR: usize>(
         origin: *const T,
@@ -427,80 +402,189 @@ mod x86 {
         }
     }
 
+    /// f32 values of a row of the AVX2 tile's buffer: a block of `BUF` widened values, the last piece's
+    /// final vector possibly reaching 7 past it.
+    const ROW256: usize = BUF + 8;
+
+    /// Accumulators of one 16-channel half of the panel, two vectors per row: the 32-channel panel is
+    /// done as two halves so that 12 accumulators fit in 16 registers.
+    type Half = [[__m256; 2]; MR256];
+
     #[target_feature(enable = "avx2,fma,f16c")]
     unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
             const MR: usize = MR256;
-            let input = t.input.as_ptr();
+            let (m, a_step) = (t.rows.m, t.rows.a_step);
+            let origin = t.input.as_ptr().offset(t.rows.a_base);
             let panel = t.panel.as_ptr();
-            let out = t.out.as_mut_ptr();
-            let mut buf = MaybeUninit::<[[f32; BUF]; MR]>::uninit();
-            // The 32-channel panel is done as two 16-channel halves so that 12 accumulators fit in 16 registers.
-            for part in 0..NR / 16 {
-                let col = part * 16;
-                if col >= t.rows.n {
-                    break;
+            let halves = t.rows.n.div_ceil(16);
+            if T::CHUNK == usize::MAX {
+                // f32: the rows are read in place, the whole reduction a half at a time.
+                let rows: [*const f32; MR] =
+                    core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step).cast());
+                for h in 0..halves {
+                    let mut half = start_half(t, h);
+                    reduce256(&mut half, &rows, t.taps, panel.add(16 * h));
+                    finish_half(t, h, &half);
                 }
-                let n_here = (t.rows.n - col).min(16);
-                let mut acc_a = [_mm256_loadu_ps(t.bias.as_ptr().add(col)); MR];
-                let mut acc_b = [_mm256_loadu_ps(t.bias.as_ptr().add(col + 8)); MR];
-                if t.accumulate {
-                    for i in 0..t.rows.m {
-                        let mut tmp = [T::default(); 16];
-                        core::ptr::copy_nonoverlapping(
-                            out.add(t.rows.out_base + i * t.rows.out_step + col),
-                            tmp.as_mut_ptr(),
-                            n_here,
-                        );
-                        acc_a[i] = T::load8(tmp.as_ptr());
-                        acc_b[i] = T::load8(tmp.as_ptr().add(8));
+                return;
+            }
+            // f16: each block of the reduction is widened once for both halves (an unused second
+            // half starts as a copy of the first and is never stored).
+            let mut acc: [Half; NR / 16] =
+                core::array::from_fn(|h| start_half(t, h.min(halves - 1)));
+            let mut buf = MaybeUninit::<[[f32; ROW256]; MR]>::uninit();
+            let buf: *mut f32 = buf.as_mut_ptr().cast();
+            let rows: [*const f32; MR] =
+                core::array::from_fn(|i| buf.add(i.min(m - 1) * ROW256).cast_const());
+            let end = t.input.as_ptr().add(t.input.len());
+            let (mut tap_i, mut done) = (0, 0);
+            while tap_i < t.taps.len() {
+                // The next block: pieces of taps totalling at most BUF values, widened back to back
+                // (each piece's `a` now indexes a buffer row).
+                let mut pieces = [Tap::default(); MAXP];
+                let (mut np, mut kb) = (0, 0);
+                while tap_i < t.taps.len() && kb < BUF && np < MAXP {
+                    let tap = t.taps[tap_i];
+                    let k = (tap.k - done).min(BUF - kb);
+                    for i in 0..m {
+                        let src = origin.offset(tap.a).add(i * a_step + done);
+                        T::widen8(src, k, buf.add(i * ROW256 + kb), end);
+                    }
+                    pieces[np] = Tap {
+                        a: kb as isize,
+                        b: tap.b + done * NR,
+                        k,
+                    };
+                    (np, kb, done) = (np + 1, kb + k, done + k);
+                    if done == tap.k {
+                        (tap_i, done) = (tap_i + 1, 0);
                     }
                 }
-                for tap in t.taps {
-                    let origin = input.offset(t.rows.a_base + tap.a);
-                    let mut b = panel.add(tap.b + col);
-                    for k0 in (0..tap.k).step_by(T::CHUNK) {
-                        let len = (tap.k - k0).min(T::CHUNK);
-                        let rows = rows::<T, MR>(
-                            origin,
-                            t.rows.m,
-                            t.rows.a_step,
-                            k0,
-                            len,
-                            buf.as_mut_ptr().cast(),
-                        );
-                        for k in 0..len {
-                            let b_a = T::load8(b);
-                            let b_b = T::load8(b.add(8));
-                            b = b.add(NR);
-                            for i in 0..MR {
-                                let a = _mm256_broadcast_ss(&*rows[i].add(k));
-                                acc_a[i] = _mm256_fmadd_ps(a, b_a, acc_a[i]);
-                                acc_b[i] = _mm256_fmadd_ps(a, b_b, acc_b[i]);
-                            }
+                for (h, half) in acc.iter_mut().enumerate().take(halves) {
+                    reduce256_outlined(half, &rows, &pieces[..np], panel.add(16 * h));
+                }
+            }
+            for (h, half) in acc.iter().enumerate().take(halves) {
+                finish_half(t, h, half);
+            }
+        }
+    }
+
+    /// Half `h`'s accumulators before the reduction: the bias, or the outputs' partial sums.
+    #[inline(always)]
+    unsafe fn start_half<T: FloatElement>(t: &Tile<T>, h: usize) -> Half {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let bias = t.bias.as_ptr().add(16 * h);
+            let mut half = [[_mm256_loadu_ps(bias), _mm256_loadu_ps(bias.add(8))]; MR256];
+            if t.accumulate {
+                let out = t.out.as_ptr().add(t.rows.out_base + 16 * h);
+                for (i, row) in half.iter_mut().enumerate().take(t.rows.m) {
+                    *row = load16_avx2(out.add(i * t.rows.out_step), t.rows.n - 16 * h);
+                }
+            }
+            half
+        }
+    }
+
+    /// Stores half `h`'s accumulators of the tile's rows (after ReLU if asked).
+    #[inline(always)]
+    unsafe fn finish_half<T: FloatElement>(t: &mut Tile<T>, h: usize, half: &Half) {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            let out = t.out.as_mut_ptr().add(t.rows.out_base + 16 * h);
+            let zero = _mm256_setzero_ps();
+            for (i, row) in half.iter().enumerate().take(t.rows.m) {
+                let value = if t.relu {
+                    row.map(|v| _mm256_max_ps(v, zero))
+                } else {
+                    *row
+                };
+                store16_avx2(out.add(i * t.rows.out_step), t.rows.n - 16 * h, value);
+            }
+        }
+    }
+
+    /// `reduce256` compiled on its own, for the f16 blocks: there its loop keeps all 12 accumulators
+    /// in registers, where inlined into the block loop it was once given a spilled accumulator (a
+    /// third slower).
+    #[inline(never)]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn reduce256_outlined<T: FloatElement>(
+        half: &mut Half,
+        rows: &[*const f32; MR256],
+        pieces: &[Tap],
+        panel: *const T,
+    ) {
+        // SAFETY: as `reduce256`'s, which the caller keeps.
+        unsafe { reduce256(half, rows, pieces, panel) }
+    }
+
+    /// `half[i] += Σ_pieces Σ_k rows[i][piece.a + k] · panel[piece.b + k·NR ..][..16]`.
+    #[inline(always)]
+    unsafe fn reduce256<T: FloatElement>(
+        half: &mut Half,
+        rows: &[*const f32; MR256],
+        pieces: &[Tap],
+        panel: *const T,
+    ) {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            // A local copy, so that the accumulators live in registers through the loops.
+            let mut acc = *half;
+            for piece in pieces {
+                let mut b = panel.add(piece.b);
+                let row: [*const f32; MR256] = rows.map(|r| r.offset(piece.a));
+                for k in 0..piece.k {
+                    let bv = [T::load8(b), T::load8(b.add(8))];
+                    b = b.add(NR);
+                    for i in 0..MR256 {
+                        let a = _mm256_broadcast_ss(&*row[i].add(k));
+                        for v in 0..2 {
+                            acc[i][v] = _mm256_fmadd_ps(a, bv[v], acc[i][v]);
                         }
                     }
                 }
-                let zero = _mm256_setzero_ps();
-                for i in 0..t.rows.m {
-                    let (mut va, mut vb) = (acc_a[i], acc_b[i]);
-                    if t.relu {
-                        va = _mm256_max_ps(va, zero);
-                        vb = _mm256_max_ps(vb, zero);
-                    }
-                    let o = out.add(t.rows.out_base + i * t.rows.out_step + col);
-                    if n_here == 16 {
-                        T::store8(o, va);
-                        T::store8(o.add(8), vb);
-                    } else {
-                        let mut tmp = [T::default(); 16];
-                        T::store8(tmp.as_mut_ptr(), va);
-                        T::store8(tmp.as_mut_ptr().add(8), vb);
-                        core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
-                    }
-                }
+            }
+            *half = acc;
+        }
+    }
+
+    /// The first `n` (of 16) values at `p` as two vectors; missing lanes are zero.
+    #[inline(always)]
+    unsafe fn load16_avx2<T: FloatElement>(p: *const T, n: usize) -> [__m256; 2] {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            if n >= 16 {
+                return [T::load8(p), T::load8(p.add(8))];
+            }
+            let mut tmp = [T::default(); 16];
+            core::ptr::copy_nonoverlapping(p, tmp.as_mut_ptr(), n);
+            [T::load8(tmp.as_ptr()), T::load8(tmp.as_ptr().add(8))]
+        }
+    }
+
+    /// Stores the first `n` (of 16) lanes of `v` at `p`.
+    #[inline(always)]
+    unsafe fn store16_avx2<T: FloatElement>(p: *mut T, n: usize, v: [__m256; 2]) {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
+        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
+        unsafe {
+            if n >= 16 {
+                T::store8(p, v[0]);
+                T::store8(p.add(8), v[1]);
+            } else {
+                let mut tmp = [T::default(); 16];
+                T::store8(tmp.as_mut_ptr(), v[0]);
+                T::store8(tmp.as_mut_ptr().add(8), v[1]);
+                core::ptr::copy_nonoverlapping(tmp.as_ptr(), p, n);
             }
         }
     }

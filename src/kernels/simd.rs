@@ -28,9 +28,11 @@ pub trait Simd: Copy + Default {
     #[cfg(target_arch = "x86_64")]
     unsafe fn store8(p: *mut Self, v: __m256);
     /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst` with
-    /// 8-lane F16C conversions (AVX-512 widens in `x86::rows16`).
+    /// 8-lane F16C conversions (AVX-512 widens in `x86::rows16`). `dst` has room for `len` rounded up
+    /// to a multiple of 8; a last vector reaching past `len` reads the values after it where they lie
+    /// before `end` (the end of the slice `src` is in), else a copy of the tail.
     #[cfg(target_arch = "x86_64")]
-    unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32) -> *const f32;
+    unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32, end: *const Self) -> *const f32;
 }
 
 impl Simd for f32 {
@@ -73,7 +75,7 @@ impl Simd for f32 {
     }
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    unsafe fn widen8(src: *const f32, _: usize, _: *mut f32) -> *const f32 {
+    unsafe fn widen8(src: *const f32, _: usize, _: *mut f32, _: *const f32) -> *const f32 {
         src
     }
 }
@@ -129,13 +131,13 @@ impl Simd for f16 {
     }
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32) -> *const f32 {
+    unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32, end: *const f16) -> *const f32 {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
             debug_assert!(len <= BUF);
             for j in (0..len).step_by(8) {
-                let v = if j + 8 <= len {
+                let v = if j + 8 <= len || end.offset_from(src) as usize >= j + 8 {
                     Self::load8(src.add(j))
                 } else {
                     // AVX2 has no 16-bit masked load: copy the tail out first.
