@@ -236,3 +236,44 @@ fn video_writes_one_flo_per_pair_equal_to_flow() {
     ]);
     assert!(!ok && stderr.contains("at least two frames"), "{stderr}");
 }
+
+#[test]
+fn bench_rounds_report_every_profile_in_every_round() {
+    let out = Command::new(env!("CARGO_BIN_EXE_csflow"))
+        .args([
+            "bench",
+            "--width",
+            "128",
+            "--height",
+            "128",
+            "--iters",
+            "2",
+            "--runs",
+            "1",
+            "--rounds",
+            "2",
+            "--precision",
+            "f32,f16",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for name in ["f32", "f16"] {
+        let prefix = format!("{name} s/frame by round:");
+        let line = stdout
+            .lines()
+            .find_map(|l| l.trim_start().strip_prefix(prefix.as_str()))
+            .unwrap_or_else(|| panic!("no {prefix:?} line in {stdout}"));
+        assert_eq!(line.split(',').count(), 2, "{line}");
+    }
+    let json = stdout.lines().last().unwrap();
+    assert_eq!(json.matches("\"round_medians\":[").count(), 2, "{json}");
+    // f32 against itself, round by round.
+    assert!(json.contains("\"speed\":1.000000,"), "{json}");
+}

@@ -1,5 +1,6 @@
 //! `csflow bench`: every precision profile on the same frames, each in its own process (so that each
-//! peak RSS is that profile's alone), compared with f32.
+//! peak RSS is that profile's alone), compared with f32; with `--rounds`, the profiles take turns, so
+//! that a slow spell of the machine falls on every profile instead of on one.
 
 use crate::common::{self, CliResult, Common, Run};
 use csflow::{FlowOutput, Isa, Precision, Stage, StageTimes};
@@ -16,9 +17,13 @@ pub struct Args {
     height: u32,
     #[arg(long, default_value_t = 1024)]
     width: u32,
-    /// Timed frames per profile, after one warm-up frame.
+    /// Timed frames per profile and round, after one warm-up frame.
     #[arg(long, default_value_t = 5)]
     runs: usize,
+    /// Rounds: each measures every profile once, in turn (a process per profile and round); speeds are
+    /// the median over the rounds of each round's ratio to f32.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    rounds: u32,
     /// Worker threads (0: all cores).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -38,11 +43,14 @@ pub struct Args {
     common: Common,
 }
 
-/// One profile measured by a child process.
+/// One profile measured by a child process, or by one per round (`merge`).
 struct Measured {
     isa: String,
     median_s: f64,
-    runs: String,
+    /// The median of each round's frames.
+    round_medians: Vec<f64>,
+    /// Every timed frame's seconds, round after round.
+    runs: Vec<f64>,
     arena_bytes: usize,
     peak_rss_bytes: usize,
     /// Median seconds, MACs and calls of each stage over the timed frames.
@@ -67,17 +75,14 @@ pub fn run(args: &Args) -> CliResult<()> {
     let isa = Isa::resolve(args.common.max_isa)?;
     let threads = common::rayon_threads(args.threads);
     println!(
-        "csflow bench: {}x{} (WxH), {iters} iterations, {threads} threads, CPU ISA {isa} (detected {}), median of {} frames after 1 warm-up",
+        "csflow bench: {}x{} (WxH), {iters} iterations, {threads} threads, CPU ISA {isa} (detected {}), median of {} frames after 1 warm-up, {} round(s)",
         args.width,
         args.height,
         Isa::detected(),
-        args.runs
+        args.runs,
+        args.rounds
     );
-    let results: Vec<(Precision, CliResult<Measured>)> = args
-        .precision
-        .iter()
-        .map(|&p| (p, bench_in_child(args, p)))
-        .collect();
+    let results = measure_in_rounds(args);
     let reference = results.iter().find_map(|(p, r)| match r {
         Ok(m) if *p == Precision::F32 => Some(m),
         _ => None,
@@ -111,7 +116,13 @@ pub fn run(args: &Args) -> CliResult<()> {
         };
         let (speed, arena, (mean, p99)) = match reference {
             Some(r) => (
-                r.median_s / m.median_s,
+                median(
+                    r.round_medians
+                        .iter()
+                        .zip(&m.round_medians)
+                        .map(|(r, m)| r / m)
+                        .collect(),
+                ),
                 m.arena_bytes as f64 / r.arena_bytes as f64,
                 epe_stats(&m.flow, &r.flow),
             ),
@@ -129,11 +140,22 @@ pub fn run(args: &Args) -> CliResult<()> {
             p99
         );
         json.push(format!(
-            "{{\"precision\":\"{name}\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"arena_bytes\":{},\"peak_rss_bytes\":{},\"epe_mean\":{},\"epe_p99\":{},\"stages\":[{}]}}",
-            m.isa, m.median_s, m.runs, m.arena_bytes, m.peak_rss_bytes, json_number(mean), json_number(p99), stages_json(m)
+            "{{\"precision\":\"{name}\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"round_medians\":[{}],\"speed\":{},\"arena_bytes\":{},\"peak_rss_bytes\":{},\"epe_mean\":{},\"epe_p99\":{},\"stages\":[{}]}}",
+            m.isa, m.median_s, seconds_list(&m.runs), seconds_list(&m.round_medians), json_number(speed), m.arena_bytes, m.peak_rss_bytes, json_number(mean), json_number(p99), stages_json(m)
         ));
     }
-    println!("speed = f32 s/frame / profile s/frame; arena = profile arena / f32 arena; EPE against the f32 flow");
+    println!("speed = f32 s/frame / profile s/frame (with rounds: the median of each round's ratio); arena = profile arena / f32 arena; EPE against the f32 flow");
+    if args.rounds > 1 {
+        for (p, result) in &results {
+            if let Ok(m) = result {
+                println!(
+                    "  {} s/frame by round: {}",
+                    common::profile_name(*p),
+                    seconds_list(&m.round_medians)
+                );
+            }
+        }
+    }
     for (p, result) in &results {
         if let Ok(m) = result {
             let peak = args
@@ -146,7 +168,7 @@ pub fn run(args: &Args) -> CliResult<()> {
     let f32_fields = reference.map_or(String::new(), |r| {
         format!(
             "\"precision\":\"F32\",\"isa\":\"{}\",\"median_s\":{:.4},\"runs\":[{}],\"arena_bytes\":{},",
-            r.isa, r.median_s, r.runs, r.arena_bytes
+            r.isa, r.median_s, seconds_list(&r.runs), r.arena_bytes
         )
     });
     println!(
@@ -159,6 +181,75 @@ pub fn run(args: &Args) -> CliResult<()> {
         Some((_, Err(e))) => Err(format!("f32 failed: {e}")),
         _ => Ok(()),
     }
+}
+
+/// Every profile in a child process per round, the profiles in turn within each round; a profile that
+/// fails keeps its first error and is not run again.
+fn measure_in_rounds(args: &Args) -> Vec<(Precision, CliResult<Measured>)> {
+    let mut rounds: Vec<(Precision, CliResult<Vec<Measured>>)> = args
+        .precision
+        .iter()
+        .map(|&p| (p, Ok(Vec::new())))
+        .collect();
+    for _ in 0..args.rounds {
+        for (p, result) in &mut rounds {
+            if let Ok(done) = result {
+                match bench_in_child(args, *p) {
+                    Ok(m) => done.push(m),
+                    Err(e) => *result = Err(e),
+                }
+            }
+        }
+    }
+    rounds
+        .into_iter()
+        .map(|(p, result)| (p, result.map(merge)))
+        .collect()
+}
+
+/// One profile's rounds as one measurement: the median over all frames, each stage's median over the
+/// rounds' medians, the largest peak RSS, the last round's flow (every round's is the same).
+fn merge(rounds: Vec<Measured>) -> Measured {
+    let stages = (0..Stage::ALL.len())
+        .map(|i| {
+            let (_, macs, calls) = rounds[0].stages[i];
+            (
+                median(rounds.iter().map(|m| m.stages[i].0).collect()),
+                macs,
+                calls,
+            )
+        })
+        .collect();
+    let runs: Vec<f64> = rounds.iter().flat_map(|m| m.runs.iter().copied()).collect();
+    let peak_rss_bytes = rounds.iter().map(|m| m.peak_rss_bytes).max().unwrap_or(0);
+    let round_medians = rounds.iter().map(|m| m.median_s).collect();
+    let last = rounds.into_iter().last().expect("at least one round");
+    Measured {
+        median_s: median(runs.clone()),
+        round_medians,
+        runs,
+        peak_rss_bytes,
+        stages,
+        ..last
+    }
+}
+
+/// The median (of an even count, the mean of the middle two; NaN for none).
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    match values.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => values[n / 2],
+        n => (values[n / 2 - 1] + values[n / 2]) / 2.0,
+    }
+}
+
+fn seconds_list(values: &[f64]) -> String {
+    values
+        .iter()
+        .map(|t| format!("{t:.4}"))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// Runs `csflow bench --child` for one profile and reads back its result line and flow.
@@ -219,12 +310,19 @@ fn bench_in_child(args: &Args, precision: Precision) -> CliResult<Measured> {
     };
     let number =
         |key: &str| -> CliResult<usize> { field(key)?.parse().map_err(|e| format!("{key}: {e}")) };
+    let median_s: f64 = field("median_s")?
+        .parse()
+        .map_err(|e| format!("median_s: {e}"))?;
+    let runs = field("runs")?
+        .split(',')
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse().map_err(|e| format!("runs: {e}")))
+        .collect::<CliResult<_>>()?;
     Ok(Measured {
         isa: field("isa")?.to_string(),
-        median_s: field("median_s")?
-            .parse()
-            .map_err(|e| format!("median_s: {e}"))?,
-        runs: field("runs")?.to_string(),
+        median_s,
+        round_medians: vec![median_s],
+        runs,
         arena_bytes: number("arena_bytes")?,
         peak_rss_bytes: number("peak_rss_bytes")?,
         stages: parse_stages(field("stages")?)?,
@@ -268,16 +366,11 @@ fn bench_child(args: &Args, out: &Path) -> CliResult<()> {
         }
     }
     csflow::flo::write(out, &flow, w, h, 2 * w).map_err(|e| e.to_string())?;
-    let runs = times
-        .iter()
-        .map(|t| format!("{t:.4}"))
-        .collect::<Vec<_>>()
-        .join(",");
-    times.sort_by(f64::total_cmp);
-    let median = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
     println!(
-        "isa={} median_s={median:.6} runs={runs} arena_bytes={} peak_rss_bytes={} stages={}",
+        "isa={} median_s={:.6} runs={} arena_bytes={} peak_rss_bytes={} stages={}",
         session.isa(),
+        median(times.clone()),
+        seconds_list(&times),
         session.arena_bytes(),
         peak_rss_bytes()?,
         format_stages(&stages)
@@ -336,9 +429,7 @@ fn format_stages(runs: &[StageTimes]) -> String {
     Stage::ALL
         .iter()
         .map(|&stage| {
-            let mut seconds: Vec<f64> = runs.iter().map(|r| r.get(stage).seconds).collect();
-            seconds.sort_by(f64::total_cmp);
-            let median = seconds.get(seconds.len() / 2).copied().unwrap_or(f64::NAN);
+            let median = median(runs.iter().map(|r| r.get(stage).seconds).collect());
             let last = runs.last().map(|r| r.get(stage)).unwrap_or_default();
             format!("{median:.6}:{}:{}", last.macs, last.calls)
         })
