@@ -8,7 +8,7 @@ use super::microkernel::{rows_per_tile, Tile};
 use super::qpack::{pack_int8_into, zero_sums_into};
 use super::qtile::{q_rows_per_tile, QTile};
 use super::requant::{checked_multiplier, Requant};
-use super::shape::{packed_bias_len, packed_len, ConvShape, Tap, TileRows, NR};
+use super::shape::{blocked, packed_bias_len, packed_len, ConvShape, Tap, TileRows, NR};
 use super::simd::FloatElement;
 use super::winograd::Winograd;
 use half::f16;
@@ -623,36 +623,6 @@ fn taps_for(s: &ConvShape, il: Layout, oy: usize, ox: usize) -> ArrayVec<[Tap; 4
 /// Reduction length per block: a block's weight rows (`KC × NR` floats, 24 KiB) stay in L1 while every
 /// tile of the output row uses them.
 const KC: usize = 192;
-
-/// Splits taps into pieces of at most `kc` and groups consecutive pieces into blocks of at most `kc`.
-/// Returns the pieces and the end index of each block (at least one block).
-fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
-    let mut pieces = ArrayVec::new();
-    let mut ends = ArrayVec::new();
-    let mut in_block = 0;
-    for tap in taps {
-        let mut done = 0;
-        while done < tap.k {
-            if in_block == kc {
-                ends.push(pieces.len());
-                in_block = 0;
-            }
-            let k = (tap.k - done).min(kc - in_block);
-            pieces.push(Tap {
-                a: tap.a + done as isize,
-                b: tap.b + done * NR,
-                k,
-            });
-            done += k;
-            in_block += k;
-        }
-    }
-    // A row with no taps (all kernel rows outside the input) is one empty block: its outputs are the bias.
-    if in_block > 0 || ends.is_empty() {
-        ends.push(pieces.len());
-    }
-    (pieces, ends)
-}
 
 /// The interior columns of output row `oy` (`conv2d_rows` tiles the edge columns down the columns;
 /// the Winograd products, 1×1, have no edge columns).

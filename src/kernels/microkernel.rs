@@ -108,10 +108,11 @@ impl<T: FloatElement> Tile<'_, T> {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{FloatElement, Tile};
-    use crate::kernels::shape::{lanes, Tap, NR};
+    use crate::kernels::shape::{blocked, lanes, Tap, NR};
     use crate::kernels::simd::{Simd, BUF};
     use core::mem::MaybeUninit;
     use std::arch::x86_64::*;
+    use tinyvec::ArrayVec;
 
     const MR512: usize = super::rows_per_tile(super::Isa::Avx512);
     const MR256: usize = super::rows_per_tile(super::Isa::Avx2);
@@ -393,12 +394,14 @@ mod x86 {
         }
     }
 
-    /// `tile_avx2` on each register tile of the run.
+    /// `tile_avx2` on each register tile of the run; f16's reduction is cut into blocks of at most
+    /// `BUF` values once for the run.
     #[target_feature(enable = "avx2,fma,f16c")]
     pub unsafe fn tiles_avx2<T: FloatElement>(t: &mut Tile<T>) {
+        let blocks = (T::CHUNK != usize::MAX).then(|| blocked(t.taps, BUF));
         for rows in t.rows.register_tiles(MR256) {
             // SAFETY: as in `tiles_avx512`.
-            unsafe { tile_avx2(&mut t.part(rows)) }
+            unsafe { tile_avx2(&mut t.part(rows), blocks.as_ref()) }
         }
     }
 
@@ -410,8 +413,10 @@ mod x86 {
     /// done as two halves so that 12 accumulators fit in 16 registers.
     type Half = [[__m256; 2]; MR256];
 
+    /// One register tile: f32 reads its rows in place, f16 widens each of `blocks` (pieces of the
+    /// taps, and each block's end) once for both halves.
     #[target_feature(enable = "avx2,fma,f16c")]
-    unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>) {
+    unsafe fn tile_avx2<T: FloatElement>(t: &mut Tile<T>, blocks: Option<&Blocks>) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
@@ -420,19 +425,18 @@ mod x86 {
             let origin = t.input.as_ptr().offset(t.rows.a_base);
             let panel = t.panel.as_ptr();
             let halves = t.rows.n.div_ceil(16);
-            if T::CHUNK == usize::MAX {
+            let Some((pieces, ends)) = blocks else {
                 // f32: the rows are read in place, the whole reduction a half at a time.
                 let rows: [*const f32; MR] =
                     core::array::from_fn(|i| origin.add(i.min(m - 1) * a_step).cast());
                 for h in 0..halves {
                     let mut half = start_half(t, h);
-                    reduce256(&mut half, &rows, t.taps, panel.add(16 * h));
+                    reduce256(&mut half, &rows, t.taps, InPlace, panel.add(16 * h));
                     finish_half(t, h, &half);
                 }
                 return;
-            }
-            // f16: each block of the reduction is widened once for both halves (an unused second
-            // half starts as a copy of the first and is never stored).
+            };
+            // f16 (an unused second half starts as a copy of the first and is never stored).
             let mut acc: [Half; NR / 16] =
                 core::array::from_fn(|h| start_half(t, h.min(halves - 1)));
             let mut buf = MaybeUninit::<[[f32; ROW256]; MR]>::uninit();
@@ -440,32 +444,21 @@ mod x86 {
             let rows: [*const f32; MR] =
                 core::array::from_fn(|i| buf.add(i.min(m - 1) * ROW256).cast_const());
             let end = t.input.as_ptr().add(t.input.len());
-            let (mut tap_i, mut done) = (0, 0);
-            while tap_i < t.taps.len() {
-                // The next block: pieces of taps totalling at most BUF values, widened back to back
-                // (each piece's `a` now indexes a buffer row).
-                let mut pieces = [Tap::default(); MAXP];
-                let (mut np, mut kb) = (0, 0);
-                while tap_i < t.taps.len() && kb < BUF && np < MAXP {
-                    let tap = t.taps[tap_i];
-                    let k = (tap.k - done).min(BUF - kb);
+            let mut start = 0;
+            for &block_end in ends {
+                let block = &pieces[start..block_end];
+                let mut kb = 0;
+                for piece in block {
                     for i in 0..m {
-                        let src = origin.offset(tap.a).add(i * a_step + done);
-                        T::widen8(src, k, buf.add(i * ROW256 + kb), end);
+                        let src = origin.offset(piece.a).add(i * a_step);
+                        T::widen8(src, piece.k, buf.add(i * ROW256 + kb), end);
                     }
-                    pieces[np] = Tap {
-                        a: kb as isize,
-                        b: tap.b + done * NR,
-                        k,
-                    };
-                    (np, kb, done) = (np + 1, kb + k, done + k);
-                    if done == tap.k {
-                        (tap_i, done) = (tap_i + 1, 0);
-                    }
+                    kb += piece.k;
                 }
                 for (h, half) in acc.iter_mut().enumerate().take(halves) {
-                    reduce256_outlined(half, &rows, &pieces[..np], panel.add(16 * h));
+                    reduce256_outlined(half, &rows, block, panel.add(16 * h));
                 }
+                start = block_end;
             }
             for (h, half) in acc.iter().enumerate().take(halves) {
                 finish_half(t, h, half);
@@ -510,9 +503,22 @@ mod x86 {
         }
     }
 
-    /// `reduce256` compiled on its own, for the f16 blocks: there its loop keeps all 12 accumulators
-    /// in registers, where inlined into the block loop it was once given a spilled accumulator (a
-    /// third slower).
+    /// f16's pieces of the taps and the end of each block (`blocked`).
+    type Blocks = (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>);
+
+    /// Where a piece's values start in the rows `reduce256` reads.
+    #[derive(Clone, Copy)]
+    enum Placement {
+        /// At the piece's own offset `a` (the input rows themselves).
+        InPlace,
+        /// Back to back from the start, in the order of the pieces (a widened block).
+        Packed,
+    }
+    use Placement::{InPlace, Packed};
+
+    /// `reduce256` on a widened block, compiled on its own: there its loop keeps all 12
+    /// accumulators in registers, where inlined into the block loop it was once given a spilled
+    /// accumulator (a third slower).
     #[inline(never)]
     #[target_feature(enable = "avx2,fma,f16c")]
     unsafe fn reduce256_outlined<T: FloatElement>(
@@ -522,15 +528,17 @@ mod x86 {
         panel: *const T,
     ) {
         // SAFETY: as `reduce256`'s, which the caller keeps.
-        unsafe { reduce256(half, rows, pieces, panel) }
+        unsafe { reduce256(half, rows, pieces, Packed, panel) }
     }
 
-    /// `half[i] += Σ_pieces Σ_k rows[i][piece.a + k] · panel[piece.b + k·NR ..][..16]`.
+    /// `half[i] += Σ_pieces Σ_k rows[i][start + k] · panel[piece.b + k·NR ..][..16]`, each piece's
+    /// `start` as `placement` says.
     #[inline(always)]
     unsafe fn reduce256<T: FloatElement>(
         half: &mut Half,
         rows: &[*const f32; MR256],
         pieces: &[Tap],
+        placement: Placement,
         panel: *const T,
     ) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
@@ -538,9 +546,15 @@ mod x86 {
         unsafe {
             // A local copy, so that the accumulators live in registers through the loops.
             let mut acc = *half;
+            let mut packed = 0;
             for piece in pieces {
                 let mut b = panel.add(piece.b);
-                let row: [*const f32; MR256] = rows.map(|r| r.offset(piece.a));
+                let start = match placement {
+                    InPlace => piece.a,
+                    Packed => packed as isize,
+                };
+                packed += piece.k;
+                let row: [*const f32; MR256] = rows.map(|r| r.offset(start));
                 for k in 0..piece.k {
                     let bv = [T::load8(b), T::load8(b.add(8))];
                     b = b.add(NR);

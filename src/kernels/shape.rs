@@ -2,6 +2,8 @@
 //! panels, reduction taps) and the bounds check the register tiles make before their unchecked SIMD
 //! code. It depends on nothing else in the crate.
 
+use tinyvec::ArrayVec;
+
 /// Geometry of a convolution (square strides, per-axis zero padding).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvShape {
@@ -152,4 +154,34 @@ pub fn check_reach(reach: Reach, taps: &[Tap], rows: &TileRows) {
 pub fn lanes(n: usize, v: usize) -> std::arch::x86_64::__mmask16 {
     let valid = n.saturating_sub(16 * v).min(16);
     ((1u32 << valid) - 1) as std::arch::x86_64::__mmask16
+}
+
+/// Splits taps into pieces of at most `kc` and groups consecutive pieces into blocks of at most `kc`.
+/// Returns the pieces and the end index of each block (at least one block).
+pub fn blocked(taps: &[Tap], kc: usize) -> (ArrayVec<[Tap; 128]>, ArrayVec<[usize; 64]>) {
+    let mut pieces = ArrayVec::new();
+    let mut ends = ArrayVec::new();
+    let mut in_block = 0;
+    for tap in taps {
+        let mut done = 0;
+        while done < tap.k {
+            if in_block == kc {
+                ends.push(pieces.len());
+                in_block = 0;
+            }
+            let k = (tap.k - done).min(kc - in_block);
+            pieces.push(Tap {
+                a: tap.a + done as isize,
+                b: tap.b + done * NR,
+                k,
+            });
+            done += k;
+            in_block += k;
+        }
+    }
+    // A row with no taps (all kernel rows outside the input) is one empty block: its outputs are the bias.
+    if in_block > 0 || ends.is_empty() {
+        ends.push(pieces.len());
+    }
+    (pieces, ends)
 }

@@ -27,12 +27,13 @@ pub trait Simd: Copy + Default {
     unsafe fn load8(p: *const Self) -> __m256;
     #[cfg(target_arch = "x86_64")]
     unsafe fn store8(p: *mut Self, v: __m256);
-    /// The `len ≤ CHUNK` values at `src` as f32: `src` itself for f32, else widened into `dst` with
-    /// 8-lane F16C conversions (AVX-512 widens in `x86::rows16`). `dst` has room for `len` rounded up
-    /// to a multiple of 8; a last vector reaching past `len` reads the values after it where they lie
-    /// before `end` (the end of the slice `src` is in), else a copy of the tail.
+    /// Writes the `len ≤ CHUNK` values at `src` to `dst` as f32, f16 with 8-lane F16C conversions
+    /// (AVX-512 widens in `x86::rows16`; f32 tiles read their rows in place and never call this).
+    /// `dst` has room for `len` rounded up to a multiple of 8; a last vector reaching past `len` reads
+    /// the values after it where they lie before `end` (the end of the slice `src` is in), else a copy
+    /// of the tail.
     #[cfg(target_arch = "x86_64")]
-    unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32, end: *const Self) -> *const f32;
+    unsafe fn widen8(src: *const Self, len: usize, dst: *mut f32, end: *const Self);
 }
 
 impl Simd for f32 {
@@ -75,8 +76,9 @@ impl Simd for f32 {
     }
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    unsafe fn widen8(src: *const f32, _: usize, _: *mut f32, _: *const f32) -> *const f32 {
-        src
+    unsafe fn widen8(src: *const f32, len: usize, dst: *mut f32, _: *const f32) {
+        // SAFETY: this function's contract, which its caller keeps: `len` values at `src`, room at `dst`.
+        unsafe { core::ptr::copy_nonoverlapping(src, dst, len) }
     }
 }
 
@@ -131,7 +133,7 @@ impl Simd for f16 {
     }
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32, end: *const f16) -> *const f32 {
+    unsafe fn widen8(src: *const f16, len: usize, dst: *mut f32, end: *const f16) {
         // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
         // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
         unsafe {
@@ -147,7 +149,6 @@ impl Simd for f16 {
                 };
                 _mm256_storeu_ps(dst.add(j), v);
             }
-            dst
         }
     }
 }
