@@ -131,19 +131,21 @@ pub fn quantize_with_log(
     metadata.insert(
         "int8_method".into(),
         format!(
-            "per-tensor asymmetric uint8 activations over {} pairs at {} iterations, clipping {} of the values at each end; \
-             symmetric per-output-channel int8 weights; int32 bias; requantization by 31-bit multiplier and shift; \
-             layers kept in f32 where int8_float_layers says",
+            "asymmetric uint8 activations, per tensor or per channel (the feature encoder's convolutions before \
+             their instance norms, the motion encoder's convf1), over {} pairs at {} iterations, clipping {} of the \
+             values at each end; symmetric per-output-channel int8 weights; int32 bias; requantization by 31-bit \
+             multiplier and shift; layers kept in f32 where int8_float_layers says",
             pairs.len(),
-            options.clip,
-            session.iters()
+            session.iters(),
+            options.clip
         ),
     );
     Ok((build(&float, &metadata)?, timed))
 }
 
 /// Greedy search: while the int8 flow error on the calibration pairs misses `target`, keeps out of int8
-/// the candidate layer whose float computation lowers the mean error most. Returns the layers kept and
+/// the candidate layer whose float computation lowers the mean error most, and stops when none lowers
+/// it. Returns the layers kept and
 /// a description of each step (for the file's metadata), and the steps with their int8 time.
 fn search_float_layers(
     evaluate: impl Fn(&BTreeSet<String>) -> Result<(FlowError, f64)>,
@@ -166,7 +168,10 @@ fn search_float_layers(
                 best = Some((i, e, t));
             }
         }
-        let Some((i, e, t)) = best else { break };
+        // A layer whose float computation does not lower the error would only cost time.
+        let Some((i, e, t)) = best.filter(|(_, e, _)| e.mean < error.mean) else {
+            break;
+        };
         let layer = remaining.remove(i);
         float.insert(layer.to_string());
         log.push(format!("+ {layer} in f32: {}", describe(e)));
@@ -386,7 +391,9 @@ pub fn point_group(name: &str) -> String {
     match parts.as_slice() {
         ["fnet" | "cnet", layer, ..] => format!("{}.{layer}", parts[0]),
         ["corr", level, ..] => format!("corr.{level}"),
-        ["update_block", "flow_head", layer, ..] => format!("update_block.flow_head.{layer}"),
+        ["update_block", part @ ("flow_head" | "encoder"), layer, ..] => {
+            format!("update_block.{part}.{layer}")
+        }
         ["update_block", part, ..] => format!("update_block.{part}"),
         [first, second, ..] => format!("{first}.{second}"),
         _ => name.into(),
@@ -444,4 +451,31 @@ pub fn sensitivity(
         out.push((group.trim_start_matches('~').to_string(), errors));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A search over made-up errors: `a` in f32 helps, then `b` would only make it worse.
+    #[test]
+    fn the_search_stops_when_no_layer_lowers_the_error() {
+        let evaluate = |float: &BTreeSet<String>| -> Result<(FlowError, f64)> {
+            let mean = match (float.contains("a"), float.contains("b")) {
+                (false, false) => 1.0,
+                (true, false) => 0.5,
+                (false, true) => 0.9,
+                (true, true) => 0.6,
+            };
+            let error = FlowError {
+                mean,
+                p99: 10.0 * mean,
+                max: 20.0 * mean,
+            };
+            Ok((error, 0.0))
+        };
+        let (float, log, _) = search_float_layers(evaluate, &["b", "a"], (0.1, 1.0)).unwrap();
+        assert_eq!(float, BTreeSet::from(["a".to_string()]));
+        assert!(log.contains("+ a in f32") && !log.contains("+ b") && log.contains("not met"));
+    }
 }

@@ -22,7 +22,9 @@ fn calibrated(target: (f64, f64)) -> Vec<u8> {
 fn calibrated_with(target: (f64, f64), float_features: bool) -> Vec<u8> {
     let f = pair("small");
     let options = QuantizeOptions {
-        iters: 2,
+        // At 4 iterations each candidate in turn lowers this pair's error (at 2, neither does, and the
+        // search keeps none).
+        iters: 4,
         pad_mode: Default::default(),
         threads: 2,
         max_isa: None,
@@ -143,7 +145,7 @@ fn a_float_feature_encoder_is_kept_only_when_asked_and_brings_int8_closer_to_f32
 
 #[test]
 fn the_search_keeps_layers_out_of_int8_deterministically_and_the_runtime_honours_it() {
-    // A target no int8 network meets: every candidate is kept in f32.
+    // A target no int8 network meets: the search keeps layers in f32 while one lowers the error.
     let kept = calibrated((0.0, 0.0));
     assert!(
         kept == calibrated((0.0, 0.0)),

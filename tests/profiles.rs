@@ -11,16 +11,17 @@ use csflow::{FlowOutput, Image, Isa, Model, PixelFormat, Precision, Session, Ses
 use std::sync::OnceLock;
 
 /// Mean end-point error against the f32 flow, in pixels (the issue's targets; measured on this suite:
-/// f16 at most 0.0066 mean and 0.031 p99, int8 at most 0.25 mean and 1.23 p99 apart from `large`).
+/// f16 at most 0.0066 mean and 0.031 p99, int8 at most 0.29 mean and 1.31 p99 apart from `large`).
 const F16_MEAN_EPE: f64 = 0.02;
 /// 99th-percentile end-point error against the f32 flow (the issue sets only the mean for f16).
 const F16_P99_EPE: f64 = 0.1;
 const INT8_MEAN_EPE: f64 = 0.3;
 const INT8_P99_EPE: f64 = 1.5;
 /// The `large` pair (28 px mean motion on a 160x128 frame, a 20x16 feature grid) misses the int8
-/// targets: measured 0.60 mean and 4.7 p99. These limits hold that measurement, not the target.
-const INT8_LARGE_MOTION: (f64, f64) = (0.8, 5.5);
-/// The `small` pair, held tighter than the targets at its measured 0.11 mean and 0.40 p99, so that one
+/// targets: measured 0.75 mean and 5.9 p99 (0.60 and 4.7 before real frames joined the bundled model's
+/// calibration, which made the real pairs better). These limits hold that measurement, not the target.
+const INT8_LARGE_MOTION: (f64, f64) = (0.9, 6.5);
+/// The `small` pair, held tighter than the targets at its measured 0.13 mean and 0.54 p99, so that one
 /// doubled weight scale (tests/quantize.rs) cannot hide under the general limits.
 const INT8_SMALL_PAIR: (f64, f64) = (0.2, 0.8);
 /// A profile's mean EPE against ground truth may be at most this factor of f32's.

@@ -80,6 +80,9 @@ impl<'a> Builder<'a> {
         };
         let q = match q {
             Some(q) if q.len() == channels => q,
+            // One quantization shared by every channel: how files made before a point was
+            // calibrated per channel hold it.
+            Some(q) if q.len() == 1 => vec![q[0]; channels],
             found => {
                 self.fail(match found {
                     Some(q) => format!(

@@ -15,11 +15,13 @@ pub struct RealFlowConv {
     /// `[kh][kw][cin][cout]`: each tap's outputs contiguous, so the inner loop runs over outputs.
     weights: Vec<f32>,
     bias: Vec<f32>,
-    pub out_q: Quant,
+    /// One per output channel.
+    out_q: Vec<Quant>,
 }
 
 impl RealFlowConv {
-    pub fn load(b: &Builder, spec: &ConvSpec, out_q: Quant) -> RealFlowConv {
+    /// `out_q`: the output's quantization, one per channel.
+    pub fn load(b: &Builder, spec: &ConvSpec, out_q: Vec<Quant>) -> RealFlowConv {
         let (weight, bias) = b.folded(spec);
         let s = spec.shape;
         assert!(
@@ -54,9 +56,9 @@ impl RealFlowConv {
         out: &mut [T],
         ol: Layout,
     ) {
-        let q = self.out_q;
+        let q = &self.out_q;
         let grid = (h, w);
-        let store = |d: &mut T, a: f32| *d = T::encode(a.max(0.0), q);
+        let store = |d: &mut T, a: f32, o: usize| *d = T::encode(a.max(0.0), q[o]);
         by_rows(
             isa,
             &self.shape,
@@ -129,7 +131,7 @@ impl FlowTerm {
         out: &mut [T],
         ol: Layout,
     ) {
-        let add = |d: &mut T, a: f32| *d = T::encode(d.decode(ol.q) + a, ol.q);
+        let add = |d: &mut T, a: f32, _| *d = T::encode(d.decode(ol.q) + a, ol.q);
         by_rows(
             isa,
             &self.shape,
@@ -145,7 +147,7 @@ impl FlowTerm {
 }
 
 /// A real-flow convolution row by row in parallel, compiled for the ISA: each pixel's sums start from
-/// `start` (zero when `None`) and go to `store` with the output element they belong to.
+/// `start` (zero when `None`) and go to `store` with the output element and channel they belong to.
 #[allow(clippy::too_many_arguments)]
 fn by_rows<T: Element + Send>(
     isa: IsaToken,
@@ -156,7 +158,7 @@ fn by_rows<T: Element + Send>(
     (h, w): (usize, usize),
     out: &mut [T],
     ol: Layout,
-    store: impl Fn(&mut T, f32) + Sync,
+    store: impl Fn(&mut T, f32, usize) + Sync,
 ) {
     let cout = s.cout;
     out[..ol.span()]
@@ -174,8 +176,8 @@ fn by_rows<T: Element + Send>(
                                 acc.copy_from_slice(&start[b * BLOCK..][..BLOCK]);
                             }
                             accumulate(s, weights, flow, (h, w), (y, x), b * BLOCK, &mut acc);
-                            for (d, &a) in dst.iter_mut().zip(acc.iter()) {
-                                store(d, a);
+                            for (j, (d, &a)) in dst.iter_mut().zip(acc.iter()).enumerate() {
+                                store(d, a, b * BLOCK + j);
                             }
                         }
                     }

@@ -49,15 +49,6 @@ enum FlowFeatures<T: NetElement> {
     Real(RealFlowConv),
 }
 
-impl<T: NetElement> FlowFeatures<T> {
-    fn out_q(&self) -> Quant {
-        match self {
-            FlowFeatures::Stored(c) => c.out_q,
-            FlowFeatures::Real(c) => c.out_q,
-        }
-    }
-}
-
 /// The layer the int8 calibration may keep out of int8 (see `real_flow_conv`).
 pub const CONVF1: &str = "update_block.encoder.convf1";
 /// The GRU convolutions' flow inputs (`hx` channels 382–383), which the calibration may keep in float.
@@ -99,6 +90,9 @@ pub struct UpdateBlock<T: NetElement> {
     convc1: PackedConv<T>,
     convc2: PackedConv<T>,
     convf1: FlowFeatures<T>,
+    /// `convf1`'s output quantization, one per channel: the channels' ranges differ tenfold, and
+    /// the flow is more sensitive to these features than to any other int8 tensor of the block.
+    flow_features_q: Vec<Quant>,
     convf2: PackedConv<T>,
     conv: PackedConv<T>,
     gru: [GruPass<T>; 2],
@@ -156,7 +150,7 @@ const GRU_POINTS: [[&str; 2]; 2] = [
 
 impl<T: NetElement> UpdateBlock<T> {
     pub fn load(b: &Builder, pyramid: &PyramidQuant, hidden: Quant, inp: Quant) -> UpdateBlock<T> {
-        let conv = |name: &str, cout, cin, kh, kw, input: &[(Quant, usize)], out: Quant| {
+        let conv = |name: &str, cout, cin, kh, kw, input: &[(Quant, usize)], out: &[Quant]| {
             let name = format!("update_block.{name}");
             let spec = ConvSpec {
                 name: &name,
@@ -164,7 +158,7 @@ impl<T: NetElement> UpdateBlock<T> {
                 has_bias: true,
                 bn: None,
             };
-            T::conv(b, &spec, input, &[out])
+            T::conv(b, &spec, input, out)
         };
         let point = |name: &str| b.point(&format!("update_block.{name}"));
         let corr_groups: Vec<(Quant, usize)> = (0..LEVELS)
@@ -173,7 +167,7 @@ impl<T: NetElement> UpdateBlock<T> {
         let motion_in = b.point(MOTION_IN);
         let flow = b.point(FLOW);
         let c1 = point("encoder.convc1");
-        let f1 = point("encoder.convf1");
+        let f1 = b.channel_points(CONVF1, FLOW_FEATURE_CHANNELS);
         let motion = point("encoder.conv");
         let q = StateQuant {
             hidden,
@@ -207,10 +201,26 @@ impl<T: NetElement> UpdateBlock<T> {
             });
             GruPass {
                 zr: PackedConv::concat_outputs(
-                    &conv(&format!("gru.convz{suffix}"), 128, 384, kh, kw, &hx, zr_q),
-                    &conv(&format!("gru.convr{suffix}"), 128, 384, kh, kw, &hx, zr_q),
+                    &conv(
+                        &format!("gru.convz{suffix}"),
+                        128,
+                        384,
+                        kh,
+                        kw,
+                        &hx,
+                        &[zr_q],
+                    ),
+                    &conv(
+                        &format!("gru.convr{suffix}"),
+                        128,
+                        384,
+                        kh,
+                        kw,
+                        &hx,
+                        &[zr_q],
+                    ),
                 ),
-                q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw, &hx, q_q),
+                q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw, &hx, &[q_q]),
                 names: GRU_POINTS[i],
                 flow_terms,
             }
@@ -219,8 +229,8 @@ impl<T: NetElement> UpdateBlock<T> {
         let fh1 = point("flow_head.conv1");
         let m0 = point("mask.0");
         UpdateBlock {
-            convc1: conv("encoder.convc1", 256, 648, 1, 1, &corr_groups, c1),
-            convc2: conv("encoder.convc2", 192, 256, 3, 3, &[(c1, 256)], motion_in),
+            convc1: conv("encoder.convc1", 256, 648, 1, 1, &corr_groups, &[c1]),
+            convc2: conv("encoder.convc2", 192, 256, 3, 3, &[(c1, 256)], &[motion_in]),
             convf1: if b.keeps_float(CONVF1) {
                 let spec = ConvSpec {
                     name: CONVF1,
@@ -228,11 +238,20 @@ impl<T: NetElement> UpdateBlock<T> {
                     has_bias: true,
                     bn: None,
                 };
-                FlowFeatures::Real(RealFlowConv::load(b, &spec, f1))
+                FlowFeatures::Real(RealFlowConv::load(b, &spec, f1.clone()))
             } else {
-                FlowFeatures::Stored(conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], f1))
+                FlowFeatures::Stored(conv("encoder.convf1", 128, 2, 7, 7, &[(flow, 2)], &f1))
             },
-            convf2: conv("encoder.convf2", 64, 128, 3, 3, &[(f1, 128)], motion_in),
+            convf2: conv(
+                "encoder.convf2",
+                64,
+                128,
+                3,
+                3,
+                &f1.iter().map(|&q| (q, 1)).collect::<Vec<_>>(),
+                &[motion_in],
+            ),
+            flow_features_q: f1,
             conv: conv(
                 "encoder.conv",
                 MOTION,
@@ -240,10 +259,10 @@ impl<T: NetElement> UpdateBlock<T> {
                 3,
                 3,
                 &[(motion_in, 256)],
-                motion,
+                &[motion],
             ),
             gru: [gru(0, 1, 5), gru(1, 5, 1)],
-            flow_head1: conv("flow_head.conv1", 256, 128, 3, 3, &h, fh1),
+            flow_head1: conv("flow_head.conv1", 256, 128, 3, 3, &h, &[fh1]),
             flow_head2: T::dot_conv(
                 b,
                 &ConvSpec {
@@ -254,11 +273,11 @@ impl<T: NetElement> UpdateBlock<T> {
                 },
                 fh1,
             ),
-            mask1: conv("mask.0", 256, 128, 3, 3, &h, m0),
+            mask1: conv("mask.0", 256, 128, 3, 3, &h, &[m0]),
             mask2: T::scaled(
                 b,
                 "update_block.mask.2",
-                conv("mask.2", 576, 256, 1, 1, &[(m0, 256)], point("mask.2")),
+                conv("mask.2", 576, 256, 1, 1, &[(m0, 256)], &[point("mask.2")]),
                 0.25,
             ),
             q,
@@ -330,16 +349,16 @@ impl<T: NetElement> UpdateBlock<T> {
             s.band,
         );
         ctx.observe(MOTION_IN, s.wide, convc2_l);
-        let ffl = dense(FLOW_FEATURE_CHANNELS).with_q(self.convf1.out_q());
+        let ffl = dense(FLOW_FEATURE_CHANNELS);
         let flow_features = &mut *s.flow_features;
         let flow_l = dense(UpdateScratch::<T>::CHANNELS[2]).with_q(self.q.flow);
         match &self.convf1 {
-            FlowFeatures::Stored(c) => conv(c, s.flow, flow_l, flow_features, ffl, true, CONVF1),
-            FlowFeatures::Real(c) => {
-                c.run(ctx.isa, real_flow, h, w, flow_features, ffl);
-                ctx.observe(CONVF1, flow_features, ffl);
+            FlowFeatures::Stored(c) => {
+                ctx.conv2d(c.weights(), s.flow, flow_l, flow_features, ffl, true)
             }
+            FlowFeatures::Real(c) => c.run(ctx.isa, real_flow, h, w, flow_features, ffl),
         }
+        ctx.observe_channels(CONVF1, flow_features, ffl, &self.flow_features_q);
         conv(
             &self.convf2,
             flow_features,
