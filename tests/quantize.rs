@@ -1,6 +1,7 @@
 //! `csflow quantize` and the int8 section of a model file: calibration is deterministic, the quantized
 //! model loads and runs, a wrong scale in the file is caught by the tolerance used in `profiles.rs`,
-//! and a damaged section is rejected with a message naming the tensor.
+//! a damaged section is rejected with a message naming the tensor, and a per-channel point stored as
+//! one quantization (older files) serves all its channels.
 
 mod common;
 
@@ -62,6 +63,15 @@ fn p99_epe(a: &[f32], b: &[f32]) -> f64 {
 
 /// The bundled model with `f` applied to the values of f32 tensor `name`.
 fn edited(name: &str, f: impl Fn(&mut [f32])) -> Vec<u8> {
+    reshaped(name, |shape, values| {
+        f(values);
+        shape.to_vec()
+    })
+}
+
+/// The bundled model with f32 tensor `name` replaced: `f` edits its values in place (it may resize
+/// them) and returns the new shape.
+fn reshaped(name: &str, f: impl Fn(&[usize], &mut Vec<f32>) -> Vec<usize>) -> Vec<u8> {
     let bytes = csflow::bundled_model_bytes().expect("bundled model");
     let file = SafeTensors::deserialize(bytes).unwrap();
     let (_, header) = SafeTensors::read_metadata(bytes).unwrap();
@@ -78,7 +88,7 @@ fn edited(name: &str, f: impl Fn(&mut [f32])) -> Vec<u8> {
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
         .collect();
-    f(&mut values);
+    entry.1 = f(&entry.1, &mut values);
     entry.2 = values.iter().flat_map(|v| v.to_le_bytes()).collect();
     let views: Vec<(String, TensorView)> = data
         .iter()
@@ -178,4 +188,31 @@ fn a_damaged_int8_section_is_rejected_by_name() {
     let nan = edited("int8.fnet.conv1.scale", |v| v[0] = f32::NAN);
     let err = Model::from_bytes(&nan).err().expect("NaN scale accepted");
     assert!(err.to_string().contains("int8.fnet.conv1.scale"), "{err}");
+}
+
+/// Files from before `convf1`'s output was calibrated per channel hold one quantization for it; it is
+/// then every channel's, and gives the flow of a file repeating it for each channel.
+#[test]
+fn a_point_stored_once_is_shared_by_its_channels() {
+    let name = "int8.point.update_block.encoder.convf1";
+    let shared = reshaped(name, |shape, v| {
+        assert_eq!(shape, [128, 2], "{name} is not per channel");
+        v.truncate(2);
+        vec![2]
+    });
+    let repeated = reshaped(name, |shape, v| {
+        *v = v[..2].repeat(128);
+        shape.to_vec()
+    });
+    let frames = pair("small");
+    let int8 = |bytes: &[u8]| flow(&Model::from_bytes(bytes).unwrap(), Precision::Int8, &frames);
+    let shared_flow = int8(&shared);
+    assert!(
+        shared_flow == int8(&repeated),
+        "a shared point differs from the same one repeated"
+    );
+    assert!(
+        shared_flow != flow(&Model::bundled().unwrap(), Precision::Int8, &frames),
+        "the per-channel point made no difference"
+    );
 }
