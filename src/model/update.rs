@@ -199,28 +199,13 @@ impl<T: NetElement> UpdateBlock<T> {
                 let (z, r, q) = (term("z"), term("r"), term("q"));
                 [FlowTerm::concat(z, r), q]
             });
+            let gate = |which: &str, out: Quant| {
+                let name = format!("gru.conv{which}{suffix}");
+                conv(&name, 128, 384, kh, kw, &hx, &[out])
+            };
             GruPass {
-                zr: PackedConv::concat_outputs(
-                    &conv(
-                        &format!("gru.convz{suffix}"),
-                        128,
-                        384,
-                        kh,
-                        kw,
-                        &hx,
-                        &[zr_q],
-                    ),
-                    &conv(
-                        &format!("gru.convr{suffix}"),
-                        128,
-                        384,
-                        kh,
-                        kw,
-                        &hx,
-                        &[zr_q],
-                    ),
-                ),
-                q: conv(&format!("gru.convq{suffix}"), 128, 384, kh, kw, &hx, &[q_q]),
+                zr: PackedConv::concat_outputs(&gate("z", zr_q), &gate("r", zr_q)),
+                q: gate("q", q_q),
                 names: GRU_POINTS[i],
                 flow_terms,
             }
