@@ -109,6 +109,9 @@ fn a_float_feature_encoder_is_kept_only_when_asked_and_brings_int8_closer_to_f32
     let reference = flow(&kept, Precision::F32, None);
     let (with, without) = (int8_flow(&kept, None), int8_flow(&all_int8, None));
     let (e_with, e_without) = (mean_epe(&reference, &with), mean_epe(&reference, &without));
+    eprintln!(
+        "int8 EPE against f32: {e_with:.4} px with the f32 feature encoder, {e_without:.4} without"
+    );
     assert!(
         e_with < 0.8 * e_without,
         "EPE against f32 {e_with} with the float encoder, {e_without} without"
