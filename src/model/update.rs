@@ -90,8 +90,9 @@ pub struct UpdateBlock<T: NetElement> {
     convc1: PackedConv<T>,
     convc2: PackedConv<T>,
     convf1: FlowFeatures<T>,
-    /// `convf1`'s output quantization, one per channel: the channels' ranges differ tenfold, and
-    /// the flow is more sensitive to these features than to any other int8 tensor of the block.
+    /// `convf1`'s output quantization, one per channel: the channels' ranges differ up to a
+    /// hundredfold, and the flow is more sensitive to these features than to other int8 tensors of
+    /// the block (`csflow quant-report --sensitivity`).
     flow_features_q: Vec<Quant>,
     convf2: PackedConv<T>,
     conv: PackedConv<T>,
