@@ -1,4 +1,5 @@
-//! Kernel throughput, one thread: f32 against f16 `conv2d` on the network's main shapes, and single
+//! Kernel throughput, one thread: f32 against f16 `conv2d` on the network's main shapes (and int8,
+//! direct and, where the shape has one, its exact Winograd form), and single
 //! register tiles (f32, f16, int8).
 //!
 //!     cargo bench --bench kernels
@@ -9,11 +10,12 @@
 mod conv_problem;
 
 use conv_problem::Problem;
-use csflow::testing::kernels::{conv2d, ConvShape, IsaToken, Layout, PackedConv};
+use csflow::testing::kernels::{conv2d, qwinograd_conv2d, ConvShape, IsaToken, Layout, PackedConv};
 use csflow::testing::kernels::{
     q_rows_per_tile, quantize_multiplier, rows_per_tile, FloatElement, QTile, Quant, Requant, Tap,
     Tile, TileRows, NR,
 };
+use csflow::testing::kernels::{QConv, Q_SCRATCH};
 use half::f16;
 use std::time::Instant;
 
@@ -96,7 +98,13 @@ fn conv_throughput() {
         let (mut out32, mut out16) = (vec![0f32; ol.span()], vec![f16::ZERO; ol.span()]);
         let (c8, input8, il8) = int8_problem(&p);
         let mut out8 = vec![0u8; ol.span()];
-        let (mut t32, mut t16, mut t8) = (f64::MAX, f64::MAX, f64::MAX);
+        let transformed = c8.weights().stage.winograd().map(|w| QConv {
+            w,
+            bias: c8.weights().bias,
+            requant: c8.weights().stage.requant(),
+        });
+        let mut q_scratch = vec![0i32; Q_SCRATCH];
+        let (mut t32, mut t16, mut t8, mut t8w) = (f64::MAX, f64::MAX, f64::MAX, f64::MAX);
         let reps = 80;
         pool.install(|| {
             for _ in 0..reps {
@@ -109,13 +117,33 @@ fn conv_throughput() {
                 let start = std::time::Instant::now();
                 conv2d(isa, c8.weights(), &input8, il8, &mut out8, ol, true);
                 t8 = t8.min(start.elapsed().as_secs_f64());
+                if let Some(q) = transformed {
+                    let start = std::time::Instant::now();
+                    let rows = 0..ol.h;
+                    qwinograd_conv2d(
+                        isa,
+                        q,
+                        &input8,
+                        il8,
+                        &mut out8,
+                        ol,
+                        rows,
+                        true,
+                        &mut q_scratch,
+                    );
+                    t8w = t8w.min(start.elapsed().as_secs_f64());
+                }
             }
         });
         let (g32, g16, g8) = (macs / t32 / 1e9, macs / t16 / 1e9, macs / t8 / 1e9);
+        let winograd8 = match transformed {
+            Some(_) => format!("  int8 exact Winograd {:6.1} GMAC/s", macs / t8w / 1e9),
+            None => String::new(),
+        };
         sum32 += t32;
         sum16 += t16;
         println!(
-            "{name:28} f32 {g32:6.1} GMAC/s  f16 {g16:6.1} GMAC/s  f16/f32 {:.2}  int8 {g8:6.1} GMAC/s",
+            "{name:28} f32 {g32:6.1} GMAC/s  f16 {g16:6.1} GMAC/s  f16/f32 {:.2}  int8 {g8:6.1} GMAC/s{winograd8}",
             g16 / g32
         );
     }

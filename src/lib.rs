@@ -459,6 +459,7 @@ pub mod testing {
         pub use crate::kernels::qdot::dot_u8;
         pub use crate::kernels::qpack::{pack_int8_into, zero_sums_into};
         pub use crate::kernels::qtile::{q_rows_per_tile, QTile};
+        pub use crate::kernels::qwinograd::{qwinograd_conv2d, QConv, SCRATCH as Q_SCRATCH};
         pub use crate::kernels::requant::{quantize_multiplier, requantize, Requant};
         pub use crate::kernels::shape::{ConvShape, Tap, TileRows, NR};
         pub use crate::kernels::simd::FloatElement;

@@ -427,7 +427,6 @@ impl<'a> Session<'a> {
         memory: Memory<'a>,
     ) -> Result<Session<'a>> {
         options.validate()?;
-        let float_features = model.net(options.precision)?.float_features();
         let isa = IsaToken::resolve(options.max_isa).map_err(invalid)?;
         let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
@@ -455,11 +454,7 @@ impl<'a> Session<'a> {
             driver,
             memory,
             net_words: options.plan_words(Some(model), plan)?,
-            kernel_words: match options.precision {
-                Precision::F32 => Plan::kernel_scratch_words::<f32>(float_features),
-                Precision::F16 => Plan::kernel_scratch_words::<half::f16>(float_features),
-                Precision::Int8 => Plan::kernel_scratch_words::<u8>(float_features),
-            },
+            kernel_words: Plan::kernel_scratch_words(),
             budget: Budget::default(),
             control: Arc::new(RunControl(AtomicU8::new(IDLE))),
             poisoned: None,

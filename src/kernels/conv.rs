@@ -7,10 +7,11 @@ use super::layout::Layout;
 use super::microkernel::{rows_per_tile, Tile};
 use super::qpack::{pack_int8_into, zero_sums_into};
 use super::qtile::{q_rows_per_tile, QTile};
+use super::qwinograd::{qwinograd_conv2d, QConv, QWinograd};
 use super::requant::{checked_multiplier, Requant};
 use super::shape::{blocked, packed_bias_len, packed_len, ConvShape, Tap, TileRows, NR};
 use super::simd::FloatElement;
-use super::winograd::Winograd;
+use super::winograd::{winograd_conv2d, Winograd};
 use half::f16;
 use rayon::prelude::*;
 use std::ops::Range;
@@ -25,9 +26,6 @@ pub trait ConvElement: Element + Pod {
     /// Whether long reductions are split into blocks whose partial sums wait in the output: only where
     /// the output holds partial sums exactly (f32).
     const BLOCKED: bool;
-    /// Whether stride-1 3×3, 1×5 and 5×1 convolutions get a Winograd form (the float types: its
-    /// transforms and products are f32 arithmetic; not int8, which must stay exact across ISAs).
-    const WINOGRAD: bool;
     /// What a packed convolution carries besides weights and bias: nothing for the float types; each
     /// panel's requantization and zero-point sums for int8 (`Int8Stage`).
     type Stage: Stage;
@@ -37,6 +35,24 @@ pub trait ConvElement: Element + Pod {
     /// What every tile of panel `p` over the same taps shares (int8: the zero-point corrected bias).
     type Prepared;
     fn prepare(conv: &ConvWeights<Self>, p: usize, taps: &[Tap], relu: bool) -> Self::Prepared;
+    /// The scratch element of the transformed form (`winograd::SCRATCH` of them).
+    type Scratch: Pod;
+    /// Whether `conv` has a transformed (Winograd) form that `isa` runs instead of the direct tiles.
+    /// The scalar path is the reference and always runs the direct convolution.
+    fn runs_transformed(conv: &ConvWeights<Self>, isa: Isa) -> bool;
+    /// `conv2d_rows` by the transformed form (when `runs_transformed`).
+    #[allow(clippy::too_many_arguments)]
+    fn run_transformed(
+        isa: IsaToken,
+        conv: ConvWeights<Self>,
+        input: &[Self],
+        il: Layout,
+        out: &mut [Self],
+        ol: Layout,
+        rows: Range<usize>,
+        relu: bool,
+        scratch: &mut [Self::Scratch],
+    );
     /// Runs one register tile of panel `p`.
     fn tile(
         isa: IsaToken,
@@ -57,11 +73,23 @@ impl Stage for () {
 }
 
 /// An int8 convolution's output stage: each panel's requantization and, per panel and tap, the weight
-/// sums times the input zero points that the taps inside the image subtract.
+/// sums times the input zero points that the taps inside the image subtract; and its exact
+/// transformed form, when it has one (`qwinograd`).
 #[derive(Clone, Debug, Default)]
 pub struct Int8Stage {
     requant: Vec<Requant>,
     zero_sums: Vec<i32>,
+    winograd: Option<Box<QWinograd>>,
+}
+
+impl Int8Stage {
+    pub fn requant(&self) -> &[Requant] {
+        &self.requant
+    }
+
+    pub fn winograd(&self) -> Option<&QWinograd> {
+        self.winograd.as_deref()
+    }
 }
 
 impl Stage for Int8Stage {
@@ -69,6 +97,10 @@ impl Stage for Int8Stage {
         Int8Stage {
             requant: [self.requant.as_slice(), &other.requant].concat(),
             zero_sums: [self.zero_sums.as_slice(), &other.zero_sums].concat(),
+            winograd: match (&self.winograd, &other.winograd) {
+                (Some(x), Some(y)) => QWinograd::concat(x, y).map(Box::new),
+                _ => None,
+            },
         }
     }
 }
@@ -258,7 +290,11 @@ impl PackedConv<u8> {
             shape,
             panels: Panels::new(&panels),
             bias,
-            stage: Int8Stage { requant, zero_sums },
+            stage: Int8Stage {
+                requant,
+                zero_sums,
+                winograd: QWinograd::new(&shape, wq, input_zeros).map(Box::new),
+            },
             winograd: None,
             out_q: out_q[0],
         })
@@ -378,9 +414,26 @@ macro_rules! float_conv_element {
             const CHANNEL_MULTIPLE: usize = 1;
             // f16 partial sums would be rounded to half between blocks.
             const BLOCKED: bool = std::mem::size_of::<$t>() == 4;
-            const WINOGRAD: bool = true;
             fn rows_per_tile(isa: Isa) -> usize {
                 rows_per_tile(isa)
+            }
+            type Scratch = f32;
+            fn runs_transformed(conv: &ConvWeights<Self>, isa: Isa) -> bool {
+                conv.winograd.is_some() && isa != Isa::Scalar
+            }
+            fn run_transformed(
+                isa: IsaToken,
+                conv: ConvWeights<Self>,
+                input: &[Self],
+                il: Layout,
+                out: &mut [Self],
+                ol: Layout,
+                rows: Range<usize>,
+                relu: bool,
+                scratch: &mut [f32],
+            ) {
+                let w = conv.winograd.expect("a transformed form");
+                winograd_conv2d(isa, w, input, il, out, ol, rows, relu, scratch)
             }
             type Prepared = ();
             fn prepare(_: &ConvWeights<Self>, _: usize, _: &[Tap], _: bool) {}
@@ -410,9 +463,32 @@ impl ConvElement for u8 {
     type Stage = Int8Stage;
     const CHANNEL_MULTIPLE: usize = 4;
     const BLOCKED: bool = false;
-    const WINOGRAD: bool = false;
     fn rows_per_tile(isa: Isa) -> usize {
         q_rows_per_tile(isa)
+    }
+    type Scratch = i32;
+    /// AVX2 only: VNNI's direct tile makes four products per `vpdpbusd` lane, more than the
+    /// transform saves (see `qwinograd`), and AVX-512 without VNNI has not been measured.
+    fn runs_transformed(conv: &ConvWeights<Self>, isa: Isa) -> bool {
+        conv.stage.winograd.is_some() && isa == Isa::Avx2
+    }
+    fn run_transformed(
+        isa: IsaToken,
+        conv: ConvWeights<Self>,
+        input: &[u8],
+        il: Layout,
+        out: &mut [u8],
+        ol: Layout,
+        rows: Range<usize>,
+        relu: bool,
+        scratch: &mut [i32],
+    ) {
+        let q = QConv {
+            w: conv.stage.winograd().expect("a transformed form"),
+            bias: conv.bias,
+            requant: &conv.stage.requant,
+        };
+        qwinograd_conv2d(isa, q, input, il, out, ol, rows, relu, scratch)
     }
     type Prepared = ([i32; NR], Requant);
 

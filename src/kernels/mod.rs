@@ -15,6 +15,7 @@ pub mod ops;
 pub mod qdot;
 pub mod qpack;
 pub mod qtile;
+pub mod qwinograd;
 pub mod requant;
 pub mod sample;
 pub mod shape;

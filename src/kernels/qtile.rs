@@ -116,6 +116,7 @@ impl QTile<'_> {
 mod x86 {
     use super::{QTile, Requant, NR};
     use crate::kernels::isa::Isa;
+    use crate::kernels::requant::x86::store_codes_256;
     use crate::kernels::shape::lanes;
     use std::arch::x86_64::*;
 
@@ -330,54 +331,6 @@ mod x86 {
 
     // ---- AVX2 ----
 
-    /// `requant_even_512` on 4 lanes. AVX2 has no 64-bit arithmetic shift: `x + 2^62` is non-negative
-    /// (|x · m| < 2^62) and below 2^64, so its logical shift is `floor(x / 2^s) + 2^(62−s)` exactly.
-    #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    unsafe fn requant_even_256(x: __m256i, m: __m256i, s: __m256i) -> __m256i {
-        let one = _mm256_set1_epi64x(1);
-        let bias = _mm256_set1_epi64x(1 << 62);
-        let round = _mm256_sllv_epi64(one, _mm256_sub_epi64(s, one));
-        let sum = _mm256_add_epi64(_mm256_mul_epi32(x, m), round);
-        let y = _mm256_sub_epi64(
-            _mm256_srlv_epi64(_mm256_add_epi64(sum, bias), s),
-            _mm256_srlv_epi64(bias, s),
-        );
-        let (hi, lo) = (_mm256_set1_epi64x(256), _mm256_set1_epi64x(-256));
-        let y = _mm256_blendv_epi8(y, hi, _mm256_cmpgt_epi64(y, hi));
-        _mm256_blendv_epi8(y, lo, _mm256_cmpgt_epi64(lo, y))
-    }
-
-    /// Requantized codes (as i32 lanes) of the 8 accumulators of channels `c..c + 8`.
-    #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    unsafe fn requant_256(acc: __m256i, rq: &Requant, c: usize) -> __m256i {
-        // SAFETY: this function's contract, which its caller keeps: the CPU has the features it
-        // uses (an `IsaToken` proved them) and its pointers stay inside the slices checked before.
-        unsafe {
-            let m = _mm256_loadu_si256(rq.multiplier.as_ptr().add(c).cast());
-            let s = _mm256_loadu_si256(rq.shift.as_ptr().add(c).cast());
-            let zero = _mm256_loadu_si256(rq.zero.as_ptr().add(c).cast());
-            let lo = if rq.relu {
-                zero
-            } else {
-                _mm256_setzero_si256()
-            };
-            let s_even = _mm256_and_si256(s, _mm256_set1_epi64x(0xffff_ffff));
-            let even = requant_even_256(acc, m, s_even);
-            let odd = requant_even_256(
-                _mm256_srli_epi64(acc, 32),
-                _mm256_srli_epi64(m, 32),
-                _mm256_srli_epi64(s, 32),
-            );
-            let y = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
-            _mm256_min_epi32(
-                _mm256_max_epi32(_mm256_add_epi32(y, zero), lo),
-                _mm256_set1_epi32(255),
-            )
-        }
-    }
-
     /// `tile_avx2` on each register tile of the run.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn tiles_avx2(t: &mut QTile) {
@@ -435,23 +388,8 @@ mod x86 {
                     }
                 }
                 for (i, row) in acc.iter().enumerate().take(t.rows.m) {
-                    let lo8 = requant_256(row[0], t.requant, col);
-                    let hi8 = requant_256(row[1], t.requant, col + 8);
-                    // packs interleaves 128-bit lanes; the permute restores channel order before the byte pack.
-                    let words =
-                        _mm256_permute4x64_epi64(_mm256_packs_epi32(lo8, hi8), 0b11_01_10_00);
-                    let bytes = _mm_packus_epi16(
-                        _mm256_castsi256_si128(words),
-                        _mm256_extracti128_si256(words, 1),
-                    );
                     let o = out.add(t.rows.out_base + i * t.rows.out_step + col);
-                    if n_here == 16 {
-                        _mm_storeu_si128(o.cast(), bytes);
-                    } else {
-                        let mut tmp = [0u8; 16];
-                        _mm_storeu_si128(tmp.as_mut_ptr().cast(), bytes);
-                        core::ptr::copy_nonoverlapping(tmp.as_ptr(), o, n_here);
-                    }
+                    store_codes_256(*row, t.requant, col, t.requant.relu, o, n_here);
                 }
             }
         }

@@ -1,6 +1,7 @@
 //! Fixed-point requantization, TFLite's scheme: an i32 accumulator times a real multiplier held as
 //! `multiplier · 2^-shift`, rounded once, plus the output zero point, clamped to u8.
 
+use super::isa::{Isa, IsaToken};
 use super::shape::NR;
 
 /// Output stage of one NR-channel panel: `value_j = zero[j] + round(acc_j · multiplier[j] / 2^shift[j])`
@@ -63,8 +64,128 @@ pub fn requantize(acc: i32, multiplier: i32, shift: i32) -> i32 {
 
 /// One output code: zero point added and clamped as `Requant` says.
 pub fn output(acc: i32, rq: &Requant, j: usize) -> u8 {
-    let lo = if rq.relu { rq.zero[j] } else { 0 };
+    output_clamped(acc, rq, j, rq.relu)
+}
+
+/// `output` with `relu` in place of the stage's own.
+pub fn output_clamped(acc: i32, rq: &Requant, j: usize, relu: bool) -> u8 {
+    let lo = if relu { rq.zero[j] } else { 0 };
     rq.zero[j]
         .saturating_add(requantize(acc, rq.multiplier[j], rq.shift[j]))
         .clamp(lo, 255) as u8
+}
+
+/// `output_clamped` of the 16 accumulators of channels `lane..lane + 16` of `rq`, the first
+/// `dst.len()` of them stored to `dst`.
+pub fn store_codes(
+    isa: IsaToken,
+    acc: &[i32; 16],
+    rq: &Requant,
+    lane: usize,
+    relu: bool,
+    dst: &mut [u8],
+) {
+    assert!(lane + 16 <= NR && dst.len() <= 16, "16 lanes of one panel");
+    match isa.isa() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `IsaToken` is only made for a family the CPU has (each of them has AVX2 and
+        // FMA); the lanes read and the bytes written were checked above.
+        Isa::Avx2 | Isa::Avx512 | Isa::Vnni => unsafe {
+            let acc = std::array::from_fn(|v| {
+                std::arch::x86_64::_mm256_loadu_si256(acc.as_ptr().add(8 * v).cast())
+            });
+            x86::store_codes_256(acc, rq, lane, relu, dst.as_mut_ptr(), dst.len())
+        },
+        _ => {
+            for (j, o) in dst.iter_mut().enumerate() {
+                *o = output_clamped(acc[j], rq, lane + j, relu);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub(super) mod x86 {
+    use super::Requant;
+    use std::arch::x86_64::*;
+
+    /// `qtile`'s `scale_even_512` on 4 lanes. AVX2 has no 64-bit arithmetic shift: `x + 2^62` is
+    /// non-negative (|x · m| < 2^62) and below 2^64, so its logical shift is
+    /// `floor(x / 2^s) + 2^(62−s)` exactly.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn requant_even_256(x: __m256i, m: __m256i, s: __m256i) -> __m256i {
+        let one = _mm256_set1_epi64x(1);
+        let bias = _mm256_set1_epi64x(1 << 62);
+        let round = _mm256_sllv_epi64(one, _mm256_sub_epi64(s, one));
+        let sum = _mm256_add_epi64(_mm256_mul_epi32(x, m), round);
+        let y = _mm256_sub_epi64(
+            _mm256_srlv_epi64(_mm256_add_epi64(sum, bias), s),
+            _mm256_srlv_epi64(bias, s),
+        );
+        let (hi, lo) = (_mm256_set1_epi64x(256), _mm256_set1_epi64x(-256));
+        let y = _mm256_blendv_epi8(y, hi, _mm256_cmpgt_epi64(y, hi));
+        _mm256_blendv_epi8(y, lo, _mm256_cmpgt_epi64(lo, y))
+    }
+
+    /// Requantized codes (as i32 lanes) of the 8 accumulators of channels `c..c + 8`.
+    ///
+    /// SAFETY (caller): the CPU has AVX2 and FMA, and `c + 8 ≤ NR`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn requant_256(acc: __m256i, rq: &Requant, c: usize, relu: bool) -> __m256i {
+        // SAFETY: this function's contract: `c + 8 ≤ NR` lanes of each array.
+        unsafe {
+            let m = _mm256_loadu_si256(rq.multiplier.as_ptr().add(c).cast());
+            let s = _mm256_loadu_si256(rq.shift.as_ptr().add(c).cast());
+            let zero = _mm256_loadu_si256(rq.zero.as_ptr().add(c).cast());
+            let lo = if relu { zero } else { _mm256_setzero_si256() };
+            let s_even = _mm256_and_si256(s, _mm256_set1_epi64x(0xffff_ffff));
+            let even = requant_even_256(acc, m, s_even);
+            let odd = requant_even_256(
+                _mm256_srli_epi64(acc, 32),
+                _mm256_srli_epi64(m, 32),
+                _mm256_srli_epi64(s, 32),
+            );
+            let y = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
+            _mm256_min_epi32(
+                _mm256_max_epi32(_mm256_add_epi32(y, zero), lo),
+                _mm256_set1_epi32(255),
+            )
+        }
+    }
+
+    /// The codes of the 16 accumulators `acc` of channels `c..c + 16`, the first `n ≤ 16` stored
+    /// from `dst` on.
+    ///
+    /// SAFETY (caller): the CPU has AVX2 and FMA, `c + 16 ≤ NR`, and `dst` is valid for `n` bytes.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub unsafe fn store_codes_256(
+        acc: [__m256i; 2],
+        rq: &Requant,
+        c: usize,
+        relu: bool,
+        dst: *mut u8,
+        n: usize,
+    ) {
+        // SAFETY: this function's contract.
+        unsafe {
+            let lo8 = requant_256(acc[0], rq, c, relu);
+            let hi8 = requant_256(acc[1], rq, c + 8, relu);
+            // packs interleaves 128-bit lanes; the permute restores channel order before the byte pack.
+            let words = _mm256_permute4x64_epi64(_mm256_packs_epi32(lo8, hi8), 0b11_01_10_00);
+            let bytes = _mm_packus_epi16(
+                _mm256_castsi256_si128(words),
+                _mm256_extracti128_si256(words, 1),
+            );
+            if n == 16 {
+                _mm_storeu_si128(dst.cast(), bytes);
+            } else {
+                let mut tmp = [0u8; 16];
+                _mm_storeu_si128(tmp.as_mut_ptr().cast(), bytes);
+                core::ptr::copy_nonoverlapping(tmp.as_ptr(), dst, n);
+            }
+        }
+    }
 }

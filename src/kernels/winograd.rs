@@ -14,11 +14,12 @@ use super::layout::Layout;
 use super::microkernel::rows_per_tile;
 use super::shape::ConvShape;
 use rayon::prelude::*;
-use std::ops::Range;
+use std::num::Wrapping;
+use std::ops::{Add, Mul, Range, Sub};
 
 /// Elements of one task's buffers (transformed inputs and products of a run of tiles): 1 MiB in f32,
 /// so that they stay in a core's L2 (2 MiB here) between being written and being read.
-const SLOT: usize = 256 * 1024;
+pub(super) const SLOT: usize = 256 * 1024;
 /// Tasks a convolution is split into (each with its own slot); more than the cores of the machines
 /// this is meant for, so that the last task does not leave a core idle for long.
 const TASKS: usize = 4;
@@ -51,30 +52,60 @@ enum Algorithm {
     F4K5x1,
 }
 
-/// One algorithm's tile geometry and transforms; `P` positions per input patch, `O` outputs per tile.
-trait Scheme<const P: usize, const O: usize> {
+/// The arithmetic a transform runs in: f32 for the float types, and for int8 (`qwinograd`) i32
+/// modulo 2³², where the transforms are exact.
+pub(super) trait Ring:
+    Copy + Default + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
+{
+    fn of(small: i16) -> Self;
+}
+
+impl Ring for f32 {
+    #[inline(always)]
+    fn of(small: i16) -> f32 {
+        f32::from(small)
+    }
+}
+
+impl Ring for Wrapping<i32> {
+    #[inline(always)]
+    fn of(small: i16) -> Wrapping<i32> {
+        Wrapping(i32::from(small))
+    }
+}
+
+/// One algorithm's tile geometry and transforms in ring `R`; `P` positions per input patch, `O`
+/// outputs per tile.
+pub(super) trait Scheme<R: Ring, const P: usize, const O: usize> {
     /// Outputs per tile (rows, columns); the input patch (rows, columns) and where it starts
     /// relative to the tile's first output (the padding).
     const TILE: (usize, usize);
     const PATCH: (usize, usize);
     const PAD: (usize, usize);
     /// `Bᵀ d B` of one patch (row-major), for `N` channels at once.
-    fn input<const N: usize>(d: &[[f32; N]; P]) -> [[f32; N]; P];
+    fn input<const N: usize>(d: &[[R; N]; P]) -> [[R; N]; P];
     /// `Aᵀ M A` of one tile's products: its outputs, row-major.
-    fn output<const N: usize>(m: &[[f32; N]; P]) -> [[f32; N]; O];
+    fn output<const N: usize>(m: &[[R; N]; P]) -> [[R; N]; O];
 }
 
 /// A 1-D transform `f` applied to the columns of an `I×I` patch (row-major, `N` channels at once) and
 /// then to the rows of the result: the `O×O` patch `Fᵀ x F` (`P = I·I`, `Q = O·O`).
 #[inline(always)]
-fn separable<const N: usize, const I: usize, const O: usize, const P: usize, const Q: usize>(
-    x: &[[f32; N]; P],
-    f: impl Fn([f32; I]) -> [f32; O],
-) -> [[f32; N]; Q] {
+fn separable<
+    R: Ring,
+    const N: usize,
+    const I: usize,
+    const O: usize,
+    const P: usize,
+    const Q: usize,
+>(
+    x: &[[R; N]; P],
+    f: impl Fn([R; I]) -> [R; O],
+) -> [[R; N]; Q] {
     const { assert!(P == I * I && Q == O * O) };
-    let mut y = [[0f32; N]; Q];
+    let mut y = [[R::default(); N]; Q];
     for l in 0..N {
-        let mut t = [[0f32; I]; O];
+        let mut t = [[R::default(); I]; O];
         for j in 0..I {
             let column = f(std::array::from_fn(|i| x[I * i + j][l]));
             for i in 0..O {
@@ -90,32 +121,32 @@ fn separable<const N: usize, const I: usize, const O: usize, const P: usize, con
     y
 }
 
-struct F2x2K3x3;
+pub(super) struct F2x2K3x3;
 
 /// `Bᵀ x` of F(2, 3) on the points 0, ±1, ∞.
 #[inline(always)]
-fn bt4([a, b, c, d]: [f32; 4]) -> [f32; 4] {
+fn bt4<R: Ring>([a, b, c, d]: [R; 4]) -> [R; 4] {
     [a - c, b + c, c - b, b - d]
 }
 
 /// `Aᵀ m` of F(2, 3).
 #[inline(always)]
-fn at4([a, b, c, d]: [f32; 4]) -> [f32; 2] {
+fn at4<R: Ring>([a, b, c, d]: [R; 4]) -> [R; 2] {
     [a + b + c, b - c - d]
 }
 
-impl Scheme<16, 4> for F2x2K3x3 {
+impl<R: Ring> Scheme<R, 16, 4> for F2x2K3x3 {
     const TILE: (usize, usize) = (2, 2);
     const PATCH: (usize, usize) = (4, 4);
     const PAD: (usize, usize) = (1, 1);
 
     #[inline(always)]
-    fn input<const N: usize>(d: &[[f32; N]; 16]) -> [[f32; N]; 16] {
+    fn input<const N: usize>(d: &[[R; N]; 16]) -> [[R; N]; 16] {
         separable(d, bt4)
     }
 
     #[inline(always)]
-    fn output<const N: usize>(m: &[[f32; N]; 16]) -> [[f32; N]; 4] {
+    fn output<const N: usize>(m: &[[R; N]; 16]) -> [[R; N]; 4] {
         separable(m, at4)
     }
 }
@@ -130,17 +161,18 @@ const F2K3_G: [[f64; 3]; 4] = [
 
 struct F4x4K3x3;
 
-/// `Bᵀ x` of F(4, 3) on the points 0, ±1, ±2, ∞, its rows scaled to small integers (by 4, 6, 6, 24,
-/// 24, 1; `F4K3_G` holds the inverse factors).
+/// `Bᵀ x` on the points 0, ±1, ±2, ∞ (of F(4, 3) here and of F(2, 5) in `qwinograd`), its rows
+/// scaled to small integers (by 4, 6, 6, 24, 24, 1; `F4K3_G` holds the inverse factors).
 #[inline(always)]
-fn bt6([x0, x1, x2, x3, x4, x5]: [f32; 6]) -> [f32; 6] {
+pub(super) fn bt6<R: Ring>([x0, x1, x2, x3, x4, x5]: [R; 6]) -> [R; 6] {
+    let (two, four, five) = (R::of(2), R::of(4), R::of(5));
     [
-        4.0 * x0 - 5.0 * x2 + x4,
-        4.0 * (x1 + x2) - (x3 + x4),
-        4.0 * (x2 - x1) + (x3 - x4),
-        2.0 * (x3 - x1) + (x4 - x2),
-        2.0 * (x1 - x3) + (x4 - x2),
-        4.0 * x1 - 5.0 * x3 + x5,
+        four * x0 - five * x2 + x4,
+        four * (x1 + x2) - (x3 + x4),
+        four * (x2 - x1) + (x3 - x4),
+        two * (x3 - x1) + (x4 - x2),
+        two * (x1 - x3) + (x4 - x2),
+        four * x1 - five * x3 + x5,
     ]
 }
 
@@ -157,7 +189,7 @@ fn at6([m0, m1, m2, m3, m4, m5]: [f32; 6]) -> [f32; 4] {
     ]
 }
 
-impl Scheme<36, 16> for F4x4K3x3 {
+impl Scheme<f32, 36, 16> for F4x4K3x3 {
     const TILE: (usize, usize) = (4, 4);
     const PATCH: (usize, usize) = (6, 6);
     const PAD: (usize, usize) = (1, 1);
@@ -183,20 +215,34 @@ const F4K3_G: [[f64; 3]; 6] = [
     [0.0, 0.0, 1.0],
 ];
 
-/// `G x`, in f64, each sum in tap order.
-fn times<const R: usize, const K: usize>(g: &[[f64; K]; R], x: [f64; K]) -> [f64; R] {
-    g.map(|row| row.iter().zip(x).fold(0.0, |sum, (a, b)| sum + a * b))
+/// `G x`, each sum in tap order (in f64 for the float types, exactly in i32 for int8).
+pub(super) fn times<V, const R: usize, const K: usize>(g: &[[V; K]; R], x: [V; K]) -> [V; R]
+where
+    V: Copy + Default + Add<Output = V> + Mul<Output = V>,
+{
+    g.map(|row| {
+        row.iter()
+            .zip(x)
+            .fold(V::default(), |sum, (&a, b)| sum + a * b)
+    })
 }
 
 /// `G g Gᵀ` of one 3×3 kernel (row-major `R×R`).
-fn transform_3x3<const R: usize>(g: &[f32], gm: &[[f64; 3]; R]) -> Vec<f32> {
-    let g: [f64; 9] = std::array::from_fn(|i| f64::from(g[i]));
+pub(super) fn transform_3x3<V, const R: usize>(g: [V; 9], gm: &[[V; 3]; R]) -> Vec<V>
+where
+    V: Copy + Default + Add<Output = V> + Mul<Output = V>,
+{
     // Columns first (R×3), then each row of that.
-    let columns: [[f64; R]; 3] = std::array::from_fn(|k| times(gm, [g[k], g[3 + k], g[6 + k]]));
+    let columns: [[V; R]; 3] = std::array::from_fn(|k| times(gm, [g[k], g[3 + k], g[6 + k]]));
     (0..R)
         .flat_map(|i| times(gm, [columns[0][i], columns[1][i], columns[2][i]]))
-        .map(|v| v as f32)
         .collect()
+}
+
+/// `transform_3x3` of a float kernel, in f64.
+fn float_3x3<const R: usize>(g: &[f32], gm: &[[f64; 3]; R]) -> Vec<f32> {
+    let g = std::array::from_fn(|i| f64::from(g[i]));
+    transform_3x3(g, gm).into_iter().map(|v| v as f32).collect()
 }
 
 /// F(4, 5) on the interpolation points 0, ±1, ±2, ±½, ∞, with the rows of `Bᵀ` and the columns of
@@ -234,7 +280,7 @@ fn transform_5(g: &[f32]) -> Vec<f32> {
 /// the same 1-D transforms over the eight patch positions in order.
 struct F4K5<const ALONG_COLUMNS: bool>;
 
-impl<const ALONG_COLUMNS: bool> Scheme<8, 4> for F4K5<ALONG_COLUMNS> {
+impl<const ALONG_COLUMNS: bool> Scheme<f32, 8, 4> for F4K5<ALONG_COLUMNS> {
     const TILE: (usize, usize) = if ALONG_COLUMNS { (4, 1) } else { (1, 4) };
     const PATCH: (usize, usize) = if ALONG_COLUMNS { (8, 1) } else { (1, 8) };
     const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
@@ -300,15 +346,15 @@ impl Winograd {
         let (algorithm, positions, transform): (_, usize, KernelTransform) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
                 (3, 3, 1, 1) if SLOT / (36 * (s.cin + s.cout)) >= LARGE_TILES_PER_RUN => {
-                    (Algorithm::F4x4K3x3, 36, |g| transform_3x3(g, &F4K3_G))
+                    (Algorithm::F4x4K3x3, 36, |g| float_3x3(g, &F4K3_G))
                 }
-                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, |g| transform_3x3(g, &F2K3_G)),
+                (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, |g| float_3x3(g, &F2K3_G)),
                 (1, 5, 0, 2) => (Algorithm::F4K1x5, 8, transform_5),
                 (5, 1, 2, 0) => (Algorithm::F4K5x1, 8, transform_5),
                 _ => return None,
             };
         let worth_it = s.cout >= 16 && positions * (s.cin + s.cout) <= SLOT;
-        if !(T::WINOGRAD && s.stride == 1 && worth_it) {
+        if !(s.stride == 1 && worth_it) {
             return None;
         }
         let mut u = vec![0f32; positions * s.cout * s.cin];
@@ -412,29 +458,57 @@ struct Job<'a, T: ConvElement> {
 
 /// Splits the tile rows from output row `first_row` to the end of `job.ol` into `TASKS` tasks, each
 /// with its own output rows and slot, working through its tiles a run at a time.
-fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+fn run<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     first_row: usize,
     out: &mut [T],
     scratch: &mut [f32],
 ) {
-    let (w, ol) = (job.w, job.ol);
-    assert_eq!(first_row % S::TILE.0, 0, "a band starts on a tile row");
-    let (first_tile_row, tile_cols) = (first_row / S::TILE.0, ol.w.div_ceil(S::TILE.1));
-    let end_tile_row = ol.h.div_ceil(S::TILE.0);
+    let geometry = RunGeometry {
+        tile: S::TILE,
+        ol: job.ol,
+        first_row,
+        fit: SLOT / (P * (job.w.cin + job.w.cout)),
+        mr: rows_per_tile(job.isa.isa()),
+    };
+    for_each_run(geometry, out, scratch, |tiles, slot, target| {
+        process::<T, S, P, O>(job, tiles, slot, target)
+    });
+}
+
+/// How a transformed convolution's output is cut into runs of tiles: the tile's size, the output
+/// (its rows from `first_row` on), how many tiles a slot holds and the product tile's rows.
+pub(super) struct RunGeometry {
+    pub tile: (usize, usize),
+    pub ol: Layout,
+    pub first_row: usize,
+    pub fit: usize,
+    pub mr: usize,
+}
+
+/// Splits the tile rows of `g` into `TASKS` tasks, each with its own output rows and slot of
+/// `scratch` (`SCRATCH` elements), and calls `process` on each run of tiles in turn.
+pub(super) fn for_each_run<T: Send, E: Send>(
+    g: RunGeometry,
+    out: &mut [T],
+    scratch: &mut [E],
+    process: impl Fn(Tiles, &mut [E], Target<T>) + Sync,
+) {
+    let (th, tw) = g.tile;
+    assert_eq!(g.first_row % th, 0, "a band starts on a tile row");
+    let (first_tile_row, tile_cols) = (g.first_row / th, g.ol.w.div_ceil(tw));
+    let end_tile_row = g.ol.h.div_ceil(th);
     let rows_per_task = (end_tile_row - first_tile_row).div_ceil(TASKS).max(1);
-    let row_len = ol.w * ol.stride;
+    let row_len = g.ol.w * g.ol.stride;
     // As few runs as the slot allows, of even lengths, in whole register tiles of pixels where the
     // slot holds them (a short last run would waste most of its tiles).
-    let mr = rows_per_tile(job.isa.isa());
-    let fit = SLOT / (P * (w.cin + w.cout));
-    let balanced = tile_cols.div_ceil(tile_cols.div_ceil(fit));
-    let tiles_per_run = match balanced.next_multiple_of(mr) {
-        whole if whole <= fit => whole,
+    let balanced = tile_cols.div_ceil(tile_cols.div_ceil(g.fit));
+    let tiles_per_run = match balanced.next_multiple_of(g.mr) {
+        whole if whole <= g.fit => whole,
         _ => balanced,
     };
-    out[..(ol.h - first_row) * row_len]
-        .par_chunks_mut(S::TILE.0 * rows_per_task * row_len)
+    out[..(g.ol.h - g.first_row) * row_len]
+        .par_chunks_mut(th * rows_per_task * row_len)
         .zip(scratch[..SCRATCH].par_chunks_mut(SLOT))
         .enumerate()
         .for_each(|(task, (out_rows, slot))| {
@@ -448,9 +522,9 @@ fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
                     };
                     let target = Target {
                         out: &mut *out_rows,
-                        origin: S::TILE.0 * first,
+                        origin: th * first,
                     };
-                    process::<T, S, P, O>(job, tiles, slot, target);
+                    process(tiles, slot, target);
                 }
             }
         });
@@ -458,21 +532,21 @@ fn run<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
 
 /// `count` consecutive tiles of tile row `ty`, from tile column `tx`.
 #[derive(Clone, Copy)]
-struct Tiles {
-    ty: usize,
-    tx: usize,
-    count: usize,
+pub(super) struct Tiles {
+    pub ty: usize,
+    pub tx: usize,
+    pub count: usize,
 }
 
 /// Where a run's outputs go: the output rows a task owns, the first of them output row `origin`.
-struct Target<'a, T> {
-    out: &'a mut [T],
-    origin: usize,
+pub(super) struct Target<'a, T> {
+    pub out: &'a mut [T],
+    pub origin: usize,
 }
 
 /// One run of tiles with the transforms compiled for the ISA (`IsaToken::vectorised`); the
 /// products run the ISA's tiles.
-fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+fn process<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
     slot: &mut [f32],
@@ -485,7 +559,7 @@ fn process<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
 }
 
 #[inline(always)]
-fn process_generic<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+fn process_generic<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
     slot: &mut [f32],
@@ -510,6 +584,42 @@ fn process_generic<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usi
     transform_output::<T, S, P, O>(job, &m[..P * tiles.count * w.cout], tiles, target);
 }
 
+/// Where each position of tile `tile` of the run's input patch is in view `il`: none outside the
+/// image (the padding).
+#[inline(always)]
+pub(super) fn patch_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O: usize>(
+    tiles: Tiles,
+    tile: usize,
+    il: Layout,
+) -> [Option<usize>; P] {
+    let y0 = (tiles.ty * S::TILE.0) as isize - S::PAD.0 as isize;
+    let x0 = ((tiles.tx + tile) * S::TILE.1) as isize - S::PAD.1 as isize;
+    std::array::from_fn(|k| {
+        let (y, x) = (
+            y0 + (k / S::PATCH.1) as isize,
+            x0 + (k % S::PATCH.1) as isize,
+        );
+        let inside = (0..il.h as isize).contains(&y) && (0..il.w as isize).contains(&x);
+        inside.then(|| il.at(y as usize, x as usize))
+    })
+}
+
+/// Where each output of tile `tile` of the run goes in rows of `ol` that start at output row
+/// `origin`: none past the output's edge.
+#[inline(always)]
+pub(super) fn output_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O: usize>(
+    tiles: Tiles,
+    tile: usize,
+    ol: Layout,
+    origin: usize,
+) -> [Option<usize>; O] {
+    let (y0, x0) = (tiles.ty * S::TILE.0, (tiles.tx + tile) * S::TILE.1);
+    std::array::from_fn(|i| {
+        let (oy, ox) = (y0 + i / S::TILE.1, x0 + i % S::TILE.1);
+        (oy < ol.h && ox < ol.w).then(|| ol.at(oy - origin, ox))
+    })
+}
+
 /// Channels transformed together: one 512-bit vector of f32.
 const LANES: usize = 16;
 
@@ -525,23 +635,14 @@ fn chunks(c: usize) -> impl Iterator<Item = (usize, usize)> {
 /// `V` of every tile of the run into `v` (`[ξ][tile][channel]`). Input outside the image is zero
 /// (the padding).
 #[inline(always)]
-fn transform_input<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+fn transform_input<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     tiles: Tiles,
     v: &mut [f32],
 ) {
     let il = job.il;
     for tile in 0..tiles.count {
-        let y0 = (tiles.ty * S::TILE.0) as isize - S::PAD.0 as isize;
-        let x0 = ((tiles.tx + tile) * S::TILE.1) as isize - S::PAD.1 as isize;
-        let pixel: [Option<usize>; P] = std::array::from_fn(|k| {
-            let (y, x) = (
-                y0 + (k / S::PATCH.1) as isize,
-                x0 + (k % S::PATCH.1) as isize,
-            );
-            let inside = (0..il.h as isize).contains(&y) && (0..il.w as isize).contains(&x);
-            inside.then(|| il.at(y as usize, x as usize))
-        });
+        let pixel = patch_pixels::<f32, S, P, O>(tiles, tile, il);
         let at = |xi: usize| (xi * tiles.count + tile) * il.c;
         for (start, n) in chunks(il.c) {
             if n == LANES {
@@ -554,7 +655,13 @@ fn transform_input<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usi
 }
 
 #[inline(always)]
-fn input_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, const N: usize>(
+fn input_chunk<
+    T: ConvElement,
+    S: Scheme<f32, P, O>,
+    const P: usize,
+    const O: usize,
+    const N: usize,
+>(
     input: &[T],
     q: Quant,
     pixel: &[Option<usize>; P],
@@ -582,19 +689,15 @@ fn input_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, 
 
 /// `Y` plus the bias (and ReLU) of every tile of the run, written to the output rows the task owns.
 #[inline(always)]
-fn transform_output<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize>(
+fn transform_output<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>(
     job: &Job<T>,
     m: &[f32],
     tiles: Tiles,
     mut target: Target<T>,
 ) {
-    let (c, ol) = (job.w.cout, job.ol);
+    let c = job.w.cout;
     for tile in 0..tiles.count {
-        let (y0, x0) = (tiles.ty * S::TILE.0, (tiles.tx + tile) * S::TILE.1);
-        let pixel: [Option<usize>; O] = std::array::from_fn(|i| {
-            let (oy, ox) = (y0 + i / S::TILE.1, x0 + i % S::TILE.1);
-            (oy < ol.h && ox < ol.w).then(|| ol.at(oy - target.origin, ox))
-        });
+        let pixel = output_pixels::<f32, S, P, O>(tiles, tile, job.ol, target.origin);
         let at = |xi: usize| (xi * tiles.count + tile) * c;
         for (start, n) in chunks(c) {
             if n == LANES {
@@ -607,7 +710,13 @@ fn transform_output<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: us
 }
 
 #[inline(always)]
-fn output_chunk<T: ConvElement, S: Scheme<P, O>, const P: usize, const O: usize, const N: usize>(
+fn output_chunk<
+    T: ConvElement,
+    S: Scheme<f32, P, O>,
+    const P: usize,
+    const O: usize,
+    const N: usize,
+>(
     job: &Job<T>,
     m: &[f32],
     pixel: &[Option<usize>; O],

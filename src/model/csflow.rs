@@ -180,14 +180,10 @@ impl Plan {
         footprint::<f32>(&[h * w * FEATURES]) + footprint::<f32>(&self.encoder_scratch::<f32>())
     }
 
-    /// Words of the fast convolutions' scratch, at the end of the arena (see `Ctx::conv2d`), for
-    /// precision `T` with or without a float feature encoder.
-    pub fn kernel_scratch_words<T: NetElement>(float_features: bool) -> usize {
-        if T::WINOGRAD || float_features {
-            footprint::<f32>(&[winograd::SCRATCH])
-        } else {
-            0
-        }
+    /// Words of the transformed convolutions' scratch, at the end of the arena (see `Ctx::conv2d`):
+    /// every precision has one (int8's runs on AVX2).
+    pub fn kernel_scratch_words() -> usize {
+        footprint::<f32>(&[winograd::SCRATCH])
     }
 
     /// Words (4 bytes) of the arena for precision `T`, with or without a float feature encoder. The
@@ -199,8 +195,7 @@ impl Plan {
         if float_features {
             encoders = encoders.max(self.float_features_words());
         }
-        refinement.max(self.encoders_start::<T>() + encoders)
-            + Self::kernel_scratch_words::<T>(float_features)
+        refinement.max(self.encoders_start::<T>() + encoders) + Self::kernel_scratch_words()
     }
 
     /// The arena while the encoders run: their outputs f1 and frame 2's features (level 0 of the

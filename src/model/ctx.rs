@@ -3,8 +3,8 @@
 use super::quant::{decoded, Observer};
 use crate::arena::Carver;
 use crate::kernels::conv::{ConvElement, ConvWeights};
-use crate::kernels::winograd::{self, winograd_conv2d};
-use crate::kernels::{conv2d_rows, Element, Isa, IsaToken, Layout, Quant};
+use crate::kernels::winograd;
+use crate::kernels::{conv2d_rows, Element, IsaToken, Layout, Quant};
 use crate::profile::{Stage, StageClock};
 use crate::yuv::Coefficients;
 use rayon::prelude::*;
@@ -25,8 +25,8 @@ pub struct Ctx<'a> {
     pub observer: Option<&'a dyn Observer>,
     /// Per-stage timing, when the session was asked for it.
     pub clock: Option<&'a StageClock>,
-    /// The fast convolutions' scratch (none for int8). Convolutions run one at a time, each using all
-    /// the workers inside, so one convolution holds it at a time; the lock is never contended.
+    /// The transformed convolutions' scratch. Convolutions run one at a time, each using all the
+    /// workers inside, so one convolution holds it at a time; the lock is never contended.
     pub kernel_scratch: Option<&'a Mutex<&'a mut [f32]>>,
 }
 
@@ -56,7 +56,7 @@ impl Ctx<'_> {
 
     /// `kernels::conv2d` on this frame's instruction set, its work counted towards the stage. The
     /// scalar path is the reference and runs the direct convolution; the others run a Winograd
-    /// form where the convolution has one.
+    /// form where the convolution has one that the ISA runs faster (`ConvElement::runs_transformed`).
     #[inline]
     pub fn conv2d<T: ConvElement>(
         &self,
@@ -84,14 +84,11 @@ impl Ctx<'_> {
     ) {
         let s = conv.shape;
         self.count_macs(rows.len() * ol.w * s.cout * s.cin * s.taps());
-        if let (Some(w), Some(scratch), false) = (
-            conv.winograd,
-            self.kernel_scratch,
-            self.isa.isa() == Isa::Scalar,
-        ) {
+        let transformed = self.kernel_scratch;
+        if let Some(scratch) = transformed.filter(|_| T::runs_transformed(&conv, self.isa.isa())) {
             let mut words = scratch.lock().unwrap_or_else(PoisonError::into_inner);
-            let scratch = Carver::new(&mut words).take::<f32>(winograd::SCRATCH);
-            return winograd_conv2d(self.isa, w, input, il, out, ol, rows, relu, scratch);
+            let scratch = Carver::new(&mut words).take::<T::Scratch>(winograd::SCRATCH);
+            return T::run_transformed(self.isa, conv, input, il, out, ol, rows, relu, scratch);
         }
         conv2d_rows(self.isa, conv, input, il, out, ol, rows, relu);
     }
