@@ -1,24 +1,24 @@
 //! Winograd minimal filtering for the int8 profile's stride-1 3×3, 1×5 and 5×1 convolutions, in
-//! exact integer arithmetic, for CPUs without VNNI: F(2×2, 3×3) makes 16 products per 4 outputs and
-//! input channel instead of 36, F(2, 5) 6 per 2 instead of 10.
+//! exact integer arithmetic, for CPUs without VNNI: F(4×4, 3×3) makes 36 products per 16 outputs and
+//! input channel instead of 144, F(3×3, 3×3) 25 per 9 instead of 81, F(3, 5) 7 per 3 instead of 15.
 //!
-//! The input codes less their zero points (so that the padding is real zero) are transformed in i32
-//! and fit i16 (|Bᵀ d B| ≤ 4·255, |Bᵀ d| ≤ 10·255); the kernels are transformed by integer matrices
-//! (`2G` of F(2, 3), the unscaled Vandermonde rows of F(2, 5)) and fit i16 too (≤ 9·127, ≤ 31·127),
-//! so each product is one lane of `vpmaddwd`, over a pair of input channels. Every sum is i32
-//! modulo 2³², where the transforms are identities: `Aᵀ M A` is `SCALE` times the direct
-//! convolution's sum, which fits i32 (checked when the weights are packed), so dividing by `SCALE`
-//! gives that sum exactly, and the requantized output is the direct convolution's, bit for bit.
-//! F(4×4, 3×3) and F(4, 5), which the float types use, need fractions whose common denominators
-//! overflow i16. With VNNI the direct tile (`vpdpbusd`, 4 products per lane) makes more products per
-//! instruction than the transform saves, so only AVX2 runs this (`ConvElement::runs_fast`).
+//! Each algorithm is a Toom–Cook table in integers (`Toom`): `Bᵀ` and `G` (the powers of each point)
+//! are integer matrices, and `Aᵀ` carries every fraction times a common `scale`. The input codes less
+//! their zero points (so that the padding is real zero) are transformed in i32 and fit i16, and so do
+//! the transformed kernels, so each product is one lane of `vpmaddwd` over a pair of input channels.
+//! Every sum is i32 modulo 2³², where the transforms are identities: `Aᵀ M A` is `scale` (`scale²`
+//! in 2-D) times the direct convolution's sum, which is small enough (checked when the weights are
+//! packed) to be recovered exactly from that modulo 2³² (`Divider`). The requantized output is then
+//! the direct convolution's, bit for bit, whatever the tiling. With VNNI the direct tile (`vpdpbusd`,
+//! 4 products per lane) makes more products per instruction than the transform saves, so only AVX2
+//! runs this (`ConvElement::runs_transformed`).
 
 use super::isa::{Isa, IsaToken};
 use super::layout::Layout;
 use super::requant::{store_codes, Requant};
 use super::shape::{ConvShape, NR};
 use super::winograd::{
-    bt6, for_each_run, output_pixels, patch_pixels, times, transform_3x3, F2x2K3x3, RunGeometry,
+    for_each_run, output_pixels, patch_pixels, separable, times, transform_3x3, RunGeometry,
     Scheme, Target, Tiles, SLOT,
 };
 use std::num::Wrapping;
@@ -35,79 +35,249 @@ type Z = Wrapping<i32>;
 const LANES: usize = 16;
 const PRODUCT_ROWS: usize = 6;
 
+/// F(m, r) on `A = m + r − 1` points in integers: `Aᵀ[(G g) ⊙ (Bᵀ d)] = scale · (g ⋆ d)`.
+struct Toom<const A: usize, const M: usize, const R: usize> {
+    bt: [[i32; A]; A],
+    g: [[i32; R]; A],
+    at: [[i32; A]; M],
+    scale: i32,
+}
+
+/// The largest row sum of |entries|: what a matrix multiplies the largest input by.
+const fn gain<const K: usize, const N: usize>(m: &[[i32; K]; N]) -> i64 {
+    let (mut best, mut i) = (0, 0);
+    while i < N {
+        let (mut sum, mut k) = (0, 0);
+        while k < K {
+            sum += m[i][k].unsigned_abs() as i64;
+            k += 1;
+        }
+        if sum > best {
+            best = sum;
+        }
+        i += 1;
+    }
+    best
+}
+
+/// F(3, 3) on the points 0, ±1, 2, ∞.
+const F3K3: Toom<5, 3, 3> = Toom {
+    bt: [
+        [2, -1, -2, 1, 0],
+        [0, -2, -1, 1, 0],
+        [0, 2, -3, 1, 0],
+        [0, -1, 0, 1, 0],
+        [0, 2, -1, -2, 1],
+    ],
+    g: [[1, 0, 0], [1, 1, 1], [1, -1, 1], [1, 2, 4], [0, 0, 1]],
+    at: [[3, -3, -1, 1, 0], [0, -3, 1, 2, 0], [0, -3, -1, 4, 6]],
+    scale: 6,
+};
+
+/// F(4, 3) on the points 0, ±1, ±2, ∞.
+const F4K3: Toom<6, 4, 3> = Toom {
+    bt: [
+        [4, 0, -5, 0, 1, 0],
+        [0, -4, -4, 1, 1, 0],
+        [0, 4, -4, -1, 1, 0],
+        [0, -2, -1, 2, 1, 0],
+        [0, 2, -1, -2, 1, 0],
+        [0, 4, 0, -5, 0, 1],
+    ],
+    g: [
+        [1, 0, 0],
+        [1, 1, 1],
+        [1, -1, 1],
+        [1, 2, 4],
+        [1, -2, 4],
+        [0, 0, 1],
+    ],
+    at: [
+        [6, -4, -4, 1, 1, 0],
+        [0, -4, 4, 2, -2, 0],
+        [0, -4, -4, 4, 4, 0],
+        [0, -4, 4, 8, -8, 24],
+    ],
+    scale: 24,
+};
+
+/// F(3, 5) on the points 0, ±1, ±2, ½, ∞ (½'s powers times 16).
+const F3K5: Toom<7, 3, 5> = Toom {
+    bt: [
+        [-4, 8, 5, -10, -1, 2, 0],
+        [0, 4, -4, -9, 1, 2, 0],
+        [0, -4, 12, -7, -3, 2, 0],
+        [0, 2, -3, -4, 3, 2, 0],
+        [0, -2, 5, 0, -5, 2, 0],
+        [0, 4, 0, -5, 0, 1, 0],
+        [0, -4, 8, 5, -10, -1, 2],
+    ],
+    g: [
+        [1, 0, 0, 0, 0],
+        [1, 1, 1, 1, 1],
+        [1, -1, 1, -1, 1],
+        [1, 2, 4, 8, 16],
+        [1, -2, 4, -8, 16],
+        [16, 8, 4, 2, 1],
+        [0, 0, 0, 0, 1],
+    ],
+    at: [
+        [-90, -60, 20, 5, -3, 16, 0],
+        [0, -60, -20, 10, 6, 8, 0],
+        [0, -60, 20, 20, -12, 4, 180],
+    ],
+    scale: 360,
+};
+
+/// `m x` in the ring.
+#[inline(always)]
+fn apply<const I: usize, const O: usize>(m: &[[i32; I]; O], x: [Z; I]) -> [Z; O] {
+    std::array::from_fn(|i| (0..I).fold(Z::default(), |sum, k| sum + Wrapping(m[i][k]) * x[k]))
+}
+
+/// Exact division by `scale = 2^shift · odd` of a multiple `y = scale · q` known modulo 2³², for
+/// |q| < 2^(31 − shift): `y >> shift` is `odd · q` modulo 2^(32 − shift), the odd part's inverse
+/// modulo 2³² takes it to `q` there, and the shift back sign-extends it.
+#[derive(Clone, Copy)]
+struct Divider {
+    shift: u32,
+    inverse: u32,
+}
+
+impl Divider {
+    const fn new(scale: i32) -> Divider {
+        let shift = scale.trailing_zeros();
+        let odd = (scale >> shift) as u32;
+        // Newton's iteration doubles the correct low bits: 3 (odd² ≡ 1 mod 8), 6, 12, 24, 48.
+        let mut inverse = odd;
+        let mut i = 0;
+        while i < 4 {
+            inverse = inverse.wrapping_mul(2u32.wrapping_sub(odd.wrapping_mul(inverse)));
+            i += 1;
+        }
+        Divider { shift, inverse }
+    }
+
+    #[inline(always)]
+    fn quotient(self, y: i32) -> i32 {
+        (((y as u32 >> self.shift).wrapping_mul(self.inverse) << self.shift) as i32) >> self.shift
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Algorithm {
-    /// F(2×2, 3×3): 3×3 kernel, padding 1.
-    F2x2K3x3,
-    /// F(2, 5) along rows: 1×5 kernel, padding (0, 2).
-    F2K1x5,
-    /// F(2, 5) along columns: 5×1 kernel, padding (2, 0).
-    F2K5x1,
+    /// F(4×4, 3×3): 3×3 kernel, padding 1, few input channels.
+    F4x4K3x3,
+    /// F(3×3, 3×3): 3×3 kernel, padding 1.
+    F3x3K3x3,
+    /// F(3, 5) along rows: 1×5 kernel, padding (0, 2).
+    F3K1x5,
+    /// F(3, 5) along columns: 5×1 kernel, padding (2, 0).
+    F3K5x1,
 }
 
-/// An exact scheme: its integer kernel transform, and the factor its outputs carry.
+/// An exact scheme: its kernel transform, the factor its outputs carry, and the largest transformed
+/// input (from codes less zero points, |d| ≤ 255) and kernel (from |g| ≤ 127) it makes.
 trait Exact<const P: usize, const O: usize>: Scheme<Z, P, O> {
     const SCALE: i32;
+    const V_BOUND: i64;
+    const U_BOUND: i64;
+    const DIVIDER: Divider = Divider::new(Self::SCALE);
+    fn kernel(g: &[i32]) -> Vec<i32>;
+
+    /// Whether the scheme is exact for `s` and a run of its tiles fits a slot: its largest sum
+    /// within the `Divider`'s range (the transformed values fit i16 and their pair sums i32 for
+    /// every shape, checked when compiled).
+    fn fits(s: &ConvShape) -> bool {
+        const {
+            let i16_max = i16::MAX as i64;
+            assert!(Self::V_BOUND <= i16_max && Self::U_BOUND <= i16_max);
+            assert!(2 * Self::V_BOUND * Self::U_BOUND <= i32::MAX as i64);
+        };
+        let largest = (s.cin * s.taps()) as i64 * 255 * 127;
+        let slot = P * (s.cin / 2 + s.cout.next_multiple_of(LANES));
+        largest < 1 << (31 - Self::SCALE.trailing_zeros()) && slot <= SLOT
+    }
 }
 
-/// `2G` of F(2, 3) on the points 0, ±1, ∞: `4·Aᵀ[(2G g 2Gᵀ) ⊙ (Bᵀ d B)]A` is the convolution.
-const F2K3_G2: [[i32; 3]; 4] = [[2, 0, 0], [1, 1, 1], [1, -1, 1], [0, 0, 2]];
+/// F(m×m, 3×3) from the 1-D table: both transforms applied along columns and then rows.
+struct Square<const A: usize, const M: usize>;
 
-impl Exact<16, 4> for F2x2K3x3 {
-    const SCALE: i32 = 4;
+macro_rules! square {
+    ($toom:ident, $a:literal, $m:literal) => {
+        impl Scheme<Z, { $a * $a }, { $m * $m }> for Square<$a, $m> {
+            const TILE: (usize, usize) = ($m, $m);
+            const PATCH: (usize, usize) = ($a, $a);
+            const PAD: (usize, usize) = (1, 1);
+
+            #[inline(always)]
+            fn input<const N: usize>(d: &[[Z; N]; $a * $a]) -> [[Z; N]; $a * $a] {
+                separable(d, |x| apply(&$toom.bt, x))
+            }
+
+            #[inline(always)]
+            fn output<const N: usize>(m: &[[Z; N]; $a * $a]) -> [[Z; N]; $m * $m] {
+                separable(m, |x| apply(&$toom.at, x))
+            }
+        }
+
+        impl Exact<{ $a * $a }, { $m * $m }> for Square<$a, $m> {
+            const SCALE: i32 = $toom.scale * $toom.scale;
+            const V_BOUND: i64 = 255 * gain(&$toom.bt).pow(2);
+            const U_BOUND: i64 = 127 * gain(&$toom.g).pow(2);
+            fn kernel(g: &[i32]) -> Vec<i32> {
+                transform_3x3(std::array::from_fn(|i| g[i]), &$toom.g)
+            }
+        }
+    };
 }
+square!(F3K3, 5, 3);
+square!(F4K3, 6, 4);
 
-/// `G` of F(2, 5) on the points 0, ±1, ±2, ∞ with each row's fraction `1/Π(pᵢ − pⱼ)` left out (the
-/// powers of its point): `Aᵀ` below carries 24 over each of them, so the outputs carry 24.
-const F2K5_G: [[i32; 5]; 6] = [
-    [1, 0, 0, 0, 0],
-    [1, 1, 1, 1, 1],
-    [1, -1, 1, -1, 1],
-    [1, 2, 4, 8, 16],
-    [1, -2, 4, -8, 16],
-    [0, 0, 0, 0, 1],
-];
+/// F(3, 5) along rows (1×5 kernel) or, `ALONG_COLUMNS`, along columns (5×1).
+struct F3K5Line<const ALONG_COLUMNS: bool>;
 
-/// F(2, 5) along rows (1×5 kernel) or, `ALONG_COLUMNS`, along columns (5×1): the inputs' transform
-/// is the float F(4, 3)'s `bt6` (the same points).
-struct F2K5<const ALONG_COLUMNS: bool>;
-
-impl<const ALONG_COLUMNS: bool> Scheme<Z, 6, 2> for F2K5<ALONG_COLUMNS> {
-    const TILE: (usize, usize) = if ALONG_COLUMNS { (2, 1) } else { (1, 2) };
-    const PATCH: (usize, usize) = if ALONG_COLUMNS { (6, 1) } else { (1, 6) };
+impl<const ALONG_COLUMNS: bool> Scheme<Z, 7, 3> for F3K5Line<ALONG_COLUMNS> {
+    const TILE: (usize, usize) = if ALONG_COLUMNS { (3, 1) } else { (1, 3) };
+    const PATCH: (usize, usize) = if ALONG_COLUMNS { (7, 1) } else { (1, 7) };
     const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
 
     #[inline(always)]
-    fn input<const N: usize>(d: &[[Z; N]; 6]) -> [[Z; N]; 6] {
-        let mut v = [[Z::default(); N]; 6];
-        for l in 0..N {
-            for (xi, x) in bt6(std::array::from_fn(|k| d[k][l]))
-                .into_iter()
-                .enumerate()
-            {
-                v[xi][l] = x;
-            }
-        }
-        v
+    fn input<const N: usize>(d: &[[Z; N]; 7]) -> [[Z; N]; 7] {
+        lanes_apply(&F3K5.bt, d)
     }
 
-    /// `Aᵀ m` with the column of point p scaled by `24/Π(p − q)` (6, 4, 4, 1, 1; 24 for ∞), in the
-    /// row signs `bt6` gives.
     #[inline(always)]
-    fn output<const N: usize>(m: &[[Z; N]; 6]) -> [[Z; N]; 2] {
-        let (two, four, six, scale) = (Wrapping(2), Wrapping(4), Wrapping(6), Wrapping(24));
-        let mut y = [[Z::default(); N]; 2];
-        for l in 0..N {
-            let [m0, m1, m2, m3, m4, m5] = std::array::from_fn(|k| m[k][l]);
-            y[0][l] = six * m0 + four * (m1 + m2) + (m3 + m4);
-            y[1][l] = four * (m1 - m2) + two * (m3 - m4) + scale * m5;
-        }
-        y
+    fn output<const N: usize>(m: &[[Z; N]; 7]) -> [[Z; N]; 3] {
+        lanes_apply(&F3K5.at, m)
     }
 }
 
-impl<const ALONG_COLUMNS: bool> Exact<6, 2> for F2K5<ALONG_COLUMNS> {
-    const SCALE: i32 = 24;
+impl<const ALONG_COLUMNS: bool> Exact<7, 3> for F3K5Line<ALONG_COLUMNS> {
+    const SCALE: i32 = F3K5.scale;
+    const V_BOUND: i64 = 255 * gain(&F3K5.bt);
+    const U_BOUND: i64 = 127 * gain(&F3K5.g);
+    fn kernel(g: &[i32]) -> Vec<i32> {
+        times(&F3K5.g, std::array::from_fn(|k| g[k])).to_vec()
+    }
+}
+
+/// `apply` to each of the `N` channels of a 1-D patch.
+#[inline(always)]
+fn lanes_apply<const N: usize, const I: usize, const O: usize>(
+    m: &[[i32; I]; O],
+    x: &[[Z; N]; I],
+) -> [[Z; N]; O] {
+    let mut y = [[Z::default(); N]; O];
+    for l in 0..N {
+        for (o, v) in apply(m, std::array::from_fn(|k| x[k][l]))
+            .into_iter()
+            .enumerate()
+        {
+            y[o][l] = v;
+        }
+    }
+    y
 }
 
 /// Two i16 values in one i32, `lo` in the low half: the operand order of `vpmaddwd`.
@@ -142,29 +312,32 @@ impl QWinograd {
     /// 16 outputs, a run of tiles fitting a slot, and `SCALE` times the largest possible sum inside i32.
     pub fn new(shape: &ConvShape, wq: &[i8], input_zeros: &[i32]) -> Option<QWinograd> {
         let s = shape;
-        let (algorithm, positions, scale) = match (s.kh, s.kw, s.pad_h, s.pad_w) {
-            (3, 3, 1, 1) => (Algorithm::F2x2K3x3, 16, F2x2K3x3::SCALE),
-            (1, 5, 0, 2) => (Algorithm::F2K1x5, 6, F2K5::<false>::SCALE),
-            (5, 1, 2, 0) => (Algorithm::F2K5x1, 6, F2K5::<true>::SCALE),
-            _ => return None,
-        };
-        let (kp, cp) = (s.cin / 2, s.cout.next_multiple_of(LANES));
-        let largest_sum = (s.cin * s.taps()) as i64 * 255 * 127 * i64::from(scale);
-        let fits = s.cin.is_multiple_of(2)
-            && positions * (kp + cp) <= SLOT
-            && largest_sum <= i64::from(i32::MAX);
-        if !(s.stride == 1 && s.cout >= 16 && fits) {
+        if s.stride != 1 || s.cout < 16 || !s.cin.is_multiple_of(2) {
             return None;
         }
+        type Kernel = fn(&[i32]) -> Vec<i32>;
+        let (algorithm, positions, kernel): (_, usize, Kernel) =
+            match (s.kh, s.kw, s.pad_h, s.pad_w) {
+                (3, 3, 1, 1) if Square::<6, 4>::fits(s) => {
+                    (Algorithm::F4x4K3x3, 36, Square::<6, 4>::kernel)
+                }
+                (3, 3, 1, 1) if Square::<5, 3>::fits(s) => {
+                    (Algorithm::F3x3K3x3, 25, Square::<5, 3>::kernel)
+                }
+                (1, 5, 0, 2) if F3K5Line::<false>::fits(s) => {
+                    (Algorithm::F3K1x5, 7, F3K5Line::<false>::kernel)
+                }
+                (5, 1, 2, 0) if F3K5Line::<true>::fits(s) => {
+                    (Algorithm::F3K5x1, 7, F3K5Line::<true>::kernel)
+                }
+                _ => return None,
+            };
+        let (kp, cp) = (s.cin / 2, s.cout.next_multiple_of(LANES));
         let mut u = vec![0i32; positions * kp * cp];
         for (oi, filter) in wq.chunks_exact(s.cin * s.taps()).enumerate() {
             for (ii, g) in filter.chunks_exact(s.taps()).enumerate() {
                 let g: Vec<i32> = g.iter().map(|&v| i32::from(v)).collect();
-                let t = match algorithm {
-                    Algorithm::F2x2K3x3 => transform_3x3(std::array::from_fn(|i| g[i]), &F2K3_G2),
-                    _ => times(&F2K5_G, std::array::from_fn(|k| g[k])).to_vec(),
-                };
-                for (xi, v) in t.into_iter().enumerate() {
+                for (xi, v) in kernel(&g).into_iter().enumerate() {
                     let panel = xi * cp + oi / LANES * LANES;
                     let at = &mut u[(panel * kp) + ii / 2 * LANES + oi % LANES];
                     let (lo, hi) = halves(*at);
@@ -255,9 +428,10 @@ pub fn qwinograd_conv2d(
     };
     let first = rows.start;
     match w.algorithm {
-        Algorithm::F2x2K3x3 => run::<F2x2K3x3, 16, 4>(&job, first, out, scratch),
-        Algorithm::F2K1x5 => run::<F2K5<false>, 6, 2>(&job, first, out, scratch),
-        Algorithm::F2K5x1 => run::<F2K5<true>, 6, 2>(&job, first, out, scratch),
+        Algorithm::F4x4K3x3 => run::<Square<6, 4>, 36, 16>(&job, first, out, scratch),
+        Algorithm::F3x3K3x3 => run::<Square<5, 3>, 25, 9>(&job, first, out, scratch),
+        Algorithm::F3K1x5 => run::<F3K5Line<false>, 7, 3>(&job, first, out, scratch),
+        Algorithm::F3K5x1 => run::<F3K5Line<true>, 7, 3>(&job, first, out, scratch),
     }
 }
 
@@ -408,7 +582,7 @@ fn output_chunk<S: Exact<P, O>, const P: usize, const O: usize>(
         if let Some(px) = px {
             let mut acc = [0i32; LANES];
             for l in 0..LANES {
-                acc[l] = bias[l].wrapping_add(values[l].0 / S::SCALE);
+                acc[l] = bias[l].wrapping_add(S::DIVIDER.quotient(values[l].0));
             }
             let dst = &mut target.out[px + start..][..n];
             store_codes(job.isa, &acc, rq, lane, job.relu, dst);
@@ -564,7 +738,9 @@ mod tests {
             ((3, 3), (1, 1, 4, 16), true),
             ((3, 3), (5, 7, 20, 40), false),
             ((3, 3), (9, 300, 64, 126), true),
+            ((3, 3), (7, 10, 112, 32), true),
             ((3, 3), (4, 11, 256, 192), false),
+            ((3, 3), (8, 40, 128, 64), true),
             ((1, 5), (3, 7, 24, 32), true),
             ((1, 5), (2, 150, 384, 128), false),
             ((5, 1), (7, 3, 8, 48), false),
@@ -598,7 +774,7 @@ mod tests {
             };
             let row_len = ol.w * ol.stride;
             for isa in IsaToken::available() {
-                for band in [h, 2, 4] {
+                for band in [h, 2, 3, 4, 5] {
                     let mut fast = vec![7u8; ol.span()];
                     let mut scratch = vec![0i32; SCRATCH];
                     for y in (0..h).step_by(band) {
@@ -641,18 +817,35 @@ mod tests {
         }
     }
 
-    /// Reductions whose largest sum times `SCALE` would leave i32 have no transformed form.
+    /// Each shape gets the algorithm with the fewest products whose largest sum the divider
+    /// recovers, and none past every algorithm's range.
     #[test]
-    fn only_sums_that_fit_have_a_transformed_form() {
-        let form = |kh, kw, cin| {
+    fn each_shape_gets_the_largest_exact_algorithm() {
+        let algorithm = |kh, kw, cin| {
             let shape = ConvShape::new(16, cin, kh, kw, 1, kh / 2, kw / 2);
             let wq = vec![1i8; 16 * cin * kh * kw];
-            QWinograd::new(&shape, &wq, &vec![0; cin]).is_some()
+            QWinograd::new(&shape, &wq, &vec![0; cin]).map(|w| w.algorithm)
         };
-        assert!(form(1, 5, 548));
-        assert!(!form(1, 5, 556));
-        assert!(form(3, 3, 1840));
-        assert!(!form(3, 3, 1844));
-        assert!(!form(5, 5, 16));
+        assert_eq!(algorithm(3, 3, 112), Some(Algorithm::F4x4K3x3));
+        assert_eq!(algorithm(3, 3, 116), Some(Algorithm::F3x3K3x3));
+        assert_eq!(algorithm(3, 3, 1840), Some(Algorithm::F3x3K3x3));
+        assert_eq!(algorithm(3, 3, 1844), None);
+        assert_eq!(algorithm(1, 5, 1656), Some(Algorithm::F3K1x5));
+        assert_eq!(algorithm(5, 1, 1656), Some(Algorithm::F3K5x1));
+        assert_eq!(algorithm(1, 5, 1660), None);
+        assert_eq!(algorithm(5, 5, 16), None);
+    }
+
+    /// The divider inverts every scale's multiples over the whole range it is used for.
+    #[test]
+    fn the_divider_is_exact_over_its_range() {
+        for scale in [36, 576, 360] {
+            let d = Divider::new(scale);
+            let limit = 1i64 << (31 - scale.trailing_zeros());
+            for q in [-limit, -limit + 1, -12345, -1, 0, 1, 7, 99991, limit - 1] {
+                let y = (q * i64::from(scale)) as u64 as u32 as i32;
+                assert_eq!(i64::from(d.quotient(y)), q, "{scale}·{q}");
+            }
+        }
     }
 }

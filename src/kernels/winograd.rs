@@ -57,22 +57,11 @@ enum Algorithm {
 pub(super) trait Ring:
     Copy + Default + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
 {
-    fn of(small: i16) -> Self;
 }
 
-impl Ring for f32 {
-    #[inline(always)]
-    fn of(small: i16) -> f32 {
-        f32::from(small)
-    }
-}
+impl Ring for f32 {}
 
-impl Ring for Wrapping<i32> {
-    #[inline(always)]
-    fn of(small: i16) -> Wrapping<i32> {
-        Wrapping(i32::from(small))
-    }
-}
+impl Ring for Wrapping<i32> {}
 
 /// One algorithm's tile geometry and transforms in ring `R`; `P` positions per input patch, `O`
 /// outputs per tile.
@@ -91,7 +80,7 @@ pub(super) trait Scheme<R: Ring, const P: usize, const O: usize> {
 /// A 1-D transform `f` applied to the columns of an `I×I` patch (row-major, `N` channels at once) and
 /// then to the rows of the result: the `O×O` patch `Fᵀ x F` (`P = I·I`, `Q = O·O`).
 #[inline(always)]
-fn separable<
+pub(super) fn separable<
     R: Ring,
     const N: usize,
     const I: usize,
@@ -121,32 +110,32 @@ fn separable<
     y
 }
 
-pub(super) struct F2x2K3x3;
+struct F2x2K3x3;
 
 /// `Bᵀ x` of F(2, 3) on the points 0, ±1, ∞.
 #[inline(always)]
-fn bt4<R: Ring>([a, b, c, d]: [R; 4]) -> [R; 4] {
+fn bt4([a, b, c, d]: [f32; 4]) -> [f32; 4] {
     [a - c, b + c, c - b, b - d]
 }
 
 /// `Aᵀ m` of F(2, 3).
 #[inline(always)]
-fn at4<R: Ring>([a, b, c, d]: [R; 4]) -> [R; 2] {
+fn at4([a, b, c, d]: [f32; 4]) -> [f32; 2] {
     [a + b + c, b - c - d]
 }
 
-impl<R: Ring> Scheme<R, 16, 4> for F2x2K3x3 {
+impl Scheme<f32, 16, 4> for F2x2K3x3 {
     const TILE: (usize, usize) = (2, 2);
     const PATCH: (usize, usize) = (4, 4);
     const PAD: (usize, usize) = (1, 1);
 
     #[inline(always)]
-    fn input<const N: usize>(d: &[[R; N]; 16]) -> [[R; N]; 16] {
+    fn input<const N: usize>(d: &[[f32; N]; 16]) -> [[f32; N]; 16] {
         separable(d, bt4)
     }
 
     #[inline(always)]
-    fn output<const N: usize>(m: &[[R; N]; 16]) -> [[R; N]; 4] {
+    fn output<const N: usize>(m: &[[f32; N]; 16]) -> [[f32; N]; 4] {
         separable(m, at4)
     }
 }
@@ -161,18 +150,17 @@ const F2K3_G: [[f64; 3]; 4] = [
 
 struct F4x4K3x3;
 
-/// `Bᵀ x` on the points 0, ±1, ±2, ∞ (of F(4, 3) here and of F(2, 5) in `qwinograd`), its rows
-/// scaled to small integers (by 4, 6, 6, 24, 24, 1; `F4K3_G` holds the inverse factors).
+/// `Bᵀ x` of F(4, 3) on the points 0, ±1, ±2, ∞, its rows scaled to small integers (by 4, 6, 6, 24,
+/// 24, 1; `F4K3_G` holds the inverse factors).
 #[inline(always)]
-pub(super) fn bt6<R: Ring>([x0, x1, x2, x3, x4, x5]: [R; 6]) -> [R; 6] {
-    let (two, four, five) = (R::of(2), R::of(4), R::of(5));
+fn bt6([x0, x1, x2, x3, x4, x5]: [f32; 6]) -> [f32; 6] {
     [
-        four * x0 - five * x2 + x4,
-        four * (x1 + x2) - (x3 + x4),
-        four * (x2 - x1) + (x3 - x4),
-        two * (x3 - x1) + (x4 - x2),
-        two * (x1 - x3) + (x4 - x2),
-        four * x1 - five * x3 + x5,
+        4.0 * x0 - 5.0 * x2 + x4,
+        4.0 * (x1 + x2) - (x3 + x4),
+        4.0 * (x2 - x1) + (x3 - x4),
+        2.0 * (x3 - x1) + (x4 - x2),
+        2.0 * (x1 - x3) + (x4 - x2),
+        4.0 * x1 - 5.0 * x3 + x5,
     ]
 }
 
@@ -464,6 +452,8 @@ fn run<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>(
     out: &mut [T],
     scratch: &mut [f32],
 ) {
+    // Float outputs depend on their tile's other values: a band's tiles must be the whole output's.
+    assert_eq!(first_row % S::TILE.0, 0, "a band starts on a tile row");
     let geometry = RunGeometry {
         tile: S::TILE,
         ol: job.ol,
@@ -486,8 +476,9 @@ pub(super) struct RunGeometry {
     pub mr: usize,
 }
 
-/// Splits the tile rows of `g` into `TASKS` tasks, each with its own output rows and slot of
-/// `scratch` (`SCRATCH` elements), and calls `process` on each run of tiles in turn.
+/// Splits the output rows of `g` from `first_row` on into tile rows (the first starting there) and
+/// those into `TASKS` tasks, each with its own output rows and slot of `scratch` (`SCRATCH`
+/// elements), and calls `process` on each run of tiles in turn.
 pub(super) fn for_each_run<T: Send, E: Send>(
     g: RunGeometry,
     out: &mut [T],
@@ -495,10 +486,8 @@ pub(super) fn for_each_run<T: Send, E: Send>(
     process: impl Fn(Tiles, &mut [E], Target<T>) + Sync,
 ) {
     let (th, tw) = g.tile;
-    assert_eq!(g.first_row % th, 0, "a band starts on a tile row");
-    let (first_tile_row, tile_cols) = (g.first_row / th, g.ol.w.div_ceil(tw));
-    let end_tile_row = g.ol.h.div_ceil(th);
-    let rows_per_task = (end_tile_row - first_tile_row).div_ceil(TASKS).max(1);
+    let (tile_rows, tile_cols) = ((g.ol.h - g.first_row).div_ceil(th), g.ol.w.div_ceil(tw));
+    let rows_per_task = tile_rows.div_ceil(TASKS).max(1);
     let row_len = g.ol.w * g.ol.stride;
     // As few runs as the slot allows, of even lengths, in whole register tiles of pixels where the
     // slot holds them (a short last run would waste most of its tiles).
@@ -512,17 +501,17 @@ pub(super) fn for_each_run<T: Send, E: Send>(
         .zip(scratch[..SCRATCH].par_chunks_mut(SLOT))
         .enumerate()
         .for_each(|(task, (out_rows, slot))| {
-            let first = first_tile_row + task * rows_per_task;
-            for ty in first..(first + rows_per_task).min(end_tile_row) {
+            let first = task * rows_per_task;
+            for ty in first..(first + rows_per_task).min(tile_rows) {
                 for tx in (0..tile_cols).step_by(tiles_per_run) {
                     let tiles = Tiles {
-                        ty,
+                        y: g.first_row + ty * th,
                         tx,
                         count: tiles_per_run.min(tile_cols - tx),
                     };
                     let target = Target {
                         out: &mut *out_rows,
-                        origin: th * first,
+                        origin: g.first_row + first * th,
                     };
                     process(tiles, slot, target);
                 }
@@ -530,10 +519,10 @@ pub(super) fn for_each_run<T: Send, E: Send>(
         });
 }
 
-/// `count` consecutive tiles of tile row `ty`, from tile column `tx`.
+/// `count` consecutive tiles of the tile row whose first output row is `y`, from tile column `tx`.
 #[derive(Clone, Copy)]
 pub(super) struct Tiles {
-    pub ty: usize,
+    pub y: usize,
     pub tx: usize,
     pub count: usize,
 }
@@ -592,7 +581,7 @@ pub(super) fn patch_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O:
     tile: usize,
     il: Layout,
 ) -> [Option<usize>; P] {
-    let y0 = (tiles.ty * S::TILE.0) as isize - S::PAD.0 as isize;
+    let y0 = tiles.y as isize - S::PAD.0 as isize;
     let x0 = ((tiles.tx + tile) * S::TILE.1) as isize - S::PAD.1 as isize;
     std::array::from_fn(|k| {
         let (y, x) = (
@@ -613,7 +602,7 @@ pub(super) fn output_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O
     ol: Layout,
     origin: usize,
 ) -> [Option<usize>; O] {
-    let (y0, x0) = (tiles.ty * S::TILE.0, (tiles.tx + tile) * S::TILE.1);
+    let (y0, x0) = (tiles.y, (tiles.tx + tile) * S::TILE.1);
     std::array::from_fn(|i| {
         let (oy, ox) = (y0 + i / S::TILE.1, x0 + i % S::TILE.1);
         (oy < ol.h && ox < ol.w).then(|| ol.at(oy - origin, ox))
