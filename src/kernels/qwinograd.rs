@@ -392,8 +392,8 @@ pub struct QConv<'a> {
 }
 
 /// `out = requant(conv(input))` of output rows `rows` only, exactly as the direct int8 convolution
-/// computes it (same contract as `conv2d_rows`; `rows.start` a multiple of the tile height);
-/// `scratch` holds at least `SCRATCH` elements.
+/// computes it (same contract as `conv2d_rows`; the tiles start at `rows.start`, which the exact
+/// arithmetic makes as good as any other start); `scratch` holds at least `SCRATCH` elements.
 #[allow(clippy::too_many_arguments)]
 pub fn qwinograd_conv2d(
     isa: IsaToken,
