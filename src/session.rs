@@ -197,8 +197,6 @@ pub struct Session<'a> {
     memory: Memory<'a>,
     /// The network's part of the arena (a stream keeps its own buffers after it).
     net_words: usize,
-    /// The fast kernels' part at the end of the network's (see `Ctx::kernel_scratch`).
-    kernel_words: usize,
     budget: Budget,
     control: Arc<RunControl>,
     /// The message of the engine panic that poisoned the session, if one did.
@@ -454,7 +452,6 @@ impl<'a> Session<'a> {
             driver,
             memory,
             net_words: options.plan_words(Some(model), plan)?,
-            kernel_words: Plan::kernel_scratch_words(),
             budget: Budget::default(),
             control: Arc::new(RunControl(AtomicU8::new(IDLE))),
             poisoned: None,
@@ -547,7 +544,9 @@ impl<'a> Session<'a> {
             )));
         }
         let (arena, extra) = arena.split_at_mut(self.net_words);
-        let (arena, kernel_words) = arena.split_at_mut(self.net_words - self.kernel_words);
+        // The transformed convolutions' scratch is the end of the network's part (`Ctx::kernel_scratch`).
+        let (arena, kernel_words) =
+            arena.split_at_mut(self.net_words - Plan::kernel_scratch_words());
         let net = self.model.net(self.options.precision)?;
         let control = &*self.control;
         let cancelled = || control.cancelled();
@@ -563,7 +562,6 @@ impl<'a> Session<'a> {
                 panic!("test-induced panic (csflow::testing::panic_on_next_run)");
             }
             if let Some(work) = work.take() {
-                let has_scratch = !kernel_words.is_empty();
                 let kernel_scratch = Mutex::new(&mut *kernel_words);
                 result = Some(work(Run {
                     net,
@@ -573,7 +571,7 @@ impl<'a> Session<'a> {
                         cancelled: &cancelled,
                         observer,
                         clock: timing.then_some(clock),
-                        kernel_scratch: has_scratch.then_some(&kernel_scratch),
+                        kernel_scratch: &kernel_scratch,
                     },
                     plan,
                     iters,

@@ -309,7 +309,7 @@ pub struct QWinograd {
 impl QWinograd {
     /// The exact transformed form of an int8 convolution of `shape` (weights `wq` in PyTorch order,
     /// `input_zeros` per input channel), when it has one: the algorithms' shapes, stride 1, at least
-    /// 16 outputs, a run of tiles fitting a slot, and `SCALE` times the largest possible sum inside i32.
+    /// 16 outputs, and the first algorithm of the shape that `Exact::fits` (fewest products first).
     pub fn new(shape: &ConvShape, wq: &[i8], input_zeros: &[i32]) -> Option<QWinograd> {
         let s = shape;
         if s.stride != 1 || s.cout < 16 || !s.cin.is_multiple_of(2) {

@@ -27,7 +27,7 @@ pub struct Ctx<'a> {
     pub clock: Option<&'a StageClock>,
     /// The transformed convolutions' scratch. Convolutions run one at a time, each using all the
     /// workers inside, so one convolution holds it at a time; the lock is never contended.
-    pub kernel_scratch: Option<&'a Mutex<&'a mut [f32]>>,
+    pub kernel_scratch: &'a Mutex<&'a mut [f32]>,
 }
 
 impl Ctx<'_> {
@@ -84,9 +84,11 @@ impl Ctx<'_> {
     ) {
         let s = conv.shape;
         self.count_macs(rows.len() * ol.w * s.cout * s.cin * s.taps());
-        let transformed = self.kernel_scratch;
-        if let Some(scratch) = transformed.filter(|_| T::runs_transformed(&conv, self.isa.isa())) {
-            let mut words = scratch.lock().unwrap_or_else(PoisonError::into_inner);
+        if T::runs_transformed(&conv, self.isa.isa()) {
+            let mut words = self
+                .kernel_scratch
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner);
             let scratch = Carver::new(&mut words).take::<T::Scratch>(winograd::SCRATCH);
             return T::run_transformed(self.isa, conv, input, il, out, ol, rows, relu, scratch);
         }
@@ -191,7 +193,7 @@ impl<'a> Ctx<'a> {
             cancelled: &never,
             observer: None,
             clock: None,
-            kernel_scratch: Some(kernel_scratch),
+            kernel_scratch,
         }
     }
 }
