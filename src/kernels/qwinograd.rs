@@ -18,17 +18,80 @@ use super::layout::Layout;
 use super::requant::{store_codes, Requant};
 use super::shape::{ConvShape, NR};
 use super::winograd::{
-    for_each_run, output_pixels, patch_pixels, separable, times, transform_3x3, RunGeometry,
-    Scheme, Target, Tiles, SLOT,
+    for_each_run, output_pixels, patch_pixels, separable, times, transform_3x3, Geometry, Ring,
+    RunGeometry, Target, Tiles, SLOT,
 };
 use std::num::Wrapping;
-use std::ops::Range;
+use std::ops::{Add, Mul, Range, Sub};
 
 /// Elements of scratch `qwinograd_conv2d` needs (as i32).
 pub const SCRATCH: usize = super::winograd::SCRATCH;
 
-/// The ring the transforms run in.
+/// The ring the kernel transforms and the sums run in.
 type Z = Wrapping<i32>;
+
+/// `N` channels of one value, operated on together (a vector register or two once inlined into
+/// `IsaToken::vectorised` code).
+#[derive(Clone, Copy)]
+struct Lanes<T, const N: usize>([T; N]);
+
+/// Transformed inputs: exact in i16 modulo 2¹⁶, as their true values fit i16 (`Exact::fits`).
+type Codes<const N: usize> = Lanes<Wrapping<i16>, N>;
+
+/// Products and their output transform.
+type Sums = Lanes<Z, LANES>;
+
+/// The values of a patch's positions, each a vector of channels (`separable`'s one lane).
+type Patch<R, const P: usize> = [[R; 1]; P];
+
+impl<T: Copy + Default, const N: usize> Default for Lanes<T, N> {
+    fn default() -> Self {
+        Lanes([T::default(); N])
+    }
+}
+
+macro_rules! lane_wise {
+    ($op:ident, $f:ident) => {
+        impl<T: Copy + $op<Output = T>, const N: usize> $op for Lanes<T, N> {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(mut self, other: Self) -> Self {
+                for (a, b) in self.0.iter_mut().zip(other.0) {
+                    *a = a.$f(b);
+                }
+                self
+            }
+        }
+    };
+}
+lane_wise!(Add, add);
+lane_wise!(Sub, sub);
+lane_wise!(Mul, mul);
+
+impl<T: Copy + Default + Add<Output = T> + Sub<Output = T> + Mul<Output = T>, const N: usize> Ring
+    for Lanes<T, N>
+{
+}
+
+/// A ring the tables' integer entries map into.
+trait Integers: Ring {
+    fn of(entry: i32) -> Self;
+}
+
+impl<const N: usize> Integers for Codes<N> {
+    /// Entries of `Bᵀ` are small (`Exact::V_BOUND` fits i16).
+    #[inline(always)]
+    fn of(entry: i32) -> Self {
+        Lanes([Wrapping(entry as i16); N])
+    }
+}
+
+impl Integers for Sums {
+    #[inline(always)]
+    fn of(entry: i32) -> Self {
+        Lanes([Wrapping(entry); LANES])
+    }
+}
 
 /// Output channels per product tile, and the rows (tiles) of one: 12 accumulators, two weight vectors
 /// and a broadcast input pair in AVX2's 16 registers.
@@ -131,8 +194,14 @@ const F3K5: Toom<7, 3, 5> = Toom {
 
 /// `m x` in the ring.
 #[inline(always)]
-fn apply<const I: usize, const O: usize>(m: &[[i32; I]; O], x: [Z; I]) -> [Z; O] {
-    std::array::from_fn(|i| (0..I).fold(Z::default(), |sum, k| sum + Wrapping(m[i][k]) * x[k]))
+fn apply<R: Integers, const I: usize, const O: usize>(m: &[[i32; I]; O], x: [R; I]) -> [R; O] {
+    let mut y = [R::default(); O];
+    for (y, row) in y.iter_mut().zip(m) {
+        for (&entry, &x) in row.iter().zip(&x) {
+            *y = *y + R::of(entry) * x;
+        }
+    }
+    y
 }
 
 /// Exact division by `scale = 2^shift · odd` of a multiple `y = scale · q` known modulo 2³², for
@@ -176,14 +245,18 @@ enum Algorithm {
     F3K5x1,
 }
 
-/// An exact scheme: its kernel transform, the factor its outputs carry, and the largest transformed
-/// input (from codes less zero points, |d| ≤ 255) and kernel (from |g| ≤ 127) it makes.
-trait Exact<const P: usize, const O: usize>: Scheme<Z, P, O> {
+/// An exact scheme: its transforms, the factor its outputs carry, and the largest transformed input
+/// (from codes less zero points, |d| ≤ 255) and kernel (from |g| ≤ 127) it makes.
+trait Exact<const P: usize, const O: usize>: Geometry<P, O> {
     const SCALE: i32;
     const V_BOUND: i64;
     const U_BOUND: i64;
     const DIVIDER: Divider = Divider::new(Self::SCALE);
     fn kernel(g: &[i32]) -> Vec<i32>;
+    /// `Bᵀ d B` of one patch (row-major).
+    fn input<R: Integers>(d: &Patch<R, P>) -> Patch<R, P>;
+    /// `Aᵀ M A` of one tile's products: its outputs, row-major, times `SCALE`.
+    fn output<R: Integers>(m: &Patch<R, P>) -> Patch<R, O>;
 
     /// Whether the scheme is exact for `s` and a run of its tiles fits a slot: its largest sum
     /// within the `Divider`'s range (the transformed values fit i16 and their pair sums i32 for
@@ -205,20 +278,10 @@ struct Square<const A: usize, const M: usize>;
 
 macro_rules! square {
     ($toom:ident, $a:literal, $m:literal) => {
-        impl Scheme<Z, { $a * $a }, { $m * $m }> for Square<$a, $m> {
+        impl Geometry<{ $a * $a }, { $m * $m }> for Square<$a, $m> {
             const TILE: (usize, usize) = ($m, $m);
             const PATCH: (usize, usize) = ($a, $a);
             const PAD: (usize, usize) = (1, 1);
-
-            #[inline(always)]
-            fn input<const N: usize>(d: &[[Z; N]; $a * $a]) -> [[Z; N]; $a * $a] {
-                separable(d, |x| apply(&$toom.bt, x))
-            }
-
-            #[inline(always)]
-            fn output<const N: usize>(m: &[[Z; N]; $a * $a]) -> [[Z; N]; $m * $m] {
-                separable(m, |x| apply(&$toom.at, x))
-            }
         }
 
         impl Exact<{ $a * $a }, { $m * $m }> for Square<$a, $m> {
@@ -227,6 +290,24 @@ macro_rules! square {
             const U_BOUND: i64 = 127 * gain(&$toom.g).pow(2);
             fn kernel(g: &[i32]) -> Vec<i32> {
                 transform_3x3(std::array::from_fn(|i| g[i]), &$toom.g)
+            }
+
+            #[inline(always)]
+            fn input<R: Integers>(d: &Patch<R, { $a * $a }>) -> Patch<R, { $a * $a }> {
+                separable(
+                    d,
+                    #[inline(always)]
+                    |x| apply(&$toom.bt, x),
+                )
+            }
+
+            #[inline(always)]
+            fn output<R: Integers>(m: &Patch<R, { $a * $a }>) -> Patch<R, { $m * $m }> {
+                separable(
+                    m,
+                    #[inline(always)]
+                    |x| apply(&$toom.at, x),
+                )
             }
         }
     };
@@ -237,20 +318,10 @@ square!(F4K3, 6, 4);
 /// F(3, 5) along rows (1×5 kernel) or, `ALONG_COLUMNS`, along columns (5×1).
 struct F3K5Line<const ALONG_COLUMNS: bool>;
 
-impl<const ALONG_COLUMNS: bool> Scheme<Z, 7, 3> for F3K5Line<ALONG_COLUMNS> {
+impl<const ALONG_COLUMNS: bool> Geometry<7, 3> for F3K5Line<ALONG_COLUMNS> {
     const TILE: (usize, usize) = if ALONG_COLUMNS { (3, 1) } else { (1, 3) };
     const PATCH: (usize, usize) = if ALONG_COLUMNS { (7, 1) } else { (1, 7) };
     const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
-
-    #[inline(always)]
-    fn input<const N: usize>(d: &[[Z; N]; 7]) -> [[Z; N]; 7] {
-        lanes_apply(&F3K5.bt, d)
-    }
-
-    #[inline(always)]
-    fn output<const N: usize>(m: &[[Z; N]; 7]) -> [[Z; N]; 3] {
-        lanes_apply(&F3K5.at, m)
-    }
 }
 
 impl<const ALONG_COLUMNS: bool> Exact<7, 3> for F3K5Line<ALONG_COLUMNS> {
@@ -260,30 +331,39 @@ impl<const ALONG_COLUMNS: bool> Exact<7, 3> for F3K5Line<ALONG_COLUMNS> {
     fn kernel(g: &[i32]) -> Vec<i32> {
         times(&F3K5.g, std::array::from_fn(|k| g[k])).to_vec()
     }
+
+    #[inline(always)]
+    fn input<R: Integers>(d: &Patch<R, 7>) -> Patch<R, 7> {
+        one_line(&F3K5.bt, d)
+    }
+
+    #[inline(always)]
+    fn output<R: Integers>(m: &Patch<R, 7>) -> Patch<R, 3> {
+        one_line(&F3K5.at, m)
+    }
 }
 
-/// `apply` to each of the `N` channels of a 1-D patch.
+/// `apply` to a 1-D patch.
 #[inline(always)]
-fn lanes_apply<const N: usize, const I: usize, const O: usize>(
+fn one_line<R: Integers, const I: usize, const O: usize>(
     m: &[[i32; I]; O],
-    x: &[[Z; N]; I],
-) -> [[Z; N]; O] {
-    let mut y = [[Z::default(); N]; O];
-    for l in 0..N {
-        for (o, v) in apply(m, std::array::from_fn(|k| x[k][l]))
-            .into_iter()
-            .enumerate()
-        {
-            y[o][l] = v;
-        }
+    x: &Patch<R, I>,
+) -> Patch<R, O> {
+    let mut column = [R::default(); I];
+    for (c, [v]) in column.iter_mut().zip(x) {
+        *c = *v;
+    }
+    let mut y = [[R::default()]; O];
+    for (y, v) in y.iter_mut().zip(apply(m, column)) {
+        y[0] = v;
     }
     y
 }
 
 /// Two i16 values in one i32, `lo` in the low half: the operand order of `vpmaddwd`.
-fn pair(lo: i32, hi: i32) -> i32 {
-    debug_assert!(i16::try_from(lo).is_ok() && i16::try_from(hi).is_ok());
-    (u32::from(lo as u16) | (hi as u32) << 16) as i32
+#[inline(always)]
+fn pair(lo: i16, hi: i16) -> i32 {
+    (u32::from(lo as u16) | u32::from(hi as u16) << 16) as i32
 }
 
 /// The two i16 halves of a pair, sign-extended.
@@ -302,8 +382,8 @@ pub struct QWinograd {
     /// element the pair of input channels `2k`, `2k + 1`: a product tile's weights are contiguous,
     /// where rows of all outputs would map to few L1 sets (a stride of 1 KiB for 256 outputs).
     u: Vec<i32>,
-    /// The input's zero point per channel.
-    zeros: Vec<i32>,
+    /// The input's zero point per channel (0..=255).
+    zeros: Vec<i16>,
 }
 
 impl QWinograd {
@@ -338,13 +418,14 @@ impl QWinograd {
             for (ii, g) in filter.chunks_exact(s.taps()).enumerate() {
                 let g: Vec<i32> = g.iter().map(|&v| i32::from(v)).collect();
                 for (xi, v) in kernel(&g).into_iter().enumerate() {
+                    let v = i16::try_from(v).expect("transformed kernels fit i16 (U_BOUND)");
                     let panel = xi * cp + oi / LANES * LANES;
                     let at = &mut u[(panel * kp) + ii / 2 * LANES + oi % LANES];
                     let (lo, hi) = halves(*at);
                     *at = if ii % 2 == 0 {
-                        pair(v, hi)
+                        pair(v, hi as i16)
                     } else {
-                        pair(lo, v)
+                        pair(lo as i16, v)
                     };
                 }
             }
@@ -354,7 +435,10 @@ impl QWinograd {
             cin: s.cin,
             cout: s.cout,
             u,
-            zeros: input_zeros.to_vec(),
+            zeros: input_zeros
+                .iter()
+                .map(|&z| i16::try_from(z).expect("zero points are codes"))
+                .collect(),
         })
     }
 
@@ -459,16 +543,102 @@ fn run<S: Exact<P, O>, const P: usize, const O: usize>(
         mr: PRODUCT_ROWS,
     };
     for_each_run(geometry, out, scratch, |tiles, slot, target| {
-        job.isa.vectorised(
-            #[inline(always)]
-            || process::<S, P, O>(job, tiles, slot, target),
-        )
+        match job.isa.isa() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: an `IsaToken` is only made for a family the CPU has, and each of these has AVX2.
+            Isa::Avx2 | Isa::Avx512 | Isa::Vnni => unsafe {
+                x86::process_avx2::<S, P, O>(job, tiles, slot, target)
+            },
+            _ => process::<S, P, O, Portable>(job, tiles, slot, target),
+        }
     });
+}
+
+/// How a run holds 16 channels of a transform: `Lanes` arrays (the reference, any CPU) or AVX2
+/// registers (`x86::Avx2`), with the loads and stores at each end.
+trait Vectors {
+    type Codes: Integers;
+    type Sums: Integers;
+    /// Input codes less their zero points.
+    fn codes(src: &[u8; LANES], zeros: &[i16; LANES]) -> Self::Codes;
+    /// Transformed inputs as the channel pairs of `vpmaddwd` (`pair`).
+    fn store_pairs(v: Self::Codes, dst: &mut [i32; LANES / 2]);
+    fn sums(m: &[i32; LANES]) -> Self::Sums;
+    /// `bias + y / divisor` requantized, the first `dst.len()` codes stored.
+    fn store_outputs(
+        y: Self::Sums,
+        divider: Divider,
+        bias: &[i32; LANES],
+        out: OutputStage,
+        dst: &mut [u8],
+    );
+}
+
+/// Where 16 outputs of one requantization panel go through the output stage.
+#[derive(Clone, Copy)]
+struct OutputStage<'a> {
+    rq: &'a Requant,
+    lane: usize,
+    relu: bool,
+}
+
+/// The reference: arrays of lanes, whatever the CPU.
+struct Portable;
+
+impl Vectors for Portable {
+    type Codes = Codes<LANES>;
+    type Sums = Sums;
+
+    #[inline(always)]
+    fn codes(src: &[u8; LANES], zeros: &[i16; LANES]) -> Codes<LANES> {
+        codes(src, zeros)
+    }
+
+    #[inline(always)]
+    fn store_pairs(v: Codes<LANES>, dst: &mut [i32; LANES / 2]) {
+        store_pairs(v, dst)
+    }
+
+    #[inline(always)]
+    fn sums(m: &[i32; LANES]) -> Sums {
+        Lanes(m.map(Wrapping))
+    }
+
+    #[inline(always)]
+    fn store_outputs(
+        y: Sums,
+        divider: Divider,
+        bias: &[i32; LANES],
+        out: OutputStage,
+        dst: &mut [u8],
+    ) {
+        let mut acc = *bias;
+        for (a, v) in acc.iter_mut().zip(y.0) {
+            *a = a.wrapping_add(divider.quotient(v.0));
+        }
+        store_codes(IsaToken::SCALAR, &acc, out.rq, out.lane, out.relu, dst);
+    }
+}
+
+#[inline(always)]
+fn codes<const N: usize>(src: &[u8; N], zeros: &[i16; N]) -> Codes<N> {
+    let mut d = Lanes::default();
+    for ((d, &code), &zero) in d.0.iter_mut().zip(src).zip(zeros) {
+        *d = Wrapping(i16::from(code) - zero);
+    }
+    d
+}
+
+#[inline(always)]
+fn store_pairs<const N: usize>(v: Codes<N>, dst: &mut [i32]) {
+    for (k, p) in dst.iter_mut().enumerate() {
+        *p = pair(v.0[2 * k].0, v.0[2 * k + 1].0);
+    }
 }
 
 /// One run of tiles: `V` of each tile, the products `M_ξ = V_ξ · U_ξ` of each position, `Y`.
 #[inline(always)]
-fn process<S: Exact<P, O>, const P: usize, const O: usize>(
+fn process<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     job: &Job,
     tiles: Tiles,
     slot: &mut [i32],
@@ -477,7 +647,7 @@ fn process<S: Exact<P, O>, const P: usize, const O: usize>(
     let w = job.conv.w;
     let (kp, cp, n) = (w.cin / 2, w.padded_cout(), tiles.count);
     let (v, m) = slot.split_at_mut(P * n * kp);
-    transform_input::<S, P, O>(job, tiles, v);
+    transform_input::<S, P, O, V>(job, tiles, v);
     for xi in 0..P {
         PairProducts {
             v: &v[xi * n * kp..][..n * kp],
@@ -489,12 +659,12 @@ fn process<S: Exact<P, O>, const P: usize, const O: usize>(
         }
         .run(job.isa);
     }
-    transform_output::<S, P, O>(job, &m[..P * n * cp], tiles, target);
+    transform_output::<S, P, O, V>(job, &m[..P * n * cp], tiles, target);
 }
 
 /// `V` of every tile of the run into `v` (`[ξ][tile][channel pair]`).
 #[inline(always)]
-fn transform_input<S: Exact<P, O>, const P: usize, const O: usize>(
+fn transform_input<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     job: &Job,
     tiles: Tiles,
     v: &mut [i32],
@@ -502,47 +672,49 @@ fn transform_input<S: Exact<P, O>, const P: usize, const O: usize>(
     let cin = job.il.c;
     let whole = cin / LANES * LANES;
     for tile in 0..tiles.count {
-        let pixel = patch_pixels::<Z, S, P, O>(tiles, tile, job.il);
+        let pixel = patch_pixels::<S, P, O>(tiles, tile, job.il);
         let at = |xi: usize| (xi * tiles.count + tile) * cin / 2;
         for start in (0..whole).step_by(LANES) {
-            input_chunk::<S, P, O, LANES>(job, &pixel, start, v, at);
+            let d = patch(job, &pixel, start, V::codes);
+            for (xi, [row]) in S::input(&d).into_iter().enumerate() {
+                let dst = &mut v[at(xi) + start / 2..][..LANES / 2];
+                V::store_pairs(row, dst.try_into().expect("LANES / 2 pairs"));
+            }
         }
         // Int8 convolutions have channels in fours.
         for start in (whole..cin).step_by(4) {
-            input_chunk::<S, P, O, 4>(job, &pixel, start, v, at);
+            let d = patch::<P, 4, _>(job, &pixel, start, codes);
+            for (xi, [row]) in S::input(&d).into_iter().enumerate() {
+                store_pairs(row, &mut v[at(xi) + start / 2..][..2]);
+            }
         }
     }
 }
 
+/// The codes less zero points of channels `start..start + N` of a tile's patch (zero outside).
 #[inline(always)]
-fn input_chunk<S: Exact<P, O>, const P: usize, const O: usize, const N: usize>(
+fn patch<const P: usize, const N: usize, R: Integers>(
     job: &Job,
     pixel: &[Option<usize>; P],
     start: usize,
-    v: &mut [i32],
-    at: impl Fn(usize) -> usize,
-) {
-    let zeros: &[i32; N] = job.conv.w.zeros[start..][..N].try_into().expect("N values");
-    let mut d = [[Z::default(); N]; P];
-    for (row, px) in d.iter_mut().zip(pixel) {
+    codes: impl Fn(&[u8; N], &[i16; N]) -> R,
+) -> Patch<R, P> {
+    let zeros: &[i16; N] = job.conv.w.zeros[start..][..N].try_into().expect("N values");
+    let mut d = [[R::default()]; P];
+    for ([d], px) in d.iter_mut().zip(pixel) {
         if let Some(px) = px {
-            let src: &[u8; N] = job.input[px + start..][..N].try_into().expect("N values");
-            for l in 0..N {
-                row[l] = Wrapping(i32::from(src[l]) - zeros[l]);
-            }
+            *d = codes(
+                job.input[px + start..][..N].try_into().expect("N values"),
+                zeros,
+            );
         }
     }
-    for (xi, row) in S::input(&d).iter().enumerate() {
-        let dst = &mut v[at(xi) + start / 2..][..N / 2];
-        for (k, p) in dst.iter_mut().enumerate() {
-            *p = pair(row[2 * k].0, row[2 * k + 1].0);
-        }
-    }
+    d
 }
 
 /// `Y / SCALE` plus the bias, requantized, of every tile of the run, into the rows the task owns.
 #[inline(always)]
-fn transform_output<S: Exact<P, O>, const P: usize, const O: usize>(
+fn transform_output<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     job: &Job,
     m: &[i32],
     tiles: Tiles,
@@ -550,16 +722,16 @@ fn transform_output<S: Exact<P, O>, const P: usize, const O: usize>(
 ) {
     let cp = job.conv.w.padded_cout();
     for tile in 0..tiles.count {
-        let pixel = output_pixels::<Z, S, P, O>(tiles, tile, job.ol, target.origin);
+        let pixel = output_pixels::<S, P, O>(tiles, tile, job.ol, target.origin);
         let at = |xi: usize| (xi * tiles.count + tile) * cp;
         for start in (0..cp).step_by(LANES) {
-            output_chunk::<S, P, O>(job, m, &pixel, start, at, &mut target);
+            output_chunk::<S, P, O, V>(job, m, &pixel, start, at, &mut target);
         }
     }
 }
 
 #[inline(always)]
-fn output_chunk<S: Exact<P, O>, const P: usize, const O: usize>(
+fn output_chunk<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     job: &Job,
     m: &[i32],
     pixel: &[Option<usize>; O],
@@ -567,25 +739,23 @@ fn output_chunk<S: Exact<P, O>, const P: usize, const O: usize>(
     at: impl Fn(usize) -> usize,
     target: &mut Target<u8>,
 ) {
-    let mut products = [[Z::default(); LANES]; P];
-    for (xi, row) in products.iter_mut().enumerate() {
-        for (p, &v) in row.iter_mut().zip(&m[at(xi) + start..][..LANES]) {
-            *p = Wrapping(v);
-        }
+    let mut products = [[V::Sums::default()]; P];
+    for (xi, [sums]) in products.iter_mut().enumerate() {
+        *sums = V::sums(m[at(xi) + start..][..LANES].try_into().expect("LANES sums"));
     }
     // A chunk lies inside one requantization panel (LANES divides NR).
-    let (rq, lane) = (&job.conv.requant[start / NR], start % NR);
+    let stage = OutputStage {
+        rq: &job.conv.requant[start / NR],
+        lane: start % NR,
+        relu: job.relu,
+    };
     let n = LANES.min(job.conv.w.cout - start);
     let mut bias = [0i32; LANES];
     bias[..n].copy_from_slice(&job.conv.bias[start..][..n]);
-    for (values, px) in S::output(&products).iter().zip(pixel) {
+    for ([y], px) in S::output(&products).into_iter().zip(pixel) {
         if let Some(px) = px {
-            let mut acc = [0i32; LANES];
-            for l in 0..LANES {
-                acc[l] = bias[l].wrapping_add(S::DIVIDER.quotient(values[l].0));
-            }
             let dst = &mut target.out[px + start..][..n];
-            store_codes(job.isa, &acc, rq, lane, job.relu, dst);
+            V::store_outputs(y, S::DIVIDER, &bias, stage, dst);
         }
     }
 }
@@ -651,33 +821,209 @@ impl PairProducts<'_> {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{PairProducts, LANES, PRODUCT_ROWS};
+    use super::{
+        process, Divider, Exact, Integers, Job, OutputStage, PairProducts, Ring, Target, Tiles,
+        Vectors, LANES, PRODUCT_ROWS,
+    };
+    use crate::kernels::requant::x86::store_codes_256;
     use std::arch::x86_64::*;
+    use std::ops::{Add, Mul, Sub};
+
+    /// `super::process` with its transforms in AVX2 registers.
+    ///
+    /// SAFETY (caller): the CPU has AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn process_avx2<S: Exact<P, O>, const P: usize, const O: usize>(
+        job: &Job,
+        tiles: Tiles,
+        slot: &mut [i32],
+        target: Target<u8>,
+    ) {
+        process::<S, P, O, Avx2>(job, tiles, slot, target)
+    }
+
+    pub struct Avx2;
+
+    /// 16 channels in i16, one register. Values of this type and of `Dwords` are only made and used
+    /// in `process_avx2` (the types are private to the int8 Winograd, and nothing else makes
+    /// them), so every AVX2 instruction their operations run is one the CPU has.
+    #[derive(Clone, Copy)]
+    pub struct Words(__m256i);
+
+    /// 16 channels in i32, two registers.
+    #[derive(Clone, Copy)]
+    pub struct Dwords([__m256i; 2]);
+
+    macro_rules! vector_ring {
+        ($t:ident, $zero:expr, $splat:expr, $add:ident, $sub:ident, $mul:ident) => {
+            impl Default for $t {
+                #[inline(always)]
+                fn default() -> Self {
+                    // SAFETY: see `Words`.
+                    unsafe { $zero }
+                }
+            }
+            impl Add for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn add(self, other: Self) -> Self {
+                    // SAFETY: see `Words`.
+                    unsafe { self.zip(other, |a, b| $add(a, b)) }
+                }
+            }
+            impl Sub for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn sub(self, other: Self) -> Self {
+                    // SAFETY: see `Words`.
+                    unsafe { self.zip(other, |a, b| $sub(a, b)) }
+                }
+            }
+            impl Mul for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn mul(self, other: Self) -> Self {
+                    // SAFETY: see `Words`.
+                    unsafe { self.zip(other, |a, b| $mul(a, b)) }
+                }
+            }
+            impl Ring for $t {}
+            impl Integers for $t {
+                #[inline(always)]
+                fn of(entry: i32) -> Self {
+                    // SAFETY: see `Words`.
+                    unsafe { $splat(entry) }
+                }
+            }
+        };
+    }
+
+    impl Words {
+        #[inline(always)]
+        fn zip(self, other: Self, f: impl Fn(__m256i, __m256i) -> __m256i) -> Self {
+            Words(f(self.0, other.0))
+        }
+    }
+
+    impl Dwords {
+        #[inline(always)]
+        fn zip(self, other: Self, f: impl Fn(__m256i, __m256i) -> __m256i) -> Self {
+            Dwords([f(self.0[0], other.0[0]), f(self.0[1], other.0[1])])
+        }
+    }
+
+    vector_ring!(
+        Words,
+        Words(_mm256_setzero_si256()),
+        // Entries of `Bᵀ` fit i16 (`Exact::V_BOUND`).
+        |e: i32| Words(_mm256_set1_epi16(e as i16)),
+        _mm256_add_epi16,
+        _mm256_sub_epi16,
+        _mm256_mullo_epi16
+    );
+    vector_ring!(
+        Dwords,
+        Dwords([_mm256_setzero_si256(); 2]),
+        |e: i32| Dwords([_mm256_set1_epi32(e); 2]),
+        _mm256_add_epi32,
+        _mm256_sub_epi32,
+        _mm256_mullo_epi32
+    );
+
+    impl Vectors for Avx2 {
+        type Codes = Words;
+        type Sums = Dwords;
+
+        #[inline(always)]
+        fn codes(src: &[u8; LANES], zeros: &[i16; LANES]) -> Words {
+            // SAFETY: see `Words`; both loads read the 16 elements of their arrays.
+            unsafe {
+                let codes = _mm256_cvtepu8_epi16(_mm_loadu_si128(src.as_ptr().cast()));
+                Words(_mm256_sub_epi16(
+                    codes,
+                    _mm256_loadu_si256(zeros.as_ptr().cast()),
+                ))
+            }
+        }
+
+        #[inline(always)]
+        fn store_pairs(v: Words, dst: &mut [i32; LANES / 2]) {
+            // SAFETY: see `Words`; 16 i16 in channel order are the 8 pairs, 32 bytes of `dst`.
+            unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), v.0) }
+        }
+
+        #[inline(always)]
+        fn sums(m: &[i32; LANES]) -> Dwords {
+            // SAFETY: see `Words`; the loads read the 16 elements of `m`.
+            unsafe {
+                Dwords([
+                    _mm256_loadu_si256(m.as_ptr().cast()),
+                    _mm256_loadu_si256(m.as_ptr().add(8).cast()),
+                ])
+            }
+        }
+
+        #[inline(always)]
+        fn store_outputs(
+            y: Dwords,
+            divider: Divider,
+            bias: &[i32; LANES],
+            out: OutputStage,
+            dst: &mut [u8],
+        ) {
+            assert!(out.lane + LANES <= super::NR && dst.len() <= LANES);
+            // SAFETY: see `Words`; the bias loads read its 16 elements, and `store_codes_256`'s
+            // lanes and bytes were checked above.
+            unsafe {
+                let shift = _mm_cvtsi32_si128(divider.shift as i32);
+                let inverse = _mm256_set1_epi32(divider.inverse as i32);
+                let divide = |y| {
+                    let q = _mm256_mullo_epi32(_mm256_srl_epi32(y, shift), inverse);
+                    _mm256_sra_epi32(_mm256_sll_epi32(q, shift), shift)
+                };
+                let bias = bias.as_ptr();
+                let acc = [
+                    _mm256_add_epi32(divide(y.0[0]), _mm256_loadu_si256(bias.cast())),
+                    _mm256_add_epi32(divide(y.0[1]), _mm256_loadu_si256(bias.add(8).cast())),
+                ];
+                store_codes_256(acc, out.rq, out.lane, out.relu, dst.as_mut_ptr(), dst.len())
+            }
+        }
+    }
 
     /// SAFETY (caller): the CPU has AVX2, and `PairProducts::run`'s length checks passed.
     #[target_feature(enable = "avx2")]
     pub unsafe fn pair_products_avx2(p: &mut PairProducts) {
         for j in (0..p.cp).step_by(LANES) {
             for t in (0..p.tiles).step_by(PRODUCT_ROWS) {
-                // SAFETY: this function's contract; `tile` stays inside tiles `t..` and outputs
-                // `j..j + LANES`, which the checked lengths contain.
-                unsafe { tile(p, t, j) }
+                // SAFETY: this function's contract; each `tile` stays inside tiles
+                // `t..p.tiles` and outputs `j..j + LANES`, which the checked lengths contain.
+                unsafe {
+                    match p.tiles - t {
+                        1 => tile::<1>(p, t, j),
+                        2 => tile::<2>(p, t, j),
+                        3 => tile::<3>(p, t, j),
+                        4 => tile::<4>(p, t, j),
+                        5 => tile::<5>(p, t, j),
+                        _ => tile::<PRODUCT_ROWS>(p, t, j),
+                    }
+                }
             }
         }
     }
 
-    /// Tiles `t0..t0 + PRODUCT_ROWS` (rows past the last tile repeat it and are not stored) ×
-    /// outputs `j0..j0 + 16`: per channel pair, two weight vectors, and one broadcast and two
-    /// `vpmaddwd` per row.
+    /// Tiles `t0..t0 + ROWS` × outputs `j0..j0 + 16`: per channel pair, two weight vectors, and one
+    /// broadcast and two `vpmaddwd` per row (a run's last rows get a tile of their own size: a
+    /// whole tile there would waste up to 5/6 of its products).
     #[target_feature(enable = "avx2")]
     #[inline]
-    unsafe fn tile(p: &mut PairProducts, t0: usize, j0: usize) {
-        // SAFETY: this function's contract, which its caller keeps: the CPU has AVX2, rows are
-        // clamped to the last tile, and `k < kp`, `j0 + 16 ≤ cp` stay inside `v`, `u` and `m`.
+    unsafe fn tile<const ROWS: usize>(p: &mut PairProducts, t0: usize, j0: usize) {
+        // SAFETY: this function's contract, which its caller keeps: the CPU has AVX2,
+        // `t0 + ROWS ≤ tiles`, and `k < kp`, `j0 + 16 ≤ cp` stay inside `v`, `u` and `m`.
         unsafe {
-            let rows: [*const i32; PRODUCT_ROWS] =
-                std::array::from_fn(|i| p.v.as_ptr().add((t0 + i).min(p.tiles - 1) * p.kp));
-            let mut acc = [[_mm256_setzero_si256(); 2]; PRODUCT_ROWS];
+            let rows: [*const i32; ROWS] =
+                std::array::from_fn(|i| p.v.as_ptr().add((t0 + i) * p.kp));
+            let mut acc = [[_mm256_setzero_si256(); 2]; ROWS];
             let mut u = p.u.as_ptr().add(j0 * p.kp);
             for k in 0..p.kp {
                 let b = [
@@ -692,7 +1038,7 @@ mod x86 {
                 }
                 u = u.add(LANES);
             }
-            for (i, row) in acc.iter().enumerate().take(p.tiles - t0) {
+            for (i, row) in acc.iter().enumerate() {
                 let out = p.m.as_mut_ptr().add((t0 + i) * p.cp + j0);
                 _mm256_storeu_si256(out.cast(), row[0]);
                 _mm256_storeu_si256(out.add(8).cast(), row[1]);

@@ -128,6 +128,38 @@ pub(super) mod x86 {
         _mm256_blendv_epi8(y, lo, _mm256_cmpgt_epi64(lo, y))
     }
 
+    /// `f` of the even i32 lanes and of the odd ones (moved to the even positions), each with its
+    /// multiplier and shift: the 64-bit products of `_mm256_mul_epi32` take the even lanes.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn in_halves(
+        acc: __m256i,
+        m: __m256i,
+        s: __m256i,
+        f: impl Fn(__m256i, __m256i, __m256i) -> __m256i,
+    ) -> [__m256i; 2] {
+        let s_even = _mm256_and_si256(s, _mm256_set1_epi64x(0xffff_ffff));
+        let odd = |x| _mm256_srli_epi64(x, 32);
+        [f(acc, m, s_even), f(odd(acc), odd(m), odd(s))]
+    }
+
+    /// `requant_even_256` of all 8 lanes when every shift is at least 32, as real multipliers below
+    /// ½ (all of the network's) have: the rounded i64 sum's high half is its floor over 2³², and
+    /// the rest of the shift an i32 arithmetic shift (floors of power-of-two quotients compose),
+    /// with no clamp needed, as |acc · m| < 2⁶² makes |result| < 2³⁰.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn requant_wide_256(acc: __m256i, m: __m256i, s: __m256i) -> __m256i {
+        let one = _mm256_set1_epi64x(1);
+        let high = |x: __m256i, m: __m256i, s: __m256i| {
+            let round = _mm256_sllv_epi64(one, _mm256_sub_epi64(s, one));
+            _mm256_add_epi64(_mm256_mul_epi32(x, m), round)
+        };
+        let [even, odd] = in_halves(acc, m, s, high);
+        let floors = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
+        _mm256_srav_epi32(floors, _mm256_sub_epi32(s, _mm256_set1_epi32(32)))
+    }
+
     /// Requantized codes (as i32 lanes) of the 8 accumulators of channels `c..c + 8`.
     ///
     /// SAFETY (caller): the CPU has AVX2 and FMA, and `c + 8 ≤ NR`.
@@ -140,14 +172,13 @@ pub(super) mod x86 {
             let s = _mm256_loadu_si256(rq.shift.as_ptr().add(c).cast());
             let zero = _mm256_loadu_si256(rq.zero.as_ptr().add(c).cast());
             let lo = if relu { zero } else { _mm256_setzero_si256() };
-            let s_even = _mm256_and_si256(s, _mm256_set1_epi64x(0xffff_ffff));
-            let even = requant_even_256(acc, m, s_even);
-            let odd = requant_even_256(
-                _mm256_srli_epi64(acc, 32),
-                _mm256_srli_epi64(m, 32),
-                _mm256_srli_epi64(s, 32),
-            );
-            let y = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
+            let narrow = _mm256_cmpgt_epi32(_mm256_set1_epi32(32), s);
+            let y = if _mm256_testz_si256(narrow, narrow) == 1 {
+                requant_wide_256(acc, m, s)
+            } else {
+                let [even, odd] = in_halves(acc, m, s, |x, m, s| requant_even_256(x, m, s));
+                _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010)
+            };
             _mm256_min_epi32(
                 _mm256_max_epi32(_mm256_add_epi32(y, zero), lo),
                 _mm256_set1_epi32(255),
@@ -185,6 +216,59 @@ pub(super) mod x86 {
                 let mut tmp = [0u8; 16];
                 _mm_storeu_si128(tmp.as_mut_ptr().cast(), bytes);
                 core::ptr::copy_nonoverlapping(tmp.as_ptr(), dst, n);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::noise;
+
+    /// Every ISA's output stage is the scalar one, for shifts on both sides of 32 within and across
+    /// 8-lane groups, extreme accumulators and multipliers, with and without ReLU.
+    #[test]
+    fn store_codes_matches_the_scalar_output_stage() {
+        let shifts = [1, 2, 17, 31, 32, 33, 40, 61, 62];
+        for case in 0..400u64 {
+            let v = noise(case, 3 * NR + 16);
+            let pick = |x: f32, n: usize| ((x + 1.0) * 0.5 * n as f32) as usize % n;
+            let mut rq = Requant {
+                multiplier: [0; NR],
+                shift: [0; NR],
+                zero: [0; NR],
+                relu: case % 2 == 0,
+            };
+            for j in 0..NR {
+                rq.multiplier[j] = match case % 3 {
+                    0 => (v[j] * i32::MAX as f32) as i32,
+                    1 => quantize_multiplier(2f64.powf(-12.0 * f64::from(v[j] + 1.0))).0,
+                    _ => [i32::MIN, i32::MAX, 1 << 30][j % 3],
+                };
+                // Half the cases keep every shift of a group at 32 or more, the others mix them.
+                let wide = &shifts[4..];
+                rq.shift[j] = if case % 4 < 2 {
+                    wide[pick(v[NR + j], wide.len())]
+                } else {
+                    shifts[pick(v[NR + j], shifts.len())]
+                };
+                rq.zero[j] = pick(v[2 * NR + j], 256) as i32;
+            }
+            let acc: [i32; 16] = std::array::from_fn(|l| match (case + l as u64) % 5 {
+                0 => i32::MIN,
+                1 => i32::MAX,
+                _ => (v[3 * NR + l] * 2f32.powi((case % 31) as i32)) as i32,
+            });
+            let lane = 16 * (case as usize % 2);
+            let expected: Vec<u8> = (0..16)
+                .map(|j| output_clamped(acc[j], &rq, lane + j, rq.relu))
+                .collect();
+            for isa in IsaToken::available() {
+                let n = 16 - case as usize % 3;
+                let mut got = vec![0u8; n];
+                store_codes(isa, &acc, &rq, lane, rq.relu, &mut got);
+                assert_eq!(got, expected[..n], "{isa:?} case {case}");
             }
         }
     }

@@ -14,7 +14,6 @@ use super::layout::Layout;
 use super::microkernel::rows_per_tile;
 use super::shape::ConvShape;
 use rayon::prelude::*;
-use std::num::Wrapping;
 use std::ops::{Add, Mul, Range, Sub};
 
 /// Elements of one task's buffers (transformed inputs and products of a run of tiles): 1 MiB in f32,
@@ -52,8 +51,8 @@ enum Algorithm {
     F4K5x1,
 }
 
-/// The arithmetic a transform runs in: f32 for the float types, and for int8 (`qwinograd`) i32
-/// modulo 2³², where the transforms are exact.
+/// The arithmetic a transform runs in: f32 for the float types, and for int8 (`qwinograd`) vectors
+/// of channels in i16 or i32 modulo 2¹⁶ or 2³², where the transforms are exact.
 pub(super) trait Ring:
     Copy + Default + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
 {
@@ -61,16 +60,17 @@ pub(super) trait Ring:
 
 impl Ring for f32 {}
 
-impl Ring for Wrapping<i32> {}
-
-/// One algorithm's tile geometry and transforms in ring `R`; `P` positions per input patch, `O`
-/// outputs per tile.
-pub(super) trait Scheme<R: Ring, const P: usize, const O: usize> {
+/// One algorithm's tile geometry: `P` positions per input patch, `O` outputs per tile.
+pub(super) trait Geometry<const P: usize, const O: usize> {
     /// Outputs per tile (rows, columns); the input patch (rows, columns) and where it starts
     /// relative to the tile's first output (the padding).
     const TILE: (usize, usize);
     const PATCH: (usize, usize);
     const PAD: (usize, usize);
+}
+
+/// One algorithm's transforms in ring `R`.
+pub(super) trait Scheme<R: Ring, const P: usize, const O: usize>: Geometry<P, O> {
     /// `Bᵀ d B` of one patch (row-major), for `N` channels at once.
     fn input<const N: usize>(d: &[[R; N]; P]) -> [[R; N]; P];
     /// `Aᵀ M A` of one tile's products: its outputs, row-major.
@@ -124,11 +124,13 @@ fn at4([a, b, c, d]: [f32; 4]) -> [f32; 2] {
     [a + b + c, b - c - d]
 }
 
-impl Scheme<f32, 16, 4> for F2x2K3x3 {
+impl Geometry<16, 4> for F2x2K3x3 {
     const TILE: (usize, usize) = (2, 2);
     const PATCH: (usize, usize) = (4, 4);
     const PAD: (usize, usize) = (1, 1);
+}
 
+impl Scheme<f32, 16, 4> for F2x2K3x3 {
     #[inline(always)]
     fn input<const N: usize>(d: &[[f32; N]; 16]) -> [[f32; N]; 16] {
         separable(d, bt4)
@@ -177,11 +179,13 @@ fn at6([m0, m1, m2, m3, m4, m5]: [f32; 6]) -> [f32; 4] {
     ]
 }
 
-impl Scheme<f32, 36, 16> for F4x4K3x3 {
+impl Geometry<36, 16> for F4x4K3x3 {
     const TILE: (usize, usize) = (4, 4);
     const PATCH: (usize, usize) = (6, 6);
     const PAD: (usize, usize) = (1, 1);
+}
 
+impl Scheme<f32, 36, 16> for F4x4K3x3 {
     #[inline(always)]
     fn input<const N: usize>(d: &[[f32; N]; 36]) -> [[f32; N]; 36] {
         separable(d, bt6)
@@ -268,11 +272,13 @@ fn transform_5(g: &[f32]) -> Vec<f32> {
 /// the same 1-D transforms over the eight patch positions in order.
 struct F4K5<const ALONG_COLUMNS: bool>;
 
-impl<const ALONG_COLUMNS: bool> Scheme<f32, 8, 4> for F4K5<ALONG_COLUMNS> {
+impl<const ALONG_COLUMNS: bool> Geometry<8, 4> for F4K5<ALONG_COLUMNS> {
     const TILE: (usize, usize) = if ALONG_COLUMNS { (4, 1) } else { (1, 4) };
     const PATCH: (usize, usize) = if ALONG_COLUMNS { (8, 1) } else { (1, 8) };
     const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
+}
 
+impl<const ALONG_COLUMNS: bool> Scheme<f32, 8, 4> for F4K5<ALONG_COLUMNS> {
     #[inline(always)]
     fn input<const N: usize>(d: &[[f32; N]; 8]) -> [[f32; N]; 8] {
         let mut v = [[0f32; N]; 8];
@@ -576,7 +582,7 @@ fn process_generic<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O
 /// Where each position of tile `tile` of the run's input patch is in view `il`: none outside the
 /// image (the padding).
 #[inline(always)]
-pub(super) fn patch_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O: usize>(
+pub(super) fn patch_pixels<S: Geometry<P, O>, const P: usize, const O: usize>(
     tiles: Tiles,
     tile: usize,
     il: Layout,
@@ -596,7 +602,7 @@ pub(super) fn patch_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O:
 /// Where each output of tile `tile` of the run goes in rows of `ol` that start at output row
 /// `origin`: none past the output's edge.
 #[inline(always)]
-pub(super) fn output_pixels<R: Ring, S: Scheme<R, P, O>, const P: usize, const O: usize>(
+pub(super) fn output_pixels<S: Geometry<P, O>, const P: usize, const O: usize>(
     tiles: Tiles,
     tile: usize,
     ol: Layout,
@@ -631,7 +637,7 @@ fn transform_input<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O
 ) {
     let il = job.il;
     for tile in 0..tiles.count {
-        let pixel = patch_pixels::<f32, S, P, O>(tiles, tile, il);
+        let pixel = patch_pixels::<S, P, O>(tiles, tile, il);
         let at = |xi: usize| (xi * tiles.count + tile) * il.c;
         for (start, n) in chunks(il.c) {
             if n == LANES {
@@ -686,7 +692,7 @@ fn transform_output<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const 
 ) {
     let c = job.w.cout;
     for tile in 0..tiles.count {
-        let pixel = output_pixels::<f32, S, P, O>(tiles, tile, job.ol, target.origin);
+        let pixel = output_pixels::<S, P, O>(tiles, tile, job.ol, target.origin);
         let at = |xi: usize| (xi * tiles.count + tile) * c;
         for (start, n) in chunks(c) {
             if n == LANES {
