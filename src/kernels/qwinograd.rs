@@ -671,11 +671,14 @@ fn transform_input<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
 ) {
     let cin = job.il.c;
     let whole = cin / LANES * LANES;
+    // Patches made once per run and overwritten whole per chunk (one per chunk would be zeroed
+    // by a call to `memset` each time).
+    let (mut d, mut d4) = ([[V::Codes::default()]; P], [[Codes::<4>::default()]; P]);
     for tile in 0..tiles.count {
         let pixel = patch_pixels::<S, P, O>(tiles, tile, job.il);
         let at = |xi: usize| (xi * tiles.count + tile) * cin / 2;
         for start in (0..whole).step_by(LANES) {
-            let d = patch(job, &pixel, start, V::codes);
+            patch(job, &pixel, start, V::codes, &mut d);
             for (xi, [row]) in S::input(&d).into_iter().enumerate() {
                 let dst = &mut v[at(xi) + start / 2..][..LANES / 2];
                 V::store_pairs(row, dst.try_into().expect("LANES / 2 pairs"));
@@ -683,33 +686,34 @@ fn transform_input<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
         }
         // Int8 convolutions have channels in fours.
         for start in (whole..cin).step_by(4) {
-            let d = patch::<P, 4, _>(job, &pixel, start, codes);
-            for (xi, [row]) in S::input(&d).into_iter().enumerate() {
+            patch(job, &pixel, start, codes, &mut d4);
+            for (xi, [row]) in S::input(&d4).into_iter().enumerate() {
                 store_pairs(row, &mut v[at(xi) + start / 2..][..2]);
             }
         }
     }
 }
 
-/// The codes less zero points of channels `start..start + N` of a tile's patch (zero outside).
+/// The codes less zero points of channels `start..start + N` of a tile's patch (zero outside)
+/// into `d`.
 #[inline(always)]
 fn patch<const P: usize, const N: usize, R: Integers>(
     job: &Job,
     pixel: &[Option<usize>; P],
     start: usize,
     codes: impl Fn(&[u8; N], &[i16; N]) -> R,
-) -> Patch<R, P> {
+    d: &mut Patch<R, P>,
+) {
     let zeros: &[i16; N] = job.conv.w.zeros[start..][..N].try_into().expect("N values");
-    let mut d = [[R::default()]; P];
     for ([d], px) in d.iter_mut().zip(pixel) {
-        if let Some(px) = px {
-            *d = codes(
+        *d = match px {
+            Some(px) => codes(
                 job.input[px + start..][..N].try_into().expect("N values"),
                 zeros,
-            );
-        }
+            ),
+            None => R::default(),
+        };
     }
-    d
 }
 
 /// `Y / SCALE` plus the bias, requantized, of every tile of the run, into the rows the task owns.
@@ -721,11 +725,13 @@ fn transform_output<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     mut target: Target<u8>,
 ) {
     let cp = job.conv.w.padded_cout();
+    // Made once per run, as the input patches are.
+    let mut products = [[V::Sums::default()]; P];
     for tile in 0..tiles.count {
         let pixel = output_pixels::<S, P, O>(tiles, tile, job.ol, target.origin);
         let at = |xi: usize| (xi * tiles.count + tile) * cp;
         for start in (0..cp).step_by(LANES) {
-            output_chunk::<S, P, O, V>(job, m, &pixel, start, at, &mut target);
+            output_chunk::<S, P, O, V>(job, m, &pixel, start, at, &mut target, &mut products);
         }
     }
 }
@@ -738,8 +744,8 @@ fn output_chunk<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     start: usize,
     at: impl Fn(usize) -> usize,
     target: &mut Target<u8>,
+    products: &mut Patch<V::Sums, P>,
 ) {
-    let mut products = [[V::Sums::default()]; P];
     for (xi, [sums]) in products.iter_mut().enumerate() {
         *sums = V::sums(m[at(xi) + start..][..LANES].try_into().expect("LANES sums"));
     }
@@ -752,7 +758,7 @@ fn output_chunk<S: Exact<P, O>, const P: usize, const O: usize, V: Vectors>(
     let n = LANES.min(job.conv.w.cout - start);
     let mut bias = [0i32; LANES];
     bias[..n].copy_from_slice(&job.conv.bias[start..][..n]);
-    for ([y], px) in S::output(&products).into_iter().zip(pixel) {
+    for ([y], px) in S::output(products).into_iter().zip(pixel) {
         if let Some(px) = px {
             let dst = &mut target.out[px + start..][..n];
             V::store_outputs(y, S::DIVIDER, &bias, stage, dst);
