@@ -4,8 +4,9 @@
 //!
 //! Each algorithm is a Toom–Cook table in integers (`Toom`): `Bᵀ` and `G` (the powers of each point)
 //! are integer matrices, and `Aᵀ` carries every fraction times a common `scale`. The input codes less
-//! their zero points (so that the padding is real zero) are transformed in i32 and fit i16, and so do
-//! the transformed kernels, so each product is one lane of `vpmaddwd` over a pair of input channels.
+//! their zero points (so that the padding is real zero) transform to values that fit i16 (so the
+//! transform runs in i16, exact modulo 2¹⁶), and so do the transformed kernels, so each product is
+//! one lane of `vpmaddwd` over a pair of input channels.
 //! Every sum is i32 modulo 2³², where the transforms are identities: `Aᵀ M A` is `scale` (`scale²`
 //! in 2-D) times the direct convolution's sum, which is small enough (checked when the weights are
 //! packed) to be recovered exactly from that modulo 2³² (`Divider`). The requantized output is then
@@ -30,8 +31,8 @@ pub const SCRATCH: usize = super::winograd::SCRATCH;
 /// The ring the kernel transforms and the sums run in.
 type Z = Wrapping<i32>;
 
-/// `N` channels of one value, operated on together (a vector register or two once inlined into
-/// `IsaToken::vectorised` code).
+/// `N` channels of one value as an array: the reference form of the transforms' vectors
+/// (`Portable`), and the 4-channel tail of every ISA's transforms.
 #[derive(Clone, Copy)]
 struct Lanes<T, const N: usize>([T; N]);
 
@@ -545,7 +546,8 @@ fn run<S: Exact<P, O>, const P: usize, const O: usize>(
     for_each_run(geometry, out, scratch, |tiles, slot, target| {
         match job.isa.isa() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `IsaToken` is only made for a family the CPU has, and each of these has AVX2.
+            // SAFETY: an `IsaToken` is only made for a family the CPU has; each of these has AVX2
+            // and FMA.
             Isa::Avx2 | Isa::Avx512 | Isa::Vnni => unsafe {
                 x86::process_avx2::<S, P, O>(job, tiles, slot, target)
             },
