@@ -259,18 +259,49 @@ trait Exact<const P: usize, const O: usize>: Geometry<P, O> {
     /// `Aᵀ M A` of one tile's products: its outputs, row-major, times `SCALE`.
     fn output<R: Integers>(m: &Patch<R, P>) -> Patch<R, O>;
 
-    /// Whether the scheme is exact for `s` and a run of its tiles fits a slot: its largest sum
-    /// within the `Divider`'s range (the transformed values fit i16 and their pair sums i32 for
-    /// every shape, checked when compiled).
-    fn fits(s: &ConvShape) -> bool {
+    /// Whether the scheme is exact for a convolution of shape `s` whose direct sums lie in `sums`,
+    /// and a run of its tiles fits a slot: the sums within the `Divider`'s range (the transformed
+    /// values fit i16 and their pair sums i32 for every shape, checked when compiled).
+    fn fits(s: &ConvShape, sums: SumRange) -> bool {
         const {
             let i16_max = i16::MAX as i64;
             assert!(Self::V_BOUND <= i16_max && Self::U_BOUND <= i16_max);
             assert!(2 * Self::V_BOUND * Self::U_BOUND <= i32::MAX as i64);
         };
-        let largest = (s.cin * s.taps()) as i64 * 255 * 127;
+        let limit = 1i64 << (31 - Self::SCALE.trailing_zeros());
         let slot = P * (s.cin / 2 + s.cout.next_multiple_of(LANES));
-        largest < 1 << (31 - Self::SCALE.trailing_zeros()) && slot <= SLOT
+        -limit <= sums.min && sums.max < limit && slot <= SLOT
+    }
+}
+
+/// The least and greatest sum `Σ w · (code − zero)` a convolution's weights can make over every
+/// input: each weight's term at whichever end of its channel's codes (0 or 255) gives the extreme.
+/// Real weights reach a fraction of the worst case `cin · taps · 255 · 127`, so this admits the
+/// algorithms with more scale (fewer products) to wider layers than the worst case would.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct SumRange {
+    min: i64,
+    max: i64,
+}
+
+impl SumRange {
+    /// Over the output channels of `wq` (PyTorch order) with input zero points `zeros`.
+    fn of(s: &ConvShape, wq: &[i8], zeros: &[i32]) -> SumRange {
+        let mut range = SumRange { min: 0, max: 0 };
+        for filter in wq.chunks_exact(s.cin * s.taps()) {
+            let (mut min, mut max) = (0, 0);
+            for (g, &zero) in filter.chunks_exact(s.taps()).zip(zeros) {
+                let (lo, hi) = (-i64::from(zero), 255 - i64::from(zero));
+                for &w in g {
+                    let (a, b) = (i64::from(w) * lo, i64::from(w) * hi);
+                    min += a.min(b);
+                    max += a.max(b);
+                }
+            }
+            range.min = range.min.min(min);
+            range.max = range.max.max(max);
+        }
+        range
     }
 }
 
@@ -396,19 +427,20 @@ impl QWinograd {
         if s.stride != 1 || s.cout < 16 || !s.cin.is_multiple_of(2) {
             return None;
         }
+        let sums = SumRange::of(s, wq, input_zeros);
         type Kernel = fn(&[i32]) -> Vec<i32>;
         let (algorithm, positions, kernel): (_, usize, Kernel) =
             match (s.kh, s.kw, s.pad_h, s.pad_w) {
-                (3, 3, 1, 1) if Square::<6, 4>::fits(s) => {
+                (3, 3, 1, 1) if Square::<6, 4>::fits(s, sums) => {
                     (Algorithm::F4x4K3x3, 36, Square::<6, 4>::kernel)
                 }
-                (3, 3, 1, 1) if Square::<5, 3>::fits(s) => {
+                (3, 3, 1, 1) if Square::<5, 3>::fits(s, sums) => {
                     (Algorithm::F3x3K3x3, 25, Square::<5, 3>::kernel)
                 }
-                (1, 5, 0, 2) if F3K5Line::<false>::fits(s) => {
+                (1, 5, 0, 2) if F3K5Line::<false>::fits(s, sums) => {
                     (Algorithm::F3K1x5, 7, F3K5Line::<false>::kernel)
                 }
-                (5, 1, 2, 0) if F3K5Line::<true>::fits(s) => {
+                (5, 1, 2, 0) if F3K5Line::<true>::fits(s, sums) => {
                     (Algorithm::F3K5x1, 7, F3K5Line::<true>::kernel)
                 }
                 _ => return None,
@@ -1083,24 +1115,26 @@ mod tests {
         PackedConv::pack_quantized(shape, &wq, &w_scale, &bias, &zeros, &out_q).expect("packs")
     }
 
-    /// Bit for bit the direct (scalar) convolution, on every ISA this CPU has: each algorithm, odd
-    /// and even sizes, more tiles than a run holds, views of wider tensors, outputs that do not fill
+    /// Bit for bit the direct (scalar) convolution, on every ISA this CPU has: each algorithm (the
+    /// 3×3 one the noise weights' sums admit), odd and even sizes, more tiles than a run holds, views of wider tensors, outputs that do not fill
     /// a product tile, the GRU's widest reduction, with and without ReLU, whole and in bands.
     #[test]
     fn matches_the_direct_convolution_exactly() {
+        use Algorithm::*;
         let cases = [
-            ((3, 3), (1, 1, 4, 16), true),
-            ((3, 3), (5, 7, 20, 40), false),
-            ((3, 3), (9, 300, 64, 126), true),
-            ((3, 3), (7, 10, 112, 32), true),
-            ((3, 3), (4, 11, 256, 192), false),
-            ((3, 3), (8, 40, 128, 64), true),
-            ((1, 5), (3, 7, 24, 32), true),
-            ((1, 5), (2, 150, 384, 128), false),
-            ((5, 1), (7, 3, 8, 48), false),
-            ((5, 1), (9, 13, 384, 256), true),
+            ((3, 3), (1, 1, 4, 16), true, F4x4K3x3),
+            ((3, 3), (5, 7, 20, 40), false, F4x4K3x3),
+            ((3, 3), (9, 300, 64, 126), true, F4x4K3x3),
+            ((3, 3), (7, 10, 112, 32), true, F4x4K3x3),
+            ((3, 3), (4, 11, 256, 192), false, F4x4K3x3),
+            ((3, 3), (8, 40, 128, 64), true, F4x4K3x3),
+            ((3, 3), (3, 5, 480, 32), false, F3x3K3x3),
+            ((1, 5), (3, 7, 24, 32), true, F3K1x5),
+            ((1, 5), (2, 150, 384, 128), false, F3K1x5),
+            ((5, 1), (7, 3, 8, 48), false, F3K5x1),
+            ((5, 1), (9, 13, 384, 256), true, F3K5x1),
         ];
-        for (seed, &((kh, kw), (h, w, cin, cout), relu)) in cases.iter().enumerate() {
+        for (seed, &((kh, kw), (h, w, cin, cout), relu, algorithm)) in cases.iter().enumerate() {
             let shape = ConvShape::new(cout, cin, kh, kw, 1, kh / 2, kw / 2);
             let conv = quantized(shape, seed as u64);
             let il = Layout {
@@ -1126,6 +1160,7 @@ mod tests {
                 bias: weights.bias,
                 requant: stage.requant(),
             };
+            assert_eq!(q.w.algorithm, algorithm, "{shape:?}");
             let row_len = ol.w * ol.stride;
             for isa in IsaToken::available() {
                 for band in [h, 2, 3, 4, 5] {
@@ -1171,23 +1206,97 @@ mod tests {
         }
     }
 
-    /// Each shape gets the algorithm with the fewest products whose largest sum the divider
-    /// recovers, and none past every algorithm's range.
+    /// Each shape gets the algorithm with the fewest products whose sums the divider recovers: with
+    /// every weight at ±127 (the worst case) the widths below; weights a fifth as large admit five
+    /// times the channels; the zero points decide which end of the codes makes the extreme.
     #[test]
     fn each_shape_gets_the_largest_exact_algorithm() {
-        let algorithm = |kh, kw, cin| {
+        let algorithm = |kh, kw, cin, weight: i8, zero| {
             let shape = ConvShape::new(16, cin, kh, kw, 1, kh / 2, kw / 2);
-            let wq = vec![1i8; 16 * cin * kh * kw];
-            QWinograd::new(&shape, &wq, &vec![0; cin]).map(|w| w.algorithm)
+            let wq = vec![weight; 16 * cin * kh * kw];
+            QWinograd::new(&shape, &wq, &vec![zero; cin]).map(|w| w.algorithm)
         };
-        assert_eq!(algorithm(3, 3, 112), Some(Algorithm::F4x4K3x3));
-        assert_eq!(algorithm(3, 3, 116), Some(Algorithm::F3x3K3x3));
-        assert_eq!(algorithm(3, 3, 1840), Some(Algorithm::F3x3K3x3));
-        assert_eq!(algorithm(3, 3, 1844), None);
-        assert_eq!(algorithm(1, 5, 1656), Some(Algorithm::F3K1x5));
-        assert_eq!(algorithm(5, 1, 1656), Some(Algorithm::F3K5x1));
-        assert_eq!(algorithm(1, 5, 1660), None);
-        assert_eq!(algorithm(5, 5, 16), None);
+        for (weight, zero) in [(127, 0), (-127, 0), (127, 255), (-127, 255)] {
+            assert_eq!(
+                algorithm(3, 3, 112, weight, zero),
+                Some(Algorithm::F4x4K3x3)
+            );
+            assert_eq!(
+                algorithm(3, 3, 116, weight, zero),
+                Some(Algorithm::F3x3K3x3)
+            );
+            assert_eq!(
+                algorithm(3, 3, 1840, weight, zero),
+                Some(Algorithm::F3x3K3x3)
+            );
+            assert_eq!(algorithm(3, 3, 1844, weight, zero), None);
+            assert_eq!(algorithm(1, 5, 1656, weight, zero), Some(Algorithm::F3K1x5));
+            assert_eq!(algorithm(5, 1, 1656, weight, zero), Some(Algorithm::F3K5x1));
+            assert_eq!(algorithm(1, 5, 1660, weight, zero), None);
+        }
+        assert_eq!(algorithm(3, 3, 560, 25, 0), Some(Algorithm::F4x4K3x3));
+        assert_eq!(algorithm(3, 3, 600, 25, 0), Some(Algorithm::F3x3K3x3));
+        // Zero points mid-range halve the extremes.
+        assert_eq!(algorithm(3, 3, 224, 127, 128), Some(Algorithm::F4x4K3x3));
+        assert_eq!(algorithm(5, 5, 16, 1, 0), None);
+    }
+
+    /// F(4×4, 3×3) on sums one code step inside its divider's range (|q| < 2²⁵), both signs: the
+    /// interior outputs sum 255 · 131586 = 2²⁵ − 2, which one more unit of weight would put out of
+    /// range (and then the layer takes F(3×3, 3×3)). The outputs are requantized into the codes'
+    /// middle, so a sum recovered wrongly (wrapped by 2²⁶) would show.
+    #[test]
+    fn sums_at_the_edge_of_the_dividers_range_stay_exact() {
+        let (cin, cout) = (116, 16);
+        let shape = ConvShape::new(cout, cin, 3, 3, 1, 1, 1);
+        let filter: Vec<i8> = (0..cin * 9)
+            .map(|k| if k < 42 { 127 } else { 126 })
+            .collect();
+        let wq = filter.repeat(cout);
+        assert_eq!(
+            filter.iter().map(|&w| i64::from(w)).sum::<i64>() * 255,
+            (1 << 25) - 2
+        );
+        for (zero, code, out_zero) in [(0, 255u8, 0), (255, 0, 200)] {
+            let zeros = vec![zero; cin];
+            let out_q = [Quant {
+                scale: 1.0,
+                zero: out_zero,
+            }];
+            let w_scale = vec![3e-6; cout];
+            let conv = PackedConv::pack_quantized(shape, &wq, &w_scale, &[0; 16], &zeros, &out_q)
+                .expect("packs");
+            let stage = conv.weights().stage;
+            let w = stage.winograd().expect("a transformed form");
+            assert_eq!(w.algorithm, Algorithm::F4x4K3x3);
+            let (il, ol) = (Layout::dense(6, 7, cin), Layout::dense(6, 7, cout));
+            let input = vec![code; il.span()];
+            let mut direct = vec![0u8; ol.span()];
+            conv2d(
+                IsaToken::SCALAR,
+                conv.weights(),
+                &input,
+                il,
+                &mut direct,
+                ol,
+                false,
+            );
+            assert!(
+                direct.iter().all(|&c| (20..=235).contains(&c)),
+                "{direct:?}"
+            );
+            for isa in IsaToken::available() {
+                let q = QConv {
+                    w,
+                    bias: conv.weights().bias,
+                    requant: stage.requant(),
+                };
+                let mut fast = vec![0u8; ol.span()];
+                let mut scratch = vec![0i32; SCRATCH];
+                qwinograd_conv2d(isa, q, &input, il, &mut fast, ol, 0..6, false, &mut scratch);
+                assert_eq!(fast, direct, "{isa:?}, zero point {zero}");
+            }
+        }
     }
 
     /// The divider inverts every scale's multiples over the whole range it is used for.
