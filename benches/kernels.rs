@@ -86,9 +86,11 @@ fn conv_throughput() {
     let (mut sum32, mut sum16) = (0f64, 0f64);
     for (c, &(name, shape, h, w)) in shapes.iter().enumerate() {
         // Fewer rows than the network's (the same widths): short repetitions, of which the best is kept,
-        // are less often disturbed by other processes.
+        // are less often disturbed by other processes. Output rows in twelves, a whole number of every
+        // transform's tiles (2, 3, 4 or 6 rows), as the network's 55 nearly are.
         let row_macs = (w / shape.stride * shape.cout * shape.cin * shape.taps()) as f64;
-        let h = h.min(((2e8 / row_macs) as usize * shape.stride).max(shape.kh + 4 * shape.stride));
+        let rows = ((2e8 / row_macs) as usize).max(4).next_multiple_of(12);
+        let h = h.min(rows * shape.stride);
         let p = Problem::new(shape, h, w, 3 + c as u64);
         let c32 = PackedConv::<f32>::pack(shape, &p.weight, Some(&p.bias));
         let c16 = PackedConv::<f16>::pack(shape, &p.weight, Some(&p.bias));

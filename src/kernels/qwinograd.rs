@@ -1,6 +1,8 @@
 //! Winograd minimal filtering for the int8 profile's stride-1 3×3, 1×5 and 5×1 convolutions, in
 //! exact integer arithmetic, for CPUs without VNNI: F(4×4, 3×3) makes 36 products per 16 outputs and
-//! input channel instead of 144, F(3×3, 3×3) 25 per 9 instead of 81, F(3, 5) 7 per 3 instead of 15.
+//! input channel instead of 144, F(3×3, 3×3) 25 per 9 instead of 81, F(4, 5) 8 per 4 instead of 20.
+//! The stride-1 1×1 convolutions run here too, as the trivial F(1×1, 1×1) (`Pointwise`), for the
+//! product tile's sake.
 //!
 //! Each algorithm is a Toom–Cook table in integers (`Toom`): `Bᵀ` and `G` (the powers of each point)
 //! are integer matrices, and `Aᵀ` carries every fraction times a common `scale`. The input codes less
@@ -165,16 +167,17 @@ const F4K3: Toom<6, 4, 3> = Toom {
     scale: 24,
 };
 
-/// F(3, 5) on the points 0, ±1, ±2, ½, ∞ (½'s powers times 16).
-const F3K5: Toom<7, 3, 5> = Toom {
+/// F(4, 5) on the points 0, ±1, ±2, ±½, ∞ (½'s powers times 16).
+const F4K5: Toom<8, 4, 5> = Toom {
     bt: [
-        [-4, 8, 5, -10, -1, 2, 0],
-        [0, 4, -4, -9, 1, 2, 0],
-        [0, -4, 12, -7, -3, 2, 0],
-        [0, 2, -3, -4, 3, 2, 0],
-        [0, -2, 5, 0, -5, 2, 0],
-        [0, 4, 0, -5, 0, 1, 0],
-        [0, -4, 8, 5, -10, -1, 2],
+        [4, 0, -21, 0, 21, 0, -4, 0],
+        [0, -4, -4, 17, 17, -4, -4, 0],
+        [0, 4, -4, -17, 17, 4, -4, 0],
+        [0, 2, 1, -10, -5, 8, 4, 0],
+        [0, -2, 1, 10, -5, -8, 4, 0],
+        [0, 4, 8, -5, -10, 1, 2, 0],
+        [0, -4, 8, 5, -10, -1, 2, 0],
+        [0, -4, 0, 21, 0, -21, 0, 4],
     ],
     g: [
         [1, 0, 0, 0, 0],
@@ -183,12 +186,14 @@ const F3K5: Toom<7, 3, 5> = Toom {
         [1, 2, 4, 8, 16],
         [1, -2, 4, -8, 16],
         [16, 8, 4, 2, 1],
+        [16, -8, 4, -2, 1],
         [0, 0, 0, 0, 1],
     ],
     at: [
-        [-90, -60, 20, 5, -3, 16, 0],
-        [0, -60, -20, 10, 6, 8, 0],
-        [0, -60, 20, 20, -12, 4, 180],
+        [90, 20, 20, 1, 1, 8, 8, 0],
+        [0, 20, -20, 2, -2, 4, -4, 0],
+        [0, 20, 20, 4, 4, 2, 2, 0],
+        [0, 20, -20, 8, -8, 1, -1, 90],
     ],
     scale: 360,
 };
@@ -240,10 +245,12 @@ enum Algorithm {
     F4x4K3x3,
     /// F(3×3, 3×3): 3×3 kernel, padding 1.
     F3x3K3x3,
-    /// F(3, 5) along rows: 1×5 kernel, padding (0, 2).
-    F3K1x5,
-    /// F(3, 5) along columns: 5×1 kernel, padding (2, 0).
-    F3K5x1,
+    /// F(4, 5) along rows: 1×5 kernel, padding (0, 2).
+    F4K1x5,
+    /// F(4, 5) along columns: 5×1 kernel, padding (2, 0).
+    F4K5x1,
+    /// F(1×1, 1×1), no transform: a 1×1 kernel, unpadded.
+    Pointwise,
 }
 
 /// An exact scheme: its transforms, the factor its outputs carry, and the largest transformed input
@@ -347,31 +354,61 @@ macro_rules! square {
 square!(F3K3, 5, 3);
 square!(F4K3, 6, 4);
 
-/// F(3, 5) along rows (1×5 kernel) or, `ALONG_COLUMNS`, along columns (5×1).
-struct F3K5Line<const ALONG_COLUMNS: bool>;
+/// F(4, 5) along rows (1×5 kernel) or, `ALONG_COLUMNS`, along columns (5×1).
+struct F4K5Line<const ALONG_COLUMNS: bool>;
 
-impl<const ALONG_COLUMNS: bool> Geometry<7, 3> for F3K5Line<ALONG_COLUMNS> {
-    const TILE: (usize, usize) = if ALONG_COLUMNS { (3, 1) } else { (1, 3) };
-    const PATCH: (usize, usize) = if ALONG_COLUMNS { (7, 1) } else { (1, 7) };
+impl<const ALONG_COLUMNS: bool> Geometry<8, 4> for F4K5Line<ALONG_COLUMNS> {
+    const TILE: (usize, usize) = if ALONG_COLUMNS { (4, 1) } else { (1, 4) };
+    const PATCH: (usize, usize) = if ALONG_COLUMNS { (8, 1) } else { (1, 8) };
     const PAD: (usize, usize) = if ALONG_COLUMNS { (2, 0) } else { (0, 2) };
 }
 
-impl<const ALONG_COLUMNS: bool> Exact<7, 3> for F3K5Line<ALONG_COLUMNS> {
-    const SCALE: i32 = F3K5.scale;
-    const V_BOUND: i64 = 255 * gain(&F3K5.bt);
-    const U_BOUND: i64 = 127 * gain(&F3K5.g);
+impl<const ALONG_COLUMNS: bool> Exact<8, 4> for F4K5Line<ALONG_COLUMNS> {
+    const SCALE: i32 = F4K5.scale;
+    const V_BOUND: i64 = 255 * gain(&F4K5.bt);
+    const U_BOUND: i64 = 127 * gain(&F4K5.g);
     fn kernel(g: &[i32]) -> Vec<i32> {
-        times(&F3K5.g, std::array::from_fn(|k| g[k])).to_vec()
+        times(&F4K5.g, std::array::from_fn(|k| g[k])).to_vec()
     }
 
     #[inline(always)]
-    fn input<R: Integers>(d: &Patch<R, 7>) -> Patch<R, 7> {
-        one_line(&F3K5.bt, d)
+    fn input<R: Integers>(d: &Patch<R, 8>) -> Patch<R, 8> {
+        one_line(&F4K5.bt, d)
     }
 
     #[inline(always)]
-    fn output<R: Integers>(m: &Patch<R, 7>) -> Patch<R, 3> {
-        one_line(&F3K5.at, m)
+    fn output<R: Integers>(m: &Patch<R, 8>) -> Patch<R, 4> {
+        one_line(&F4K5.at, m)
+    }
+}
+
+/// The trivial scheme: a 1×1 convolution's products are its own sums. It runs on the pair-product
+/// tile, which makes two products per `vpmaddwd` lane from operands made once per pixel and kernel,
+/// where the direct tile decodes its 4-wide dot into even and odd halves for every product.
+struct Pointwise;
+
+impl Geometry<1, 1> for Pointwise {
+    const TILE: (usize, usize) = (1, 1);
+    const PATCH: (usize, usize) = (1, 1);
+    const PAD: (usize, usize) = (0, 0);
+}
+
+impl Exact<1, 1> for Pointwise {
+    const SCALE: i32 = 1;
+    const V_BOUND: i64 = 255;
+    const U_BOUND: i64 = 127;
+    fn kernel(g: &[i32]) -> Vec<i32> {
+        g.to_vec()
+    }
+
+    #[inline(always)]
+    fn input<R: Integers>(d: &Patch<R, 1>) -> Patch<R, 1> {
+        *d
+    }
+
+    #[inline(always)]
+    fn output<R: Integers>(m: &Patch<R, 1>) -> Patch<R, 1> {
+        *m
     }
 }
 
@@ -437,11 +474,14 @@ impl QWinograd {
                 (3, 3, 1, 1) if Square::<5, 3>::fits(s, sums) => {
                     (Algorithm::F3x3K3x3, 25, Square::<5, 3>::kernel)
                 }
-                (1, 5, 0, 2) if F3K5Line::<false>::fits(s, sums) => {
-                    (Algorithm::F3K1x5, 7, F3K5Line::<false>::kernel)
+                (1, 5, 0, 2) if F4K5Line::<false>::fits(s, sums) => {
+                    (Algorithm::F4K1x5, 8, F4K5Line::<false>::kernel)
                 }
-                (5, 1, 2, 0) if F3K5Line::<true>::fits(s, sums) => {
-                    (Algorithm::F3K5x1, 7, F3K5Line::<true>::kernel)
+                (5, 1, 2, 0) if F4K5Line::<true>::fits(s, sums) => {
+                    (Algorithm::F4K5x1, 8, F4K5Line::<true>::kernel)
+                }
+                (1, 1, 0, 0) if Pointwise::fits(s, sums) => {
+                    (Algorithm::Pointwise, 1, Pointwise::kernel)
                 }
                 _ => return None,
             };
@@ -547,8 +587,9 @@ pub fn qwinograd_conv2d(
     match w.algorithm {
         Algorithm::F4x4K3x3 => run::<Square<6, 4>, 36, 16>(&job, first, out, scratch),
         Algorithm::F3x3K3x3 => run::<Square<5, 3>, 25, 9>(&job, first, out, scratch),
-        Algorithm::F3K1x5 => run::<F3K5Line<false>, 7, 3>(&job, first, out, scratch),
-        Algorithm::F3K5x1 => run::<F3K5Line<true>, 7, 3>(&job, first, out, scratch),
+        Algorithm::F4K1x5 => run::<F4K5Line<false>, 8, 4>(&job, first, out, scratch),
+        Algorithm::F4K5x1 => run::<F4K5Line<true>, 8, 4>(&job, first, out, scratch),
+        Algorithm::Pointwise => run::<Pointwise, 1, 1>(&job, first, out, scratch),
     }
 }
 
@@ -1129,10 +1170,12 @@ mod tests {
             ((3, 3), (4, 11, 256, 192), false, F4x4K3x3),
             ((3, 3), (8, 40, 128, 64), true, F4x4K3x3),
             ((3, 3), (3, 5, 480, 32), false, F3x3K3x3),
-            ((1, 5), (3, 7, 24, 32), true, F3K1x5),
-            ((1, 5), (2, 150, 384, 128), false, F3K1x5),
-            ((5, 1), (7, 3, 8, 48), false, F3K5x1),
-            ((5, 1), (9, 13, 384, 256), true, F3K5x1),
+            ((1, 5), (3, 7, 24, 32), true, F4K1x5),
+            ((1, 5), (2, 150, 384, 128), false, F4K1x5),
+            ((5, 1), (7, 3, 8, 48), false, F4K5x1),
+            ((5, 1), (9, 13, 384, 256), true, F4K5x1),
+            ((1, 1), (3, 9, 648, 256), false, Pointwise),
+            ((1, 1), (5, 7, 256, 40), true, Pointwise),
         ];
         for (seed, &((kh, kw), (h, w, cin, cout), relu, algorithm)) in cases.iter().enumerate() {
             let shape = ConvShape::new(cout, cin, kh, kw, 1, kh / 2, kw / 2);
@@ -1230,14 +1273,15 @@ mod tests {
                 Some(Algorithm::F3x3K3x3)
             );
             assert_eq!(algorithm(3, 3, 1844, weight, zero), None);
-            assert_eq!(algorithm(1, 5, 1656, weight, zero), Some(Algorithm::F3K1x5));
-            assert_eq!(algorithm(5, 1, 1656, weight, zero), Some(Algorithm::F3K5x1));
+            assert_eq!(algorithm(1, 5, 1656, weight, zero), Some(Algorithm::F4K1x5));
+            assert_eq!(algorithm(5, 1, 1656, weight, zero), Some(Algorithm::F4K5x1));
             assert_eq!(algorithm(1, 5, 1660, weight, zero), None);
         }
         assert_eq!(algorithm(3, 3, 560, 25, 0), Some(Algorithm::F4x4K3x3));
         assert_eq!(algorithm(3, 3, 600, 25, 0), Some(Algorithm::F3x3K3x3));
         // Zero points mid-range halve the extremes.
         assert_eq!(algorithm(3, 3, 224, 127, 128), Some(Algorithm::F4x4K3x3));
+        assert_eq!(algorithm(1, 1, 4096, 127, 255), Some(Algorithm::Pointwise));
         assert_eq!(algorithm(5, 5, 16, 1, 0), None);
     }
 
