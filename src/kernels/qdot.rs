@@ -203,13 +203,34 @@ mod x86 {
                     *acc_r = _mm256_add_epi32(*acc_r, _mm256_add_epi32(even, odd));
                 }
             }
-            for (r, (o, acc_r)) in out.iter_mut().zip(acc).enumerate() {
-                let mut lanes = [0i32; 8];
-                _mm256_storeu_si256(lanes.as_mut_ptr().cast(), acc_r);
-                let tail = dot_u8_i8_scalar(&rows[r * n + full..(r + 1) * n], &q[full..]);
-                *o = lanes.iter().fold(tail, |s, &x| s.wrapping_add(x));
+            let mut sums = [0i32; 4];
+            _mm_storeu_si128(sums.as_mut_ptr().cast(), horizontal_sums(acc));
+            for (r, (o, sum)) in out.iter_mut().zip(sums).enumerate() {
+                let tail = &rows[r * n + full..(r + 1) * n];
+                *o = if tail.is_empty() {
+                    sum
+                } else {
+                    sum.wrapping_add(dot_u8_i8_scalar(tail, &q[full..]))
+                };
             }
         }
+    }
+
+    /// The lane sums of up to four vectors, in order, in one: three `vphaddd` and one add for a
+    /// group, where a store and eight scalar adds per row cost as much as a quarter of its dot.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn horizontal_sums<const R: usize>(acc: [__m256i; R]) -> __m128i {
+        const { assert!(R <= 4) };
+        let mut v = [_mm256_setzero_si256(); 4];
+        v[..R].copy_from_slice(&acc);
+        let low = _mm256_hadd_epi32(v[0], v[1]);
+        let high = _mm256_hadd_epi32(v[2], v[3]);
+        let quarters = _mm256_hadd_epi32(low, high);
+        _mm_add_epi32(
+            _mm256_castsi256_si128(quarters),
+            _mm256_extracti128_si256::<1>(quarters),
+        )
     }
 
     // ---- dot_u8 sums ----
