@@ -492,8 +492,8 @@ pub(super) fn for_each_run<T: Send, E: Send>(
     process: impl Fn(Tiles, &mut [E], Target<T>) + Sync,
 ) {
     let (th, tw) = g.tile;
-    let (tile_rows, tile_cols) = ((g.ol.h - g.first_row).div_ceil(th), g.ol.w.div_ceil(tw));
-    let rows_per_task = tile_rows.div_ceil(TASKS).max(1);
+    let height = g.ol.h - g.first_row;
+    let (tile_rows, tile_cols) = (height.div_ceil(th), g.ol.w.div_ceil(tw));
     let row_len = g.ol.w * g.ol.stride;
     // As few runs as the slot allows, of even lengths, in whole register tiles of pixels where the
     // slot holds them (a short last run would waste most of its tiles).
@@ -502,13 +502,23 @@ pub(super) fn for_each_run<T: Send, E: Send>(
         whole if whole <= g.fit => whole,
         _ => balanced,
     };
-    out[..(g.ol.h - g.first_row) * row_len]
-        .par_chunks_mut(th * rows_per_task * row_len)
+    // Task `i` takes tile rows `i·n/TASKS..(i + 1)·n/TASKS`: even shares for two or four threads,
+    // where chunks of `⌈n/TASKS⌉` rows left one of two threads 8 of the 1/8-resolution 3×3's 14.
+    let share = |task: usize| task * tile_rows / TASKS;
+    let mut rest = &mut out[..height * row_len];
+    let tasks: [_; TASKS] = std::array::from_fn(|task| {
+        let (first, end) = (share(task), share(task + 1));
+        let rows = (end * th).min(height) - (first * th).min(height);
+        let (mine, later) = std::mem::take(&mut rest).split_at_mut(rows * row_len);
+        rest = later;
+        (first..end, mine)
+    });
+    tasks
+        .into_par_iter()
         .zip(scratch[..SCRATCH].par_chunks_mut(SLOT))
-        .enumerate()
-        .for_each(|(task, (out_rows, slot))| {
-            let first = task * rows_per_task;
-            for ty in first..(first + rows_per_task).min(tile_rows) {
+        .for_each(|((task_rows, out_rows), slot)| {
+            let first = task_rows.start;
+            for ty in task_rows {
                 for tx in (0..tile_cols).step_by(tiles_per_run) {
                     let tiles = Tiles {
                         y: g.first_row + ty * th,
