@@ -1157,8 +1157,9 @@ mod tests {
     }
 
     /// Bit for bit the direct (scalar) convolution, on every ISA this CPU has: each algorithm (the
-    /// 3×3 one the noise weights' sums admit), odd and even sizes, more tiles than a run holds, views of wider tensors, outputs that do not fill
-    /// a product tile, the GRU's widest reduction, with and without ReLU, whole and in bands.
+    /// 3×3 one the noise weights' sums admit), odd and even sizes, more tiles than a run holds, views
+    /// of wider tensors, outputs that do not fill a product tile, the GRU's widest reduction, with and
+    /// without ReLU, whole and in bands.
     #[test]
     fn matches_the_direct_convolution_exactly() {
         use Algorithm::*;
@@ -1229,24 +1230,45 @@ mod tests {
     fn concatenated_outputs_match_the_direct_convolution() {
         let shape = ConvShape::new(32, 24, 1, 5, 1, 0, 2);
         let both = PackedConv::concat_outputs(&quantized(shape, 1), &quantized(shape, 1));
-        let stage = both.weights().stage;
-        let w = stage.winograd().expect("a transformed form");
         let (il, ol) = (Layout::dense(3, 9, 24), Layout::dense(3, 9, 64));
         let input: Vec<u8> = (0..il.span()).map(|i| (i * 73 % 256) as u8).collect();
+        let direct = transformed_matches_direct(&both, &input, il, ol);
+        assert!(direct.iter().any(|&c| c != direct[0]), "varied outputs");
+    }
+
+    /// Runs `conv`'s transformed form on every ISA against the direct (scalar) convolution, whole,
+    /// without ReLU, and returns the direct output.
+    fn transformed_matches_direct(
+        conv: &PackedConv<u8>,
+        input: &[u8],
+        il: Layout,
+        ol: Layout,
+    ) -> Vec<u8> {
+        let (weights, stage) = (conv.weights(), conv.weights().stage);
         let mut direct = vec![0u8; ol.span()];
-        let scalar = IsaToken::SCALAR;
-        conv2d(scalar, both.weights(), &input, il, &mut direct, ol, false);
+        conv2d(IsaToken::SCALAR, weights, input, il, &mut direct, ol, false);
+        let q = QConv {
+            w: stage.winograd().expect("a transformed form"),
+            bias: weights.bias,
+            requant: stage.requant(),
+        };
         for isa in IsaToken::available() {
-            let q = QConv {
-                w,
-                bias: both.weights().bias,
-                requant: stage.requant(),
-            };
             let mut fast = vec![0u8; ol.span()];
             let mut scratch = vec![0i32; SCRATCH];
-            qwinograd_conv2d(isa, q, &input, il, &mut fast, ol, 0..3, false, &mut scratch);
+            qwinograd_conv2d(
+                isa,
+                q,
+                input,
+                il,
+                &mut fast,
+                ol,
+                0..ol.h,
+                false,
+                &mut scratch,
+            );
             assert_eq!(fast, direct, "{isa:?}");
         }
+        direct
     }
 
     /// Each shape gets the algorithm with the fewest products whose sums the divider recovers: with
@@ -1310,36 +1332,14 @@ mod tests {
             let w_scale = vec![3e-6; cout];
             let conv = PackedConv::pack_quantized(shape, &wq, &w_scale, &[0; 16], &zeros, &out_q)
                 .expect("packs");
-            let stage = conv.weights().stage;
-            let w = stage.winograd().expect("a transformed form");
+            let w = conv.weights().stage.winograd().expect("a transformed form");
             assert_eq!(w.algorithm, Algorithm::F4x4K3x3);
             let (il, ol) = (Layout::dense(6, 7, cin), Layout::dense(6, 7, cout));
-            let input = vec![code; il.span()];
-            let mut direct = vec![0u8; ol.span()];
-            conv2d(
-                IsaToken::SCALAR,
-                conv.weights(),
-                &input,
-                il,
-                &mut direct,
-                ol,
-                false,
-            );
+            let direct = transformed_matches_direct(&conv, &vec![code; il.span()], il, ol);
             assert!(
                 direct.iter().all(|&c| (20..=235).contains(&c)),
-                "{direct:?}"
+                "zero point {zero}: {direct:?}"
             );
-            for isa in IsaToken::available() {
-                let q = QConv {
-                    w,
-                    bias: conv.weights().bias,
-                    requant: stage.requant(),
-                };
-                let mut fast = vec![0u8; ol.span()];
-                let mut scratch = vec![0i32; SCRATCH];
-                qwinograd_conv2d(isa, q, &input, il, &mut fast, ol, 0..6, false, &mut scratch);
-                assert_eq!(fast, direct, "{isa:?}, zero point {zero}");
-            }
         }
     }
 
