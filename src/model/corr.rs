@@ -257,45 +257,72 @@ impl<T: CorrElement> Pyramid<'_, T> {
             .par_chunks_mut(GROUP * LOOKUP_CHANNELS)
             .enumerate()
             .for_each(|(g, group_out)| {
-                let first = pixels.start + g * GROUP;
-                let count = group_out.len() / LOOKUP_CHANNELS;
-                let d: [D; GROUP] = std::array::from_fn(|i| dots(first + i.min(count - 1)));
-                let mut at = 0;
-                for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
-                    let level_scale = (1u32 << l) as f32;
-                    let position = |i: usize| {
-                        let p = first + i;
-                        (coords[2 * p] / level_scale, coords[2 * p + 1] / level_scale)
-                    };
-                    let windows: [Option<Window>; GROUP] = std::array::from_fn(|i| {
-                        let (x, y) = position(i.min(count - 1));
-                        Window::new(x, y, wl, hl)
-                    });
-                    let mut tables = [Tables::default(); GROUP];
-                    self.fill(&d, first, count, &windows, l, at, &mut tables);
-                    let levels = group_out.chunks_exact_mut(LOOKUP_CHANNELS);
-                    for (i, px) in levels.enumerate() {
-                        let level_out =
-                            &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
-                        match &windows[i] {
-                            Some(window) => self.sample(isa, window, &tables[i], l, level_out),
-                            // The reference computation, where non-finite coordinates spread the
-                            // taps beyond the table.
-                            None => {
-                                let (p, (x, y)) = (first + i, position(i));
-                                self.level_generic(isa, p, query(f1, p), l, x, y, at, level_out)
-                            }
-                        }
-                    }
-                    at += hl * wl;
-                }
+                // The tables' and samples' float loops in the ISA's vector copy (they ran as SSE2).
+                isa.vectorised(
+                    #[inline(always)]
+                    || {
+                        self.lookup_group(
+                            isa,
+                            f1,
+                            coords,
+                            pixels.start + g * GROUP,
+                            group_out,
+                            &dots,
+                        )
+                    },
+                )
             });
+    }
+
+    /// `lookup_with` of the `GROUP` (or fewer, at the end) pixels from `first` (inlined, as are `fill`
+    /// and `sample`, into the ISA's copy).
+    #[inline(always)]
+    fn lookup_group<D: Dots>(
+        &self,
+        isa: IsaToken,
+        f1: &[T],
+        coords: &[f32],
+        first: usize,
+        group_out: &mut [T],
+        dots: &(impl Fn(usize) -> D + Sync),
+    ) {
+        let count = group_out.len() / LOOKUP_CHANNELS;
+        let d: [D; GROUP] = std::array::from_fn(|i| dots(first + i.min(count - 1)));
+        let mut at = 0;
+        for (l, &(hl, wl)) in self.sizes.iter().enumerate() {
+            let level_scale = (1u32 << l) as f32;
+            let position = |i: usize| {
+                let p = first + i;
+                (coords[2 * p] / level_scale, coords[2 * p + 1] / level_scale)
+            };
+            let windows: [Option<Window>; GROUP] = std::array::from_fn(|i| {
+                let (x, y) = position(i.min(count - 1));
+                Window::new(x, y, wl, hl)
+            });
+            let mut tables = [Tables::default(); GROUP];
+            self.fill(&d, first, count, &windows, l, at, &mut tables);
+            let levels = group_out.chunks_exact_mut(LOOKUP_CHANNELS);
+            for (i, px) in levels.enumerate() {
+                let level_out = &mut px[l * 2 * WINDOW * WINDOW..(l + 1) * 2 * WINDOW * WINDOW];
+                match &windows[i] {
+                    Some(window) => self.sample(isa, window, &tables[i], l, level_out),
+                    // The reference computation, where non-finite coordinates spread the
+                    // taps beyond the table.
+                    None => {
+                        let (p, (x, y)) = (first + i, position(i));
+                        self.level_generic(isa, p, query(f1, p), l, x, y, at, level_out)
+                    }
+                }
+            }
+            at += hl * wl;
+        }
     }
 
     /// The tables of the `count` pixels from `first` with a window on level `l`, whose pooled pixels
     /// start at `at`: exactly the grid points their taps read (zeros outside the grid), the all-pairs
     /// ones a table row at a time, grid row by grid row across the pixels.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn fill<D: Dots>(
         &self,
         dots: &[D; GROUP],
@@ -365,6 +392,7 @@ impl<T: CorrElement> Pyramid<'_, T> {
     }
 
     /// One level of one pixel from its tables: the 9×9 bilinear samples of both volume channels.
+    #[inline(always)]
     fn sample(&self, isa: IsaToken, w: &Window, t: &Tables, l: usize, out: &mut [T]) {
         let (tx, ty) = (&w.x, &w.y);
         let th = ty.span;
@@ -504,6 +532,7 @@ struct Window {
 }
 
 impl Window {
+    #[inline(always)]
     fn new(x: f32, y: f32, w: usize, h: usize) -> Option<Window> {
         Some(Window {
             x: Taps::new(x, w)?,
@@ -541,6 +570,7 @@ struct Taps {
 }
 
 impl Taps {
+    #[inline(always)]
     fn new(x: f32, size: usize) -> Option<Taps> {
         let mut x0 = [0i64; WINDOW];
         let (mut low, mut high) = ([0f32; WINDOW], [0f32; WINDOW]);

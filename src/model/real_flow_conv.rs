@@ -15,8 +15,10 @@ pub struct RealFlowConv {
     /// `[kh][kw][cin][cout]`: each tap's outputs contiguous, so the inner loop runs over outputs.
     weights: Vec<f32>,
     bias: Vec<f32>,
-    /// One per output channel.
-    out_q: Vec<Quant>,
+    /// The output's quantization per channel, as two arrays: a block's encoding then vectorises
+    /// (from an array of `Quant` pairs it ran as scalar code, half the layer's time).
+    out_scales: Vec<f32>,
+    out_zeros: Vec<i32>,
 }
 
 impl RealFlowConv {
@@ -42,7 +44,8 @@ impl RealFlowConv {
             shape: s,
             weights,
             bias,
-            out_q,
+            out_scales: out_q.iter().map(|q| q.scale).collect(),
+            out_zeros: out_q.iter().map(|q| q.zero).collect(),
         }
     }
 
@@ -56,9 +59,20 @@ impl RealFlowConv {
         out: &mut [T],
         ol: Layout,
     ) {
-        let q = &self.out_q;
+        let (scales, zeros) = (&self.out_scales[..], &self.out_zeros[..]);
         let grid = (h, w);
-        let store = |d: &mut T, a: f32, o: usize| *d = T::encode(a.max(0.0), q[o]);
+        let store = |dst: &mut [T], acc: &[f32; BLOCK], first: usize| {
+            let (scales, zeros) = (&scales[first..][..BLOCK], &zeros[first..][..BLOCK]);
+            let mut codes = [T::encode(0.0, Quant::IDENTITY); BLOCK];
+            for (j, code) in codes.iter_mut().enumerate() {
+                let q = Quant {
+                    scale: scales[j],
+                    zero: zeros[j],
+                };
+                *code = T::encode(acc[j].max(0.0), q);
+            }
+            dst.copy_from_slice(&codes);
+        };
         by_rows(
             isa,
             &self.shape,
@@ -131,7 +145,14 @@ impl FlowTerm {
         out: &mut [T],
         ol: Layout,
     ) {
-        let add = |d: &mut T, a: f32, _| *d = T::encode(d.decode(ol.q) + a, ol.q);
+        let q = ol.q;
+        let add = |dst: &mut [T], acc: &[f32; BLOCK], _| {
+            let mut sums = [T::encode(0.0, Quant::IDENTITY); BLOCK];
+            for ((sum, d), &a) in sums.iter_mut().zip(&*dst).zip(acc) {
+                *sum = T::encode(d.decode(q) + a, q);
+            }
+            dst.copy_from_slice(&sums);
+        };
         by_rows(
             isa,
             &self.shape,
@@ -147,7 +168,9 @@ impl FlowTerm {
 }
 
 /// A real-flow convolution row by row in parallel, compiled for the ISA: each pixel's sums start from
-/// `start` (zero when `None`) and go to `store` with the output element and channel they belong to.
+/// `start` (zero when `None`) and go to `store` a block at a time, with the block's output elements and
+/// first channel (a store encodes into a local array first: through the output's bytes, which may
+/// alias anything, LLVM would reload the closure's state per element and keep the loop scalar).
 #[allow(clippy::too_many_arguments)]
 fn by_rows<T: Element + Send>(
     isa: IsaToken,
@@ -158,7 +181,7 @@ fn by_rows<T: Element + Send>(
     (h, w): (usize, usize),
     out: &mut [T],
     ol: Layout,
-    store: impl Fn(&mut T, f32, usize) + Sync,
+    store: impl Fn(&mut [T], &[f32; BLOCK], usize) + Sync,
 ) {
     let cout = s.cout;
     out[..ol.span()]
@@ -176,9 +199,7 @@ fn by_rows<T: Element + Send>(
                                 acc.copy_from_slice(&start[b * BLOCK..][..BLOCK]);
                             }
                             accumulate(s, weights, flow, (h, w), (y, x), b * BLOCK, &mut acc);
-                            for (j, (d, &a)) in dst.iter_mut().zip(acc.iter()).enumerate() {
-                                store(d, a, b * BLOCK + j);
-                            }
+                            store(dst, &acc, b * BLOCK);
                         }
                     }
                 },

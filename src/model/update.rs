@@ -12,7 +12,7 @@ use super::corr::{PyramidQuant, LEVELS, LOOKUP_CHANNELS};
 use super::ctx::Ctx;
 use super::real_flow_conv::{FlowTerm, RealFlowConv};
 use crate::kernels::dotconv::{dot_conv, PackedDot};
-use crate::kernels::ops::{activate, copy, for_each_pixel, vectorised, Activation, RealMap};
+use crate::kernels::ops::{activate, copy, Activation, RealMap};
 use crate::kernels::{fastmath, winograd};
 use crate::kernels::{ConvShape, Layout, PackedConv, Quant};
 use rayon::prelude::*;
@@ -449,19 +449,28 @@ impl<T: NetElement> UpdateBlock<T> {
         activate(ctx.isa, s.wide, zrl, Activation::Sigmoid, sq.gate);
         // `h` in `hx` has been read by `zr`; the candidate reads `r⊙h` in its place.
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
-        for_each_pixel(
-            ctx.isa,
-            hx,
-            hxl.channels(0, HIDDEN),
-            #[inline(always)]
-            |p, out| {
-                let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
-                let r = &gates[p * 2 * HIDDEN + HIDDEN..(p + 1) * 2 * HIDDEN];
-                for k in 0..HIDDEN {
-                    out[k] = T::encode(r[k].decode(sq.gate) * hp[k], sq.hidden);
-                }
-            },
-        );
+        let isa = ctx.isa;
+        hx[..hxl.span()]
+            .par_chunks_mut(w * HX_CHANNELS)
+            .enumerate()
+            .for_each(|(y, stored)| {
+                isa.vectorised(
+                    #[inline(always)]
+                    || {
+                        let (gate, hidden_q) = (sq.gate, sq.hidden);
+                        for (x, stored) in stored.chunks_exact_mut(HX_CHANNELS).enumerate() {
+                            let p = y * w + x;
+                            let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
+                            let r = &gates[p * WIDE + HIDDEN..(p + 1) * WIDE];
+                            let mut codes = [T::encode(0.0, Quant::IDENTITY); HIDDEN];
+                            for ((code, r), &hp) in codes.iter_mut().zip(r).zip(hp) {
+                                *code = T::encode(r.decode(gate) * hp, hidden_q);
+                            }
+                            stored[..HIDDEN].copy_from_slice(&codes);
+                        }
+                    },
+                )
+            });
         // The candidate takes `r`'s place.
         let ql = zrl.channels(HIDDEN, HIDDEN).with_q(pass.q.out_q);
         ctx.conv2d(pass.q.weights(), hx, hxl, s.wide, ql, false);
@@ -471,27 +480,32 @@ impl<T: NetElement> UpdateBlock<T> {
         ctx.observe(pass.names[1], s.wide, ql);
         let tanh = RealMap::<T, _>::new(ql.q, fastmath::tanh);
         let wide: &[T] = s.wide;
-        let isa = ctx.isa;
         hidden[..h * w * HIDDEN]
             .par_chunks_mut(w * HIDDEN)
             .zip(hx[..hxl.span()].par_chunks_mut(w * HX_CHANNELS))
             .enumerate()
             .for_each(|(y, (states, stored))| {
-                vectorised::<T, _>(
-                    isa,
+                isa.vectorised(
                     #[inline(always)]
                     || {
+                        let (gate, hidden_q) = (sq.gate, sq.hidden);
                         let pixels = states
                             .chunks_exact_mut(HIDDEN)
                             .zip(stored.chunks_exact_mut(HX_CHANNELS));
                         for (x, (state, stored)) in pixels.enumerate() {
                             let p = y * w + x;
                             let (z, q) = wide[p * WIDE..(p + 1) * WIDE].split_at(HIDDEN);
-                            for k in 0..HIDDEN {
-                                let z = z[k].decode(sq.gate);
-                                state[k] = (1.0 - z) * state[k] + z * tanh.apply(q[k]);
-                                stored[k] = T::encode(state[k], sq.hidden);
+                            let mut candidate = [0f32; HIDDEN];
+                            for (c, &q) in candidate.iter_mut().zip(q) {
+                                *c = tanh.apply(q);
                             }
+                            let mut codes = [T::encode(0.0, Quant::IDENTITY); HIDDEN];
+                            for k in 0..HIDDEN {
+                                let z = z[k].decode(gate);
+                                state[k] = (1.0 - z) * state[k] + z * candidate[k];
+                                codes[k] = T::encode(state[k], hidden_q);
+                            }
+                            stored[..HIDDEN].copy_from_slice(&codes);
                         }
                     },
                 )
