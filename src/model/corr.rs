@@ -15,7 +15,7 @@ use crate::kernels::ops::avg_pool2;
 use crate::kernels::qdot::dot_rows_u8_i8;
 use crate::kernels::sample::{align_corners_round_trip, bilinear};
 use crate::kernels::simd::FloatElement;
-use crate::kernels::{IsaToken, Layout, Quant};
+use crate::kernels::{Isa, IsaToken, Layout, Quant};
 use half::f16;
 use rayon::prelude::*;
 use std::ops::Range;
@@ -257,25 +257,21 @@ impl<T: CorrElement> Pyramid<'_, T> {
             .par_chunks_mut(GROUP * LOOKUP_CHANNELS)
             .enumerate()
             .for_each(|(g, group_out)| {
-                // The tables' and samples' float loops in the ISA's vector copy (they ran as SSE2).
-                isa.vectorised(
-                    #[inline(always)]
-                    || {
-                        self.lookup_group(
-                            isa,
-                            f1,
-                            coords,
-                            pixels.start + g * GROUP,
-                            group_out,
-                            &dots,
-                        )
-                    },
-                )
+                let first = pixels.start + g * GROUP;
+                // The tables' and samples' loops in AVX2's copy: 4–8% faster there (int8, f32, on a
+                // Zen 3), where AVX-512's copy was slower (its table reads became gathers).
+                match isa.isa() {
+                    Isa::Avx2 => isa.vectorised(
+                        #[inline(always)]
+                        || self.lookup_group(isa, f1, coords, first, group_out, &dots),
+                    ),
+                    _ => self.lookup_group(isa, f1, coords, first, group_out, &dots),
+                }
             });
     }
 
     /// `lookup_with` of the `GROUP` (or fewer, at the end) pixels from `first` (inlined, as are `fill`
-    /// and `sample`, into the ISA's copy).
+    /// and `sample`, into the copy that calls it).
     #[inline(always)]
     fn lookup_group<D: Dots>(
         &self,
