@@ -63,7 +63,7 @@ impl RealFlowConv {
         let grid = (h, w);
         let store = |dst: &mut [T], acc: &[f32; BLOCK], first: usize| {
             let (scales, zeros) = (&scales[first..][..BLOCK], &zeros[first..][..BLOCK]);
-            let mut codes = [T::encode(0.0, Quant::IDENTITY); BLOCK];
+            let mut codes = [T::default(); BLOCK];
             for (j, code) in codes.iter_mut().enumerate() {
                 let q = Quant {
                     scale: scales[j],
@@ -147,7 +147,7 @@ impl FlowTerm {
     ) {
         let q = ol.q;
         let add = |dst: &mut [T], acc: &[f32; BLOCK], _| {
-            let mut sums = [T::encode(0.0, Quant::IDENTITY); BLOCK];
+            let mut sums = [T::default(); BLOCK];
             for ((sum, d), &a) in sums.iter_mut().zip(&*dst).zip(acc) {
                 *sum = T::encode(d.decode(q) + a, q);
             }

@@ -447,7 +447,9 @@ impl<T: NetElement> UpdateBlock<T> {
         }
         ctx.observe(pass.names[0], s.wide, zrl);
         activate(ctx.isa, s.wide, zrl, Activation::Sigmoid, sq.gate);
-        // `h` in `hx` has been read by `zr`; the candidate reads `r⊙h` in its place.
+        // `h` in `hx` has been read by `zr`; the candidate reads `r⊙h` in its place. Not
+        // `for_each_pixel`, which keeps int8 out of the vector copy for its table loops: this loop
+        // reads no table, and vectorises for int8 too.
         let (state, gates): (&[f32], &[T]) = (hidden, s.wide);
         let isa = ctx.isa;
         hx[..hxl.span()]
@@ -462,7 +464,7 @@ impl<T: NetElement> UpdateBlock<T> {
                             let p = y * w + x;
                             let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
                             let r = &gates[p * WIDE + HIDDEN..(p + 1) * WIDE];
-                            let mut codes = [T::encode(0.0, Quant::IDENTITY); HIDDEN];
+                            let mut codes = [T::default(); HIDDEN];
                             for ((code, r), &hp) in codes.iter_mut().zip(r).zip(hp) {
                                 *code = T::encode(r.decode(gate) * hp, hidden_q);
                             }
@@ -499,7 +501,7 @@ impl<T: NetElement> UpdateBlock<T> {
                             for (c, &q) in candidate.iter_mut().zip(q) {
                                 *c = tanh.apply(q);
                             }
-                            let mut codes = [T::encode(0.0, Quant::IDENTITY); HIDDEN];
+                            let mut codes = [T::default(); HIDDEN];
                             for k in 0..HIDDEN {
                                 let z = z[k].decode(gate);
                                 state[k] = (1.0 - z) * state[k] + z * candidate[k];
