@@ -11,8 +11,8 @@ pub fn dot<T: FloatElement>(isa: IsaToken, a: &[T], b: &[T]) -> f32 {
     assert_eq!(a.len(), b.len());
     match isa.isa() {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here); lengths are equal.
-        Isa::Avx2 if super::isa::avx2_usable() => unsafe { x86::dot_avx2(a, b) },
+        // SAFETY: an `IsaToken` is only made for a family the CPU has (AVX2's includes F16C); lengths are equal.
+        Isa::Avx2 => unsafe { x86::dot_avx2(a, b) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above: the token proves the CPU has AVX-512; lengths are equal.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_avx512(a, b) },
@@ -32,7 +32,7 @@ pub fn dot_rows<T: FloatElement>(isa: IsaToken, a: &[T], rows: &[T], out: &mut [
     match isa.isa() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as in `dot`; `rows` holds `out.len()` rows of `a.len()` values.
-        Isa::Avx2 if super::isa::avx2_usable() => unsafe { x86::dot_rows_avx2(a, rows, out) },
+        Isa::Avx2 => unsafe { x86::dot_rows_avx2(a, rows, out) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
         Isa::Avx512 | Isa::Vnni => unsafe { x86::dot_rows_avx512(a, rows, out) },

@@ -4,6 +4,9 @@
 //! point (TFLite's asymmetric uint8): `real = (code − zero) · scale`. A view's `Quant` travels with its
 //! `Layout`; for the float types it is `Quant::IDENTITY` and ignored.
 
+use super::isa::Halves;
+#[cfg(target_arch = "x86_64")]
+use super::simd::Simd;
 use half::f16;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -54,6 +57,20 @@ pub trait Element: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug + 
     const CODES: Option<[Self; 256]> = None;
     fn decode(self, q: Quant) -> f32;
     fn encode(v: f32, q: Quant) -> Self;
+    /// `dst[i] = src[i].decode(q)` over the shorter of the two, converting as `halves` says.
+    #[inline(always)]
+    fn decode_slice(src: &[Self], q: Quant, dst: &mut [f32], _halves: Halves) {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = s.decode(q);
+        }
+    }
+    /// `dst[i] = encode(src[i], q)` over the shorter of the two, converting as `halves` says.
+    #[inline(always)]
+    fn encode_slice(src: &[f32], q: Quant, dst: &mut [Self], _halves: Halves) {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = Self::encode(s, q);
+        }
+    }
     /// Position in `CODES` (only called for types that have them).
     fn code(self) -> usize {
         unreachable!("{} has no code table", Self::NAME)
@@ -112,6 +129,33 @@ impl Element for f16 {
         };
         f16::from_bits((sign | h) as u16)
     }
+    #[inline(always)]
+    fn decode_slice(src: &[f16], q: Quant, dst: &mut [f32], halves: Halves) {
+        let n = src.len().min(dst.len());
+        let vectors = if halves.f16c() { n / 8 * 8 } else { 0 };
+        #[cfg(target_arch = "x86_64")]
+        for j in (0..vectors).step_by(8) {
+            // SAFETY: `halves` allows F16C only on a CPU that has it, in code compiled with it and
+            // AVX; `j + 8 ≤ n` values lie in both slices.
+            unsafe { f32::store8(dst.as_mut_ptr().add(j), f16::load8(src.as_ptr().add(j))) }
+        }
+        for (d, s) in dst[vectors..n].iter_mut().zip(&src[vectors..n]) {
+            *d = s.decode(q);
+        }
+    }
+    #[inline(always)]
+    fn encode_slice(src: &[f32], q: Quant, dst: &mut [f16], halves: Halves) {
+        let n = src.len().min(dst.len());
+        let vectors = if halves.f16c() { n / 8 * 8 } else { 0 };
+        #[cfg(target_arch = "x86_64")]
+        for j in (0..vectors).step_by(8) {
+            // SAFETY: as in `decode_slice`.
+            unsafe { f16::store8(dst.as_mut_ptr().add(j), f32::load8(src.as_ptr().add(j))) }
+        }
+        for (d, &s) in dst[vectors..n].iter_mut().zip(&src[vectors..n]) {
+            *d = f16::encode(s, q);
+        }
+    }
 }
 
 const fn all_codes() -> [u8; 256] {
@@ -156,6 +200,61 @@ impl Element for u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::isa::IsaToken;
+
+    /// Every copy's slice conversions of f16 (F16C in the vector copies) against the element-wise
+    /// integer ones: all 65 536 halves decoded, and f32 values around every half's range (ties,
+    /// subnormals, overflow, odd lengths for the tails) encoded; NaN only has to stay NaN.
+    #[test]
+    fn f16_slice_conversions_agree_with_the_integer_ones_on_every_isa() {
+        let same = |a: f32, b: f32| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+        let halves: Vec<f16> = (0..=u16::MAX).map(f16::from_bits).collect();
+        let mut reals: Vec<f32> = (0..=u16::MAX)
+            .flat_map(|h| {
+                let v = f16::from_bits(h).decode(Quant::IDENTITY).to_bits();
+                // The value, the ties and neighbours around it in f32.
+                [
+                    v,
+                    v + 1,
+                    v.wrapping_sub(1),
+                    v + 0x1000,
+                    v + 0xfff,
+                    v + 0x1001,
+                ]
+            })
+            .map(f32::from_bits)
+            .collect();
+        reals.extend([f32::MAX, f32::MIN, 65520.0, -65520.0, 65519.99, 1e-10, -0.0]);
+        for isa in IsaToken::available() {
+            for len in [halves.len(), 13] {
+                let mut decoded = vec![0f32; len];
+                isa.vectorised(|h| {
+                    f16::decode_slice(&halves[..len], Quant::IDENTITY, &mut decoded, h)
+                });
+                for (v, d) in halves.iter().zip(&decoded) {
+                    assert!(
+                        same(v.decode(Quant::IDENTITY), *d),
+                        "{isa}: {v:?} decoded as {d}"
+                    );
+                }
+            }
+            for len in [reals.len(), 13] {
+                let mut encoded = vec![f16::ZERO; len];
+                isa.vectorised(|h| {
+                    f16::encode_slice(&reals[..len], Quant::IDENTITY, &mut encoded, h)
+                });
+                for (&v, e) in reals.iter().zip(&encoded) {
+                    let want = f16::encode(v, Quant::IDENTITY);
+                    let ok = want.to_bits() == e.to_bits() || (want.is_nan() && e.is_nan());
+                    assert!(
+                        ok,
+                        "{isa}: {v} ({:#x}) encoded as {e:?}, not {want:?}",
+                        v.to_bits()
+                    );
+                }
+            }
+        }
+    }
 
     /// The u8 encoding against its definition: ties to even, saturation, NaN to the zero point.
     #[test]

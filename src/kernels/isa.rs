@@ -7,9 +7,9 @@ use std::fmt;
 pub enum Isa {
     /// Plain Rust; the arithmetic specification every other path is tested against.
     Scalar,
-    /// AVX2 + FMA (256-bit).
+    /// AVX2 + FMA + F16C (256-bit).
     Avx2,
-    /// AVX-512 F and BW (512-bit).
+    /// AVX-512 F, BW and VL (512-bit), with AVX2's.
     Avx512,
     /// AVX-512 with VNNI (`vpdpbusd`, the int8 dot product); float kernels are those of `Avx512`.
     Vnni,
@@ -20,17 +20,23 @@ impl Isa {
 
     /// The widest family this CPU supports.
     pub fn detected() -> Isa {
+        // Each family needs every feature its kernels and vector copies are compiled with.
         #[cfg(target_arch = "x86_64")]
         {
-            let avx512 =
-                is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw");
+            let avx2 = is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("fma")
+                && is_x86_feature_detected!("f16c");
+            let avx512 = avx2
+                && is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512bw")
+                && is_x86_feature_detected!("avx512vl");
             if avx512 && is_x86_feature_detected!("avx512vnni") {
                 return Isa::Vnni;
             }
             if avx512 {
                 return Isa::Avx512;
             }
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            if avx2 {
                 return Isa::Avx2;
             }
         }
@@ -75,13 +81,6 @@ impl fmt::Display for Isa {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
     }
-}
-
-/// Whether the AVX2 kernels (tile and dot product) may run: they enable F16C for the f16 conversions, and
-/// `Isa::Avx2` does not imply it (every AVX2 CPU has it in practice, so this only guards odd VMs).
-#[cfg(target_arch = "x86_64")]
-pub fn avx2_usable() -> bool {
-    std::arch::is_x86_feature_detected!("f16c")
 }
 
 /// An [`Isa`] this CPU has been found to run: the only way to hand a kernel an instruction set. Its
@@ -130,38 +129,59 @@ impl IsaToken {
     }
 
     /// Runs `work` compiled for this ISA's vector width: plain loops inlined into it vectorise with
-    /// AVX2 or AVX-512 instead of baseline SSE2. The arithmetic is the same IEEE operations in the
-    /// same order in every copy (Rust never fuses a multiply and an add by itself), so the results
-    /// are identical whichever copy runs.
+    /// AVX2 or AVX-512 instead of baseline SSE2, and `work` is handed the copy's way of converting
+    /// halves (`Halves`). The arithmetic is the same IEEE operations in the same order in every copy
+    /// (Rust never fuses a multiply and an add by itself, and both ways of converting halves are
+    /// exact), so the results are identical whichever copy runs.
     ///
     /// Pass an `#[inline(always)]` closure: otherwise LLVM may keep the closure as a function of its
     /// own, compiled for baseline x86-64, and only the call sits in the ISA's copy (the Winograd
     /// transforms and the int8 profile's real-flow layers ran as SSE2 code that way).
     #[inline(always)]
-    pub fn vectorised<R>(self, work: impl FnOnce() -> R) -> R {
+    pub fn vectorised<R>(self, work: impl FnOnce(Halves) -> R) -> R {
         match self.0 {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: a token is only made for an ISA this CPU runs, and `with_avx512` has no other
-            // requirement (it is safe code compiled with more instructions available).
+            // SAFETY: a token is only made for an ISA this CPU runs (`detected` checks every feature
+            // `with_avx512` enables), and it has no other requirement (it is safe code compiled with
+            // more instructions available).
             Isa::Avx512 | Isa::Vnni => unsafe { with_avx512(work) },
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above, for AVX2 and FMA.
+            // SAFETY: as above, for AVX2, FMA and F16C.
             Isa::Avx2 => unsafe { with_avx2(work) },
-            _ => work(),
+            _ => work(Halves::INTEGER),
         }
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma")]
-fn with_avx512<R>(work: impl FnOnce() -> R) -> R {
-    work()
+/// How the code `IsaToken::vectorised` runs converts between f16 and f32: with F16C instructions,
+/// which only the copies compiled with F16C are handed (so the conversions inline into them), or
+/// with `Element for f16`'s integer arithmetic. Both round to nearest even: the values are the same
+/// (NaN payloads aside).
+#[derive(Clone, Copy, Debug)]
+pub struct Halves {
+    f16c: bool,
+}
+
+impl Halves {
+    /// The integer conversions, which every CPU runs.
+    pub const INTEGER: Halves = Halves { f16c: false };
+
+    /// Whether F16C may be used: true only inside a copy compiled with it, on a CPU that has it.
+    pub fn f16c(self) -> bool {
+        self.f16c
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn with_avx2<R>(work: impl FnOnce() -> R) -> R {
-    work()
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2,fma,f16c")]
+fn with_avx512<R>(work: impl FnOnce(Halves) -> R) -> R {
+    work(Halves { f16c: true })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn with_avx2<R>(work: impl FnOnce(Halves) -> R) -> R {
+    work(Halves { f16c: true })
 }
 
 impl fmt::Display for IsaToken {

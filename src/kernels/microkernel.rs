@@ -10,8 +10,6 @@
 //! decodes what it reads, accumulates in f32 and encodes each output once (f16: round to nearest even).
 
 use super::element::Quant;
-#[cfg(target_arch = "x86_64")]
-use super::isa::avx2_usable;
 use super::isa::{Isa, IsaToken};
 use super::shape::{check_reach, Reach, Tap, TileRows, NR};
 use super::simd::FloatElement;
@@ -52,8 +50,8 @@ impl<T: FloatElement> Tile<'_, T> {
         self.check();
         match isa.isa() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `IsaToken` is only made for a family the CPU has (F16C is checked here), and `check` bounded every pointer of the run's rows, which contain each register tile's.
-            Isa::Avx2 if avx2_usable() => unsafe { x86::tiles_avx2(self) },
+            // SAFETY: an `IsaToken` is only made for a family the CPU has (AVX2's includes F16C), and `check` bounded every pointer of the run's rows, which contain each register tile's.
+            Isa::Avx2 => unsafe { x86::tiles_avx2(self) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
             Isa::Avx512 | Isa::Vnni if T::WIDE && self.rows.m > rows_per_tile(Isa::Avx512) => unsafe {

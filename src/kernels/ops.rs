@@ -5,7 +5,7 @@
 
 use super::element::{Element, Quant};
 use super::fastmath;
-use super::isa::IsaToken;
+use super::isa::{Halves, IsaToken};
 use super::layout::Layout;
 use rayon::prelude::*;
 
@@ -19,22 +19,22 @@ pub enum Activation {
 /// code tables, which the vector copies turn into gathers, slower than the scalar loads: they run
 /// as compiled.
 #[inline(always)]
-pub fn vectorised<T: Element, R>(isa: IsaToken, work: impl FnOnce() -> R) -> R {
+pub fn vectorised<T: Element, R>(isa: IsaToken, work: impl FnOnce(Halves) -> R) -> R {
     if T::CODES.is_some() {
-        work()
+        work(Halves::INTEGER)
     } else {
         isa.vectorised(work)
     }
 }
 
-/// Applies `f(pixel index, channels)` to the channel range of every pixel, rows in parallel, each
-/// row in the ISA's vector copy for float elements (see `vectorised`; pass an `#[inline(always)]`
-/// closure).
+/// Applies `f(pixel index, channels, halves)` to the channel range of every pixel, rows in parallel,
+/// each row in the ISA's vector copy for float elements (see `vectorised`; pass an
+/// `#[inline(always)]` closure).
 pub fn for_each_pixel<T: Element>(
     isa: IsaToken,
     data: &mut [T],
     l: Layout,
-    f: impl Fn(usize, &mut [T]) + Sync,
+    f: impl Fn(usize, &mut [T], Halves) + Sync,
 ) {
     let row = l.w * l.stride;
     data[..l.span()]
@@ -44,9 +44,9 @@ pub fn for_each_pixel<T: Element>(
             vectorised::<T, _>(
                 isa,
                 #[inline(always)]
-                || {
+                |halves| {
                     for (x, px) in r.chunks_exact_mut(l.stride).enumerate() {
-                        f(y * l.w + x, &mut px[l.offset..l.offset + l.c]);
+                        f(y * l.w + x, &mut px[l.offset..l.offset + l.c], halves);
                     }
                 },
             )
@@ -56,7 +56,8 @@ pub fn for_each_pixel<T: Element>(
 /// A unary function of stored values, from view quantization `from` to `to`. For int8 it is a
 /// 256-entry table built once per call (exact: the table holds what the direct computation gives).
 /// Generic over the function so that the float loops inline and vectorise it; which of the two
-/// `apply` uses is a constant of the element type, so no branch is left in those loops.
+/// ways `apply_in_place` takes is a constant of the element type, so no branch is left in those
+/// loops.
 pub struct Unary<T, F> {
     from: Quant,
     to: Quant,
@@ -72,12 +73,19 @@ impl<T: Element, F: Fn(f32) -> f32> Unary<T, F> {
         Unary { from, to, f, table }
     }
 
+    /// `v ← f(v)` for each stored value; floats a block at a time, decoded, mapped and encoded as
+    /// three loops (what vectorises), converting as `halves` says.
     #[inline(always)]
-    pub fn apply(&self, v: T) -> T {
+    pub fn apply_in_place(&self, data: &mut [T], halves: Halves) {
         if T::CODES.is_some() {
-            self.table[v.code()]
-        } else {
-            T::encode((self.f)(v.decode(self.from)), self.to)
+            data.iter_mut().for_each(|v| *v = self.table[v.code()]);
+            return;
+        }
+        for block in data.chunks_mut(64) {
+            let values = &mut [0f32; 64][..block.len()];
+            T::decode_slice(block, self.from, values, halves);
+            values.iter_mut().for_each(|x| *x = (self.f)(*x));
+            T::encode_slice(values, self.to, block, halves);
         }
     }
 }
@@ -102,12 +110,16 @@ impl<T: Element, F: Fn(f32) -> f32> RealMap<T, F> {
         }
     }
 
+    /// `dst[i] = f(src[i])` over the shorter of the two, converting as `halves` says.
     #[inline(always)]
-    pub fn apply(&self, v: T) -> f32 {
+    pub fn apply_to(&self, src: &[T], dst: &mut [f32], halves: Halves) {
         if T::CODES.is_some() {
-            self.table[v.code()]
+            for (d, v) in dst.iter_mut().zip(src) {
+                *d = self.table[v.code()];
+            }
         } else {
-            (self.f)(v.decode(self.from))
+            T::decode_slice(src, self.from, dst, halves);
+            dst.iter_mut().for_each(|x| *x = (self.f)(*x));
         }
     }
 }
@@ -134,7 +146,7 @@ fn map_in_place<T: Element>(
         data,
         l,
         #[inline(always)]
-        |_, px| px.iter_mut().for_each(|v| *v = unary.apply(*v)),
+        |_, px, halves| unary.apply_in_place(px, halves),
     );
 }
 
@@ -183,10 +195,21 @@ pub fn add_relu<T: Element>(
                 }
             });
         }
+        // As in `normalise`: decoding, adding and encoding as separate loops over blocks.
         None => pairs.for_each(|(a, b)| {
             isa.vectorised(
                 #[inline(always)]
-                || a.iter_mut().zip(b).for_each(|(x, y)| *x = join(*x, *y)),
+                |halves| {
+                    for (a, b) in a.chunks_mut(64).zip(b.chunks(64)) {
+                        let (mut x, mut y) = ([0f32; 64], [0f32; 64]);
+                        T::decode_slice(a, al.q, &mut x, halves);
+                        T::decode_slice(b, bl.q, &mut y, halves);
+                        for (x, y) in x.iter_mut().zip(&y) {
+                            *x = (*x + y).max(0.0);
+                        }
+                        T::encode_slice(&x, to, a, halves);
+                    }
+                },
             )
         }),
     }
@@ -251,7 +274,7 @@ pub fn normalise<T: Element>(
                 data,
                 l,
                 #[inline(always)]
-                |_, px| {
+                |_, px, _| {
                     for (c, v) in px.iter_mut().enumerate() {
                         *v = codes[table[c * 256 + v.code()] as usize];
                     }
@@ -259,26 +282,22 @@ pub fn normalise<T: Element>(
             );
         }
         // Decoding, normalising and encoding as three loops is what vectorises (f16's conversions
-        // inside one loop kept it scalar), 16 channels at a time in registers.
+        // inside one loop kept it scalar), 16 channels at a time in registers (float decoding
+        // ignores the quantization).
         None => for_each_pixel(
             isa,
             data,
             l,
             #[inline(always)]
-            |_, px| {
-                let lanes = px.chunks_mut(16).zip(from.chunks(16));
+            |_, px, halves| {
                 let stats = means.chunks(16).zip(inv_stds.chunks(16));
-                for ((px, from), (means, inv_stds)) in lanes.zip(stats) {
+                for (px, (means, inv_stds)) in px.chunks_mut(16).zip(stats) {
                     let mut values = [0f32; 16];
-                    for ((x, v), &q) in values.iter_mut().zip(&*px).zip(from) {
-                        *x = v.decode(q);
-                    }
+                    T::decode_slice(px, Quant::IDENTITY, &mut values, halves);
                     for ((x, &mean), &inv_std) in values.iter_mut().zip(means).zip(inv_stds) {
                         *x = normalise(*x, mean, inv_std);
                     }
-                    for (v, &x) in px.iter_mut().zip(&values) {
-                        *v = T::encode(x, to);
-                    }
+                    T::encode_slice(&values, to, px, halves);
                 }
             },
         ),
@@ -329,7 +348,7 @@ impl Moments {
                     let values = &data[(start - first) * c..(stop - first) * c];
                     isa.vectorised(
                         #[inline(always)]
-                        || band_sums(values, c, q, sums),
+                        |halves| band_sums(values, c, sums, halves),
                     )
                 }
             });
@@ -374,8 +393,8 @@ impl Moments {
 fn band_sums<T: Element>(
     band: &[T],
     c: usize,
-    q: &[Quant],
     [sum, sq]: &mut [[f64; MAX_NORM_CHANNELS]; 2],
+    halves: Halves,
 ) {
     let (sum, sq) = (&mut sum[..c], &mut sq[..c]);
     if T::CODES.is_some() {
@@ -397,9 +416,11 @@ fn band_sums<T: Element>(
             }
         }
     } else {
+        let values = &mut [0f32; MAX_NORM_CHANNELS][..c];
         for px in band.chunks_exact(c) {
-            for (((v, &q), s1), s2) in px.iter().zip(q).zip(&mut *sum).zip(&mut *sq) {
-                let v = v.decode(q) as f64;
+            T::decode_slice(px, Quant::IDENTITY, values, halves);
+            for ((&v, s1), s2) in values.iter().zip(&mut *sum).zip(&mut *sq) {
+                let v = v as f64;
                 *s1 += v;
                 *s2 += v * v;
             }

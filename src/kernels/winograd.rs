@@ -9,7 +9,7 @@
 
 use super::conv::{conv_row, ConvElement, PackedConv};
 use super::element::Quant;
-use super::isa::IsaToken;
+use super::isa::{Halves, IsaToken};
 use super::layout::Layout;
 use super::microkernel::rows_per_tile;
 use super::shape::ConvShape;
@@ -559,7 +559,7 @@ fn process<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O: usize>
 ) {
     job.isa.vectorised(
         #[inline(always)]
-        || process_generic::<T, S, P, O>(job, tiles, slot, target),
+        |halves| process_generic::<T, S, P, O>(job, tiles, slot, target, halves),
     )
 }
 
@@ -569,10 +569,11 @@ fn process_generic<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O
     tiles: Tiles,
     slot: &mut [f32],
     target: Target<T>,
+    halves: Halves,
 ) {
     let w = job.w;
     let (v, m) = slot.split_at_mut(P * tiles.count * w.cin);
-    transform_input::<T, S, P, O>(job, tiles, v);
+    transform_input::<T, S, P, O>(job, tiles, v, halves);
     for (xi, product) in w.products.iter().enumerate() {
         let at = |c: usize| xi * tiles.count * c..(xi + 1) * tiles.count * c;
         conv_row(
@@ -586,7 +587,7 @@ fn process_generic<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O
             false,
         );
     }
-    transform_output::<T, S, P, O>(job, &m[..P * tiles.count * w.cout], tiles, target);
+    transform_output::<T, S, P, O>(job, &m[..P * tiles.count * w.cout], tiles, target, halves);
 }
 
 /// Where each position of tile `tile` of the run's input patch is in view `il`: none outside the
@@ -644,16 +645,18 @@ fn transform_input<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O
     job: &Job<T>,
     tiles: Tiles,
     v: &mut [f32],
+    halves: Halves,
 ) {
     let il = job.il;
     for tile in 0..tiles.count {
         let pixel = patch_pixels::<S, P, O>(tiles, tile, il);
         let at = |xi: usize| (xi * tiles.count + tile) * il.c;
         for (start, n) in chunks(il.c) {
+            let input = (job.input, il.q, halves);
             if n == LANES {
-                input_chunk::<T, S, P, O, LANES>(job.input, il.q, &pixel, start, v, at);
+                input_chunk::<T, S, P, O, LANES>(input, &pixel, start, v, at);
             } else {
-                input_chunk::<T, S, P, O, 1>(job.input, il.q, &pixel, start, v, at);
+                input_chunk::<T, S, P, O, 1>(input, &pixel, start, v, at);
             }
         }
     }
@@ -667,8 +670,7 @@ fn input_chunk<
     const O: usize,
     const N: usize,
 >(
-    input: &[T],
-    q: Quant,
+    (input, q, halves): (&[T], Quant, Halves),
     pixel: &[Option<usize>; P],
     start: usize,
     v: &mut [f32],
@@ -677,11 +679,7 @@ fn input_chunk<
     let mut d = [[0f32; N]; P];
     for (row, px) in d.iter_mut().zip(pixel) {
         if let Some(px) = px {
-            let src: &[T; N] = input[px + start..][..N].try_into().expect("N values");
-            // Loops, not `array::map`: they inline into the ISA's compiled copy and vectorise.
-            for (r, &e) in row.iter_mut().zip(src) {
-                *r = e.decode(q);
-            }
+            T::decode_slice(&input[px + start..][..N], q, row, halves);
         }
     }
     for (xi, row) in S::input(&d).iter().enumerate() {
@@ -699,16 +697,18 @@ fn transform_output<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const 
     m: &[f32],
     tiles: Tiles,
     mut target: Target<T>,
+    halves: Halves,
 ) {
     let c = job.w.cout;
     for tile in 0..tiles.count {
         let pixel = output_pixels::<S, P, O>(tiles, tile, job.ol, target.origin);
         let at = |xi: usize| (xi * tiles.count + tile) * c;
         for (start, n) in chunks(c) {
+            let out = (&mut target, halves);
             if n == LANES {
-                output_chunk::<T, S, P, O, LANES>(job, m, &pixel, start, at, &mut target);
+                output_chunk::<T, S, P, O, LANES>(job, m, &pixel, start, at, out);
             } else {
-                output_chunk::<T, S, P, O, 1>(job, m, &pixel, start, at, &mut target);
+                output_chunk::<T, S, P, O, 1>(job, m, &pixel, start, at, out);
             }
         }
     }
@@ -727,7 +727,7 @@ fn output_chunk<
     pixel: &[Option<usize>; O],
     start: usize,
     at: impl Fn(usize) -> usize,
-    target: &mut Target<T>,
+    (target, halves): (&mut Target<T>, Halves),
 ) {
     let mut products = [[0f32; N]; P];
     for (xi, row) in products.iter_mut().enumerate() {
@@ -736,9 +736,7 @@ fn output_chunk<
     let bias: &[f32; N] = job.w.bias[start..][..N].try_into().expect("N values");
     for (values, px) in S::output(&products).iter().zip(pixel) {
         if let Some(px) = px {
-            let dst: &mut [T; N] = (&mut target.out[px + start..][..N])
-                .try_into()
-                .expect("N values");
+            let dst = &mut target.out[px + start..][..N];
             let mut y = [0f32; N];
             for l in 0..N {
                 y[l] = values[l] + bias[l];
@@ -748,9 +746,7 @@ fn output_chunk<
                     *v = v.max(0.0);
                 }
             }
-            for (o, &v) in dst.iter_mut().zip(&y) {
-                *o = T::encode(v, job.ol.q);
-            }
+            T::encode_slice(&y, job.ol.q, dst, halves);
         }
     }
 }

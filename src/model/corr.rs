@@ -263,7 +263,7 @@ impl<T: CorrElement> Pyramid<'_, T> {
                 match isa.isa() {
                     Isa::Avx2 => isa.vectorised(
                         #[inline(always)]
-                        || self.lookup_group(isa, f1, coords, first, group_out, &dots),
+                        |_| self.lookup_group(isa, f1, coords, first, group_out, &dots),
                     ),
                     _ => self.lookup_group(isa, f1, coords, first, group_out, &dots),
                 }
@@ -432,11 +432,7 @@ impl<T: CorrElement> Pyramid<'_, T> {
         {
             isa.vectorised(
                 #[inline(always)]
-                || {
-                    for (o, &v) in out.iter_mut().zip(v.as_flattened()) {
-                        *o = T::encode(v, q);
-                    }
-                },
+                |halves| T::encode_slice(v.as_flattened(), q, out, halves),
             );
         }
     }

@@ -190,7 +190,7 @@ fn by_rows<T: Element + Send>(
         .for_each(|(y, row)| {
             isa.vectorised(
                 #[inline(always)]
-                || {
+                |_| {
                     for x in 0..w {
                         let dst = &mut row[x * ol.stride + ol.offset..][..cout];
                         for (b, dst) in dst.chunks_exact_mut(BLOCK).enumerate() {

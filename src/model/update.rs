@@ -458,16 +458,19 @@ impl<T: NetElement> UpdateBlock<T> {
             .for_each(|(y, stored)| {
                 isa.vectorised(
                     #[inline(always)]
-                    || {
+                    |halves| {
                         let (gate, hidden_q) = (sq.gate, sq.hidden);
                         for (x, stored) in stored.chunks_exact_mut(HX_CHANNELS).enumerate() {
                             let p = y * w + x;
                             let hp = &state[p * HIDDEN..(p + 1) * HIDDEN];
                             let r = &gates[p * WIDE + HIDDEN..(p + 1) * WIDE];
-                            let mut codes = [T::default(); HIDDEN];
-                            for ((code, r), &hp) in codes.iter_mut().zip(r).zip(hp) {
-                                *code = T::encode(r.decode(gate) * hp, hidden_q);
+                            let mut rh = [0f32; HIDDEN];
+                            T::decode_slice(r, gate, &mut rh, halves);
+                            for (v, &hp) in rh.iter_mut().zip(hp) {
+                                *v *= hp;
                             }
+                            let mut codes = [T::default(); HIDDEN];
+                            T::encode_slice(&rh, hidden_q, &mut codes, halves);
                             stored[..HIDDEN].copy_from_slice(&codes);
                         }
                     },
@@ -489,7 +492,7 @@ impl<T: NetElement> UpdateBlock<T> {
             .for_each(|(y, (states, stored))| {
                 isa.vectorised(
                     #[inline(always)]
-                    || {
+                    |halves| {
                         let (gate, hidden_q) = (sq.gate, sq.hidden);
                         let pixels = states
                             .chunks_exact_mut(HIDDEN)
@@ -497,16 +500,14 @@ impl<T: NetElement> UpdateBlock<T> {
                         for (x, (state, stored)) in pixels.enumerate() {
                             let p = y * w + x;
                             let (z, q) = wide[p * WIDE..(p + 1) * WIDE].split_at(HIDDEN);
-                            let mut candidate = [0f32; HIDDEN];
-                            for (c, &q) in candidate.iter_mut().zip(q) {
-                                *c = tanh.apply(q);
+                            let (mut candidate, mut zs) = ([0f32; HIDDEN], [0f32; HIDDEN]);
+                            tanh.apply_to(q, &mut candidate, halves);
+                            T::decode_slice(z, gate, &mut zs, halves);
+                            for ((s, &z), &c) in state.iter_mut().zip(&zs).zip(&candidate) {
+                                *s = (1.0 - z) * *s + z * c;
                             }
                             let mut codes = [T::default(); HIDDEN];
-                            for k in 0..HIDDEN {
-                                let z = z[k].decode(gate);
-                                state[k] = (1.0 - z) * state[k] + z * candidate[k];
-                                codes[k] = T::encode(state[k], hidden_q);
-                            }
+                            T::encode_slice(state, hidden_q, &mut codes, halves);
                             stored[..HIDDEN].copy_from_slice(&codes);
                         }
                     },
