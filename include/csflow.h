@@ -294,11 +294,11 @@ typedef enum CsflowIsa {
      */
     CSFLOW_ISA_SCALAR = 1,
     /**
-     * AVX2 + FMA.
+     * AVX2 + FMA + F16C.
      */
     CSFLOW_ISA_AVX2 = 2,
     /**
-     * AVX-512 F and BW.
+     * AVX-512 F, BW and VL (with AVX2's).
      */
     CSFLOW_ISA_AVX512 = 3,
     /**

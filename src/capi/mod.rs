@@ -207,9 +207,9 @@ pub enum CsflowIsa {
     Auto = 0,
     /// Portable scalar code.
     Scalar = 1,
-    /// AVX2 + FMA.
+    /// AVX2 + FMA + F16C.
     Avx2 = 2,
-    /// AVX-512 F and BW.
+    /// AVX-512 F, BW and VL (with AVX2's).
     Avx512 = 3,
     /// AVX-512 with VNNI (int8 dot products).
     Vnni = 4,
