@@ -230,7 +230,7 @@ pub fn instance_norm<T: Element>(
     to: Quant,
 ) {
     let mut moments = Moments::new(l);
-    moments.add(isa, &data[..l.span()], 0, from);
+    moments.add(isa, &data[..l.span()], 0);
     normalise(isa, data, l, from, &moments.stats::<T>(from, eps), relu, to);
 }
 
@@ -331,12 +331,13 @@ impl Moments {
         }
     }
 
-    /// Adds the tensor's pixels from `first` on, held densely in `data` (channel `c` stored with
-    /// quantization `q[c]`), to the sums of the pixel bands they fall in, those bands in parallel.
-    pub fn add<T: Element>(&mut self, isa: IsaToken, data: &[T], first: usize, q: &[Quant]) {
+    /// Adds the tensor's pixels from `first` on, held densely in `data`, to the sums of the pixel
+    /// bands they fall in, those bands in parallel (as stored: int8 codes, or float values; `stats`
+    /// applies the channels' quantizations).
+    pub fn add<T: Element>(&mut self, isa: IsaToken, data: &[T], first: usize) {
         let c = self.c;
         let end = first + data.len() / c;
-        assert!(data.len().is_multiple_of(c) && end <= self.pixels && q.len() == c);
+        assert!(data.len().is_multiple_of(c) && end <= self.pixels);
         let band_pixels = self.band_pixels;
         self.partial
             .par_iter_mut()

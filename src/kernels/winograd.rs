@@ -8,7 +8,6 @@
 //! stays the reference: the scalar path runs it, and the tests hold this one to it.
 
 use super::conv::{conv_row, ConvElement, PackedConv};
-use super::element::Quant;
 use super::isa::{Halves, IsaToken};
 use super::layout::Layout;
 use super::microkernel::rows_per_tile;
@@ -652,11 +651,10 @@ fn transform_input<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const O
         let pixel = patch_pixels::<S, P, O>(tiles, tile, il);
         let at = |xi: usize| (xi * tiles.count + tile) * il.c;
         for (start, n) in chunks(il.c) {
-            let input = (job.input, il.q, halves);
             if n == LANES {
-                input_chunk::<T, S, P, O, LANES>(input, &pixel, start, v, at);
+                input_chunk::<T, S, P, O, LANES>(job, &pixel, start, v, at, halves);
             } else {
-                input_chunk::<T, S, P, O, 1>(input, &pixel, start, v, at);
+                input_chunk::<T, S, P, O, 1>(job, &pixel, start, v, at, halves);
             }
         }
     }
@@ -670,16 +668,17 @@ fn input_chunk<
     const O: usize,
     const N: usize,
 >(
-    (input, q, halves): (&[T], Quant, Halves),
+    job: &Job<T>,
     pixel: &[Option<usize>; P],
     start: usize,
     v: &mut [f32],
     at: impl Fn(usize) -> usize,
+    halves: Halves,
 ) {
     let mut d = [[0f32; N]; P];
     for (row, px) in d.iter_mut().zip(pixel) {
         if let Some(px) = px {
-            T::decode_slice(&input[px + start..][..N], q, row, halves);
+            T::decode_slice(&job.input[px + start..][..N], job.il.q, row, halves);
         }
     }
     for (xi, row) in S::input(&d).iter().enumerate() {
@@ -704,11 +703,10 @@ fn transform_output<T: ConvElement, S: Scheme<f32, P, O>, const P: usize, const 
         let pixel = output_pixels::<S, P, O>(tiles, tile, job.ol, target.origin);
         let at = |xi: usize| (xi * tiles.count + tile) * c;
         for (start, n) in chunks(c) {
-            let out = (&mut target, halves);
             if n == LANES {
-                output_chunk::<T, S, P, O, LANES>(job, m, &pixel, start, at, out);
+                output_chunk::<T, S, P, O, LANES>(job, m, &pixel, start, at, &mut target, halves);
             } else {
-                output_chunk::<T, S, P, O, 1>(job, m, &pixel, start, at, out);
+                output_chunk::<T, S, P, O, 1>(job, m, &pixel, start, at, &mut target, halves);
             }
         }
     }
@@ -727,7 +725,8 @@ fn output_chunk<
     pixel: &[Option<usize>; O],
     start: usize,
     at: impl Fn(usize) -> usize,
-    (target, halves): (&mut Target<T>, Halves),
+    target: &mut Target<T>,
+    halves: Halves,
 ) {
     let mut products = [[0f32; N]; P];
     for (xi, row) in products.iter_mut().enumerate() {

@@ -366,12 +366,7 @@ impl<T: NetElement> Encoder<T> {
                 let mut moments = Moments::new(l2);
                 bands_in_place(x, xl.h, row, &mut slots, |x, rows, slot| {
                     let yl = second(x, rows.clone(), slot);
-                    moments.add(
-                        ctx.isa,
-                        &slot[..yl.span()],
-                        rows.start * xl.w,
-                        &conv2.conv_q,
-                    );
+                    moments.add(ctx.isa, &slot[..yl.span()], rows.start * xl.w);
                 });
                 let stats2 = moments.stats::<T>(&conv2.conv_q, EPS);
                 for rows in bands(xl.h, BLOCK_BAND_ROWS) {
@@ -560,7 +555,7 @@ impl<T: NetElement> Encoder<T> {
         for rows in bands(l.h, band_rows) {
             let first = rows.start * l.w;
             let bl = band(rows, out);
-            moments.add(ctx.isa, &out[..bl.span()], first, &s.conv_q);
+            moments.add(ctx.isa, &out[..bl.span()], first);
         }
         moments.stats::<T>(&s.conv_q, EPS)
     }
